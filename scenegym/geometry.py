@@ -1,0 +1,187 @@
+"""Geometry shared by the world and the learner: the BEV grid, boxes and frames.
+
+Conventions (DESIGN.md section 3): SI units; x forward, y left, z up; heading ``theta`` in
+radians, counter-clockwise from +x, wrapped to (-pi, pi]. A 2D box is ``(x, y, l, w, theta)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Grid",
+    "box_corners",
+    "wrap_angle",
+    "world_to_frame",
+    "frame_to_world",
+    "boxes_world_to_frame",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """A BEV grid in the ego frame.
+
+    Element ``[i, j]`` of a raster of shape ``(n_x, n_y)`` covers
+    ``x in [x_min + i*cell, x_min + (i+1)*cell)`` and ``y in [y_min + j*cell, y_min + (j+1)*cell)``.
+
+    Args:
+        x_min, x_max: extent along x [m].
+        y_min, y_max: extent along y [m].
+        cell: cell size [m].
+    """
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    cell: float
+
+    def __post_init__(self) -> None:
+        for name in ("x_min", "x_max", "y_min", "y_max", "cell"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.floating, np.integer)
+            ):
+                raise ValueError(f"Grid.{name} must be a real number, got {value!r}")
+            if not math.isfinite(float(value)):
+                raise ValueError(f"Grid.{name} must be finite, got {value!r}")
+        if self.cell <= 0:
+            raise ValueError(f"Grid.cell must be positive, got {self.cell!r}")
+        if self.x_max <= self.x_min:
+            raise ValueError(
+                f"Grid.x_max ({self.x_max}) must be greater than Grid.x_min ({self.x_min})"
+            )
+        if self.y_max <= self.y_min:
+            raise ValueError(
+                f"Grid.y_max ({self.y_max}) must be greater than Grid.y_min ({self.y_min})"
+            )
+
+    @property
+    def n_x(self) -> int:
+        """Number of cells along x."""
+        return int(math.ceil((self.x_max - self.x_min) / self.cell - 1e-9))
+
+    @property
+    def n_y(self) -> int:
+        """Number of cells along y."""
+        return int(math.ceil((self.y_max - self.y_min) / self.cell - 1e-9))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Raster shape ``(n_x, n_y)``."""
+        return (self.n_x, self.n_y)
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell centres ``(xs [n_x], ys [n_y])`` in metres, float64."""
+        xs = self.x_min + (np.arange(self.n_x, dtype=np.float64) + 0.5) * self.cell
+        ys = self.y_min + (np.arange(self.n_y, dtype=np.float64) + 0.5) * self.cell
+        return xs, ys
+
+    def cell_index(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell indices of points.
+
+        Args:
+            x, y: arrays of coordinates [m], any shape (broadcast together).
+
+        Returns:
+            ``(i, j, inside)``: int64 indices (clipped into range) and a bool mask that is True
+            where the point lies inside the grid.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        fi = np.floor((x - self.x_min) / self.cell)
+        fj = np.floor((y - self.y_min) / self.cell)
+        inside = (fi >= 0) & (fi < self.n_x) & (fj >= 0) & (fj < self.n_y)
+        inside &= np.isfinite(fi) & np.isfinite(fj)
+        i = np.clip(np.nan_to_num(fi, nan=0.0), 0, self.n_x - 1).astype(np.int64)
+        j = np.clip(np.nan_to_num(fj, nan=0.0), 0, self.n_y - 1).astype(np.int64)
+        return i, j, inside
+
+
+def _is_torch(x: Any) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def box_corners(boxes: Any) -> Any:
+    """Corners of 2D boxes.
+
+    Args:
+        boxes: ``[..., 5]`` as ``(x, y, l, w, theta)``, numpy array or torch tensor.
+
+    Returns:
+        ``[..., 4, 2]`` corners, counter-clockwise starting at front-left
+        (front-left, rear-left, rear-right, front-right), same type as the input.
+    """
+    if _is_torch(boxes):
+        import torch
+
+        if boxes.shape[-1] != 5:
+            raise ValueError(f"boxes must have shape [..., 5], got {tuple(boxes.shape)}")
+        x, y, length, width, theta = boxes.unbind(-1)
+        c, s = torch.cos(theta), torch.sin(theta)
+        sx = boxes.new_tensor([0.5, -0.5, -0.5, 0.5])
+        sy = boxes.new_tensor([0.5, 0.5, -0.5, -0.5])
+        dx = length[..., None] * sx
+        dy = width[..., None] * sy
+        cx = x[..., None] + c[..., None] * dx - s[..., None] * dy
+        cy = y[..., None] + s[..., None] * dx + c[..., None] * dy
+        return torch.stack([cx, cy], dim=-1)
+    arr = np.asarray(boxes)
+    if arr.shape[-1:] != (5,):
+        raise ValueError(f"boxes must have shape [..., 5], got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.floating):
+        arr = arr.astype(np.float64)
+    x, y, length, width, theta = np.moveaxis(arr, -1, 0)
+    c, s = np.cos(theta), np.sin(theta)
+    sx = np.array([0.5, -0.5, -0.5, 0.5], dtype=arr.dtype)
+    sy = np.array([0.5, 0.5, -0.5, -0.5], dtype=arr.dtype)
+    dx = length[..., None] * sx
+    dy = width[..., None] * sy
+    cx = x[..., None] + c[..., None] * dx - s[..., None] * dy
+    cy = y[..., None] + s[..., None] * dx + c[..., None] * dy
+    return np.stack([cx, cy], axis=-1)
+
+
+def wrap_angle(theta: Any) -> Any:
+    """Wrap angles [rad] to (-pi, pi]. Numpy or torch in, same out."""
+    if _is_torch(theta):
+        import torch
+
+        wrapped = torch.remainder(theta + math.pi, 2 * math.pi) - math.pi
+        return torch.where(wrapped <= -math.pi, wrapped + 2 * math.pi, wrapped)
+    t = np.asarray(theta, dtype=np.float64)
+    wrapped = np.remainder(t + np.pi, 2 * np.pi) - np.pi
+    return np.where(wrapped <= -np.pi, wrapped + 2 * np.pi, wrapped)
+
+
+def world_to_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Transform world points ``[..., 2]`` into the frame of ``pose = (x, y, theta)``."""
+    pts = np.asarray(points, dtype=np.float64)
+    x0, y0, th = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(th), math.sin(th)
+    dx = pts[..., 0] - x0
+    dy = pts[..., 1] - y0
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+
+
+def frame_to_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Transform points ``[..., 2]`` in the frame of ``pose = (x, y, theta)`` into the world."""
+    pts = np.asarray(points, dtype=np.float64)
+    x0, y0, th = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(th), math.sin(th)
+    return np.stack(
+        [x0 + c * pts[..., 0] - s * pts[..., 1], y0 + s * pts[..., 0] + c * pts[..., 1]], axis=-1
+    )
+
+
+def boxes_world_to_frame(boxes: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Transform world boxes ``[..., 5]`` into the frame of ``pose = (x, y, theta)``."""
+    b = np.array(boxes, dtype=np.float64, copy=True)
+    b[..., :2] = world_to_frame(b[..., :2], pose)
+    b[..., 4] = wrap_angle(b[..., 4] - float(pose[2]))
+    return b

@@ -1,0 +1,229 @@
+"""The Scene record: a map, an actor log at 10 Hz and a sensor log (DESIGN.md section 5)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import shapely
+
+__all__ = [
+    "ACTOR_CLASSES",
+    "MATERIALS",
+    "MapLayers",
+    "Structures",
+    "Scene",
+]
+
+#: Actor class names; ``Scene.classes`` indexes this tuple.
+ACTOR_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
+
+#: Surface materials; ``Structures.material`` and LiDAR intensity tables index this tuple.
+MATERIALS: tuple[str, ...] = (
+    "asphalt",
+    "lane_paint",
+    "concrete",
+    "grass",
+    "vehicle_body",
+    "building",
+    "pole",
+    "vegetation",
+)
+
+#: Names of the shapely map layers, in their rasterization order.
+MAP_LAYERS: tuple[str, ...] = (
+    "drivable",
+    "lane_surfaces",
+    "lane_boundaries",
+    "markings",
+    "centerlines",
+    "junctions",
+    "parking",
+    "sidewalks",
+)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Structures:
+    """Static 3D structures beside the road (buildings, poles, trees) as oriented boxes.
+
+    Attributes:
+        boxes: float64 ``[S, 5]`` world-frame footprints ``(x, y, l, w, theta)`` [m, rad].
+        z: float64 ``[S, 2]`` as ``(z_bottom, h)`` [m].
+        material: int64 ``[S]`` indices into ``MATERIALS``.
+    """
+
+    boxes: np.ndarray
+    z: np.ndarray
+    material: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        s = self.boxes.shape[0] if self.boxes.ndim == 2 else -1
+        if self.boxes.shape != (s, 5) or self.z.shape != (s, 2) or self.material.shape != (s,):
+            raise ValueError(
+                "Structures: boxes [S, 5], z [S, 2], material [S] expected, got "
+                f"{self.boxes.shape}, {self.z.shape}, {self.material.shape}"
+            )
+
+    @staticmethod
+    def empty() -> Structures:
+        return Structures(np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0,), dtype=np.int64))
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MapLayers:
+    """The vector map of a scene, world frame.
+
+    Attributes:
+        layers: shapely geometry per name of ``MAP_LAYERS`` (polygons for surfaces, lines for
+            boundaries, markings and centerlines). ``layers["drivable"]`` is the drivable region.
+        structures: static 3D structures for the LiDAR.
+    """
+
+    layers: dict[str, Any]
+    structures: Structures
+
+    def __post_init__(self) -> None:
+        missing = [name for name in MAP_LAYERS if name not in self.layers]
+        if missing:
+            raise ValueError(f"MapLayers.layers is missing {missing}; expected {list(MAP_LAYERS)}")
+
+    @property
+    def drivable(self) -> Any:
+        return self.layers["drivable"]
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the whole map [m]."""
+        return tuple(shapely.total_bounds(list(self.layers.values())))  # type: ignore[return-value]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """One generated (or stored) scene.
+
+    All arrays have shape ``(F, A, ...)`` (frames, actors) or ``(A, ...)``.
+
+    Attributes:
+        scenario: scenario name.
+        seed: generation seed.
+        preset: preset name.
+        map: the vector map and structures.
+        boxes: float64 ``[F, A, 5]`` world-frame boxes; NaN where not valid.
+        valid: bool ``[F, A]``.
+        parked: bool ``[A]``: parked (static, off-road by design).
+        z: float64 ``[A, 2]`` ``(z_bottom, h)`` per actor [m].
+        classes: int64 ``[A]`` indices into ``ACTOR_CLASSES``.
+        actor_ids: int64 ``[A]`` stable ids.
+        speeds: float64 ``[F, A]`` [m/s]; NaN where not valid.
+        ego_index: the SDV's column in ``boxes``.
+        dt: time step [s].
+        lidar_source: ``frame -> (range [B, Az] float32 m, intensity [B, Az] uint8)``; a range of
+            0 means no return. None until a sensor is attached.
+        beam_angles: float64 ``[B]`` vertical beam angles [rad].
+        azimuths: float64 ``[Az]`` azimuth of each column [rad], ego frame.
+        sensor_offset: float64 ``[3]`` sensor position in the ego frame [m].
+    """
+
+    scenario: str
+    seed: int
+    preset: str
+    map: MapLayers
+    boxes: np.ndarray
+    valid: np.ndarray
+    parked: np.ndarray
+    z: np.ndarray
+    classes: np.ndarray
+    actor_ids: np.ndarray
+    speeds: np.ndarray
+    ego_index: int
+    dt: float = 0.1
+    lidar_source: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
+    beam_angles: np.ndarray | None = None
+    azimuths: np.ndarray | None = None
+    sensor_offset: np.ndarray | None = None
+    metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check shapes and dtypes; raises ValueError naming the field."""
+        if self.boxes.ndim != 3 or self.boxes.shape[-1] != 5:
+            raise ValueError(f"Scene.boxes must be [F, A, 5], got {self.boxes.shape}")
+        f, a = self.boxes.shape[:2]
+        expected = {
+            "valid": ((f, a), np.bool_),
+            "parked": ((a,), np.bool_),
+            "z": ((a, 2), np.float64),
+            "classes": ((a,), np.int64),
+            "actor_ids": ((a,), np.int64),
+            "speeds": ((f, a), np.float64),
+        }
+        for name, (shape, dtype) in expected.items():
+            value = getattr(self, name)
+            if value.shape != shape or value.dtype != dtype:
+                raise ValueError(
+                    f"Scene.{name} must be {np.dtype(dtype).name} {list(shape)}, "
+                    f"got {value.dtype} {list(value.shape)}"
+                )
+        if not 0 <= self.ego_index < a:
+            raise ValueError(f"Scene.ego_index must be in [0, {a}), got {self.ego_index}")
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.boxes.shape[0])
+
+    @property
+    def n_actors(self) -> int:
+        return int(self.boxes.shape[1])
+
+    @property
+    def drivable(self) -> Any:
+        """Drivable region, shapely (Multi)Polygon in the world frame."""
+        return self.map.drivable
+
+    def ego_pose(self, frame: int) -> np.ndarray:
+        """``(x, y, theta)`` of the SDV at ``frame``, world frame, float64 ``[3]``."""
+        self._check_frame(frame)
+        b = self.boxes[frame, self.ego_index]
+        return np.array([b[0], b[1], b[4]], dtype=np.float64)
+
+    def range_image(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(range [B, Az] float32 m, intensity [B, Az] uint8)`` of the sweep at ``frame``."""
+        self._check_frame(frame)
+        if self.lidar_source is None:
+            raise NotImplementedError("this Scene has no sensor attached (lidar_source is None)")
+        return self.lidar_source(frame)
+
+    def lidar(self, frame: int) -> np.ndarray:
+        """The sweep at ``frame``: float32 ``[P, 4]`` ``(x, y, z, intensity)`` in that frame's ego frame.
+
+        Intensity is in [0, 1].
+        """
+        rng, inten = self.range_image(frame)
+        assert self.beam_angles is not None and self.azimuths is not None
+        assert self.sensor_offset is not None
+        hit = rng > 0
+        b_idx, a_idx = np.nonzero(hit)
+        r = rng[b_idx, a_idx].astype(np.float64)
+        el = self.beam_angles[b_idx]
+        az = self.azimuths[a_idx]
+        ce = np.cos(el)
+        pts = np.empty((r.shape[0], 4), dtype=np.float32)
+        pts[:, 0] = self.sensor_offset[0] + r * ce * np.cos(az)
+        pts[:, 1] = self.sensor_offset[1] + r * ce * np.sin(az)
+        pts[:, 2] = self.sensor_offset[2] + r * np.sin(el)
+        pts[:, 3] = inten[b_idx, a_idx].astype(np.float32) / 255.0
+        return pts
+
+    def _check_frame(self, frame: int) -> None:
+        if not 0 <= int(frame) < self.n_frames:
+            raise ValueError(f"frame must be in [0, {self.n_frames}), got {frame}")

@@ -1,0 +1,80 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from scenegym.geometry import Grid, box_corners, boxes_world_to_frame, frame_to_world, wrap_angle
+from scenegym.presets import PRESETS, LidarConfig, get_preset
+
+
+def test_grid_shapes_match_presets():
+    assert PRESETS["paper"].grid.shape == (938, 625)
+    assert PRESETS["cpu"].grid.shape == (200, 200)
+    assert PRESETS["paper"].n_z == 16 and PRESETS["cpu"].n_z == 8
+    assert (PRESETS["paper"].t_history, PRESETS["paper"].t_future) == (10, 30)
+    assert (PRESETS["cpu"].t_history, PRESETS["cpu"].t_future) == (5, 30)
+
+
+def test_cell_centers_and_index_agree():
+    g = Grid(-2.0, 2.0, -1.0, 1.0, 0.5)
+    xs, ys = g.cell_centers()
+    assert xs.dtype == np.float64 and xs.shape == (8,) and ys.shape == (4,)
+    assert xs[0] == pytest.approx(-1.75) and ys[-1] == pytest.approx(0.75)
+    i, j, inside = g.cell_index(xs[:, None], ys[None, :])
+    assert inside.all()
+    assert (i == np.arange(8)[:, None]).all() and (j == np.arange(4)[None, :]).all()
+    _, _, inside = g.cell_index(np.array([2.0, -2.01, np.nan]), np.array([0.0, 0.0, 0.0]))
+    assert not inside.any()
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(x_min=0, x_max=-1, y_min=0, y_max=1, cell=0.1), "x_max"),
+        (dict(x_min=0, x_max=1, y_min=0, y_max=1, cell=0), "cell"),
+        (dict(x_min=0, x_max=1, y_min=0, y_max=1, cell=float("nan")), "cell"),
+    ],
+)
+def test_grid_rejects_bad_arguments(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        Grid(**kwargs)
+
+
+def test_box_corners_numpy_and_torch_agree():
+    boxes = np.array([[1.0, 2.0, 4.0, 2.0, 0.0], [0.0, 0.0, 2.0, 1.0, math.pi / 2]])
+    c = box_corners(boxes)
+    assert c.shape == (2, 4, 2)
+    np.testing.assert_allclose(c[0], [[3, 3], [-1, 3], [-1, 1], [3, 1]])
+    np.testing.assert_allclose(c[1], [[-0.5, 1], [-0.5, -1], [0.5, -1], [0.5, 1]], atol=1e-12)
+    ct = box_corners(torch.tensor(boxes))
+    assert isinstance(ct, torch.Tensor)
+    np.testing.assert_allclose(ct.numpy(), c)
+
+
+def test_wrap_angle_range():
+    t = np.array([-math.pi, math.pi, 3 * math.pi, -3.5 * math.pi, 0.1])
+    w = wrap_angle(t)
+    assert np.all(w > -math.pi) and np.all(w <= math.pi)
+    np.testing.assert_allclose(np.cos(w), np.cos(t), atol=1e-12)
+    np.testing.assert_allclose(wrap_angle(torch.tensor(t)).numpy(), w)
+
+
+def test_frame_round_trip():
+    pose = np.array([10.0, -3.0, 0.7])
+    box = np.array([[12.0, -1.0, 4.5, 1.9, 0.9]])
+    local = boxes_world_to_frame(box, pose)
+    np.testing.assert_allclose(frame_to_world(local[:, :2], pose), box[:, :2])
+    assert local[0, 4] == pytest.approx(0.2)
+
+
+def test_presets_lookup_and_lidar_validation():
+    assert get_preset("cpu").name == "cpu"
+    with pytest.raises(ValueError, match="preset must be one of"):
+        get_preset("gpu")
+    with pytest.raises(ValueError, match="beam_angles_deg"):
+        LidarConfig(beam_angles_deg=())
+    with pytest.raises(ValueError, match="beam_angles_deg"):
+        LidarConfig(beam_angles_deg=(-5.0, 2.0))
+    with pytest.raises(ValueError, match="max_range"):
+        LidarConfig(max_range=-1.0)
