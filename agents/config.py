@@ -1,0 +1,277 @@
+"""Typed, frozen configuration of the learner: the model, the loss and a training run.
+
+Every field has a docstring: ``agents train --help`` shows them (tyro reads field docstrings).
+Configurations are validated at construction (``__post_init__``) and raise ``ValueError`` naming
+the field and the allowed values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Annotated, Literal
+
+import tyro
+
+from scenegym.presets import PRESETS, get_preset
+
+__all__ = [
+    "LOSS_KINDS",
+    "TRUNCATIONS",
+    "DEFAULT_LAMBDA",
+    "ModelConfig",
+    "LossConfig",
+    "TrainConfig",
+    "truncation_value",
+    "default_map_channels",
+]
+
+#: Scene-compliance terms added to the vanilla trajectory loss (``vanilla`` adds none).
+LOSS_KINDS: tuple[str, ...] = ("vanilla", "offroad", "ellipse", "point_dtr")
+#: Truncation of the ellipse loss at this Mahalanobis distance; ``none`` means no truncation.
+TRUNCATIONS: tuple[str, ...] = ("0.5", "1", "2", "none")
+#: Default weight of the scene-compliance term per loss kind. For ``offroad`` it is the upweight
+#: factor of the x, y terms of off-road false-positive waypoints (Niedoba et al.: 5). For the
+#: ellipse loss the paper's 0.03 at 0.16 m cells corresponds to about 1.17 with mass-normalised
+#: rasters (DESIGN.md section 6).
+DEFAULT_LAMBDA: dict[str, float] = {
+    "vanilla": 0.0,
+    "offroad": 5.0,
+    "ellipse": 1.0,
+    "point_dtr": 1.0,
+}
+
+
+def truncation_value(name: str) -> float | None:
+    """``"0.5" | "1" | "2" | "none"`` -> the Mahalanobis radius, or None for no truncation."""
+    if name not in TRUNCATIONS:
+        raise ValueError(f"truncation must be one of {list(TRUNCATIONS)}, got {name!r}")
+    return None if name == "none" else float(name)
+
+
+def default_map_channels() -> int:
+    """``M``: the number of BEV map layers (``scenegym.bev.BEV_MAP_LAYERS`` when it exists)."""
+    try:
+        from scenegym.bev import BEV_MAP_LAYERS
+
+        return len(BEV_MAP_LAYERS)
+    except ImportError:
+        from scenegym.scene import MAP_LAYERS
+
+        return len(MAP_LAYERS)
+
+
+def _positive(cls: str, name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{cls}.{name} must be a positive number, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """The MultiXNet-style network: BEV backbone, detection head, second-stage trajectory head."""
+
+    preset: str = "cpu"
+    """BEV preset (the grid, T_h, T_f): one of 'cpu', 'paper'."""
+    lidar_channels: int = 0
+    """LiDAR input channels V*T_h; 0 means from the preset."""
+    map_channels: int = 0
+    """Map raster channels M; 0 means len(scenegym.bev.BEV_MAP_LAYERS)."""
+    widths: tuple[int, ...] = (24, 48, 64)
+    """Channels of the backbone stages at strides 2, 4, 8 (the stem is stride 2)."""
+    blocks: tuple[int, ...] = (1, 1, 1)
+    """Residual blocks per backbone stage."""
+    fpn_channels: int = 48
+    """Channels of the feature-pyramid output."""
+    output_stride: Literal[2, 4] = 4
+    """Stride of the detection feature map relative to the BEV grid."""
+    roi_samples: tuple[int, int] = (10, 8)
+    """Rotated RoI samples (along the heading, across it)."""
+    roi_front: float = 24.0
+    """RoI extent ahead of the actor centre [m]."""
+    roi_back: float = 8.0
+    """RoI extent behind the actor centre [m]."""
+    roi_half_width: float = 10.0
+    """RoI half width [m]."""
+    traj_hidden: int = 256
+    """Hidden units of the trajectory MLP."""
+    traj_scale: float = 10.0
+    """Output scale of the trajectory head [m per unit]: keeps raw outputs near 1."""
+    focal_alpha: float = 0.25
+    """Focal loss alpha (positive-class weight)."""
+    focal_gamma: float = 2.0
+    """Focal loss gamma."""
+    prior_prob: float = 0.01
+    """Initial objectness probability (bias of the objectness logit)."""
+    box_weight: float = 1.0
+    """Weight of the first-stage box regression loss."""
+    score_threshold: float = 0.02
+    """Minimum detection score kept at inference."""
+    pre_nms_top_k: int = 300
+    """Cells kept (by score) before rotated NMS."""
+    nms_iou: float = 0.2
+    """Rotated-IoU threshold of NMS."""
+    max_detections: int = 64
+    """Detections kept per sample after NMS."""
+    roi_jitter_xy: float = 0.2
+    """Std of the jitter [m] added to ground-truth RoIs during training."""
+    roi_jitter_theta: float = 0.03
+    """Std of the heading jitter [rad] of ground-truth RoIs during training."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(
+                f"ModelConfig.preset must be one of {sorted(PRESETS)}, got {self.preset!r}"
+            )
+        object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
+        object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
+        object.__setattr__(self, "roi_samples", tuple(int(r) for r in self.roi_samples))
+        if len(self.widths) != 3 or min(self.widths) < 1:
+            raise ValueError(f"ModelConfig.widths must be 3 positive ints, got {self.widths}")
+        if len(self.blocks) != 3 or min(self.blocks) < 0:
+            raise ValueError(f"ModelConfig.blocks must be 3 non-negative ints, got {self.blocks}")
+        if self.output_stride not in (2, 4):
+            raise ValueError(
+                f"ModelConfig.output_stride must be one of [2, 4], got {self.output_stride}"
+            )
+        if len(self.roi_samples) != 2 or min(self.roi_samples) < 2:
+            raise ValueError(f"ModelConfig.roi_samples must be 2 ints >= 2, got {self.roi_samples}")
+        for name in ("fpn_channels", "traj_hidden", "pre_nms_top_k", "max_detections"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("roi_front", "roi_half_width", "traj_scale", "focal_gamma", "box_weight"):
+            _positive("ModelConfig", name, getattr(self, name))
+        if self.roi_back < 0 or self.roi_back + self.roi_front <= 0:
+            raise ValueError(f"ModelConfig.roi_back must be >= 0, got {self.roi_back}")
+        if not 0 < self.prior_prob < 1:
+            raise ValueError(f"ModelConfig.prior_prob must be in (0, 1), got {self.prior_prob}")
+        if not 0 <= self.focal_alpha <= 1:
+            raise ValueError(f"ModelConfig.focal_alpha must be in [0, 1], got {self.focal_alpha}")
+        if not 0 <= self.score_threshold < 1:
+            raise ValueError(
+                f"ModelConfig.score_threshold must be in [0, 1), got {self.score_threshold}"
+            )
+        if not 0 < self.nms_iou <= 1:
+            raise ValueError(f"ModelConfig.nms_iou must be in (0, 1], got {self.nms_iou}")
+        if self.roi_jitter_xy < 0 or self.roi_jitter_theta < 0:
+            raise ValueError("ModelConfig.roi_jitter_xy and roi_jitter_theta must be >= 0")
+        p = get_preset(self.preset)
+        if self.lidar_channels == 0:
+            object.__setattr__(self, "lidar_channels", p.n_z * p.t_history)
+        if self.map_channels == 0:
+            object.__setattr__(self, "map_channels", default_map_channels())
+        if self.lidar_channels < 1 or self.map_channels < 0:
+            raise ValueError(
+                "ModelConfig.lidar_channels must be >= 1 and map_channels >= 0, got "
+                f"{self.lidar_channels}, {self.map_channels}"
+            )
+
+    @property
+    def in_channels(self) -> int:
+        return self.lidar_channels + self.map_channels
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """The second-stage loss: vanilla smooth-L1 plus lambda times a scene-compliance term."""
+
+    kind: Literal["vanilla", "offroad", "ellipse", "point_dtr"] = "ellipse"
+    """Scene-compliance term."""
+    truncation: Literal["0.5", "1", "2", "none"] = "1"
+    """Ellipse-loss truncation (Mahalanobis radius); 'none' = untruncated."""
+    lam: float | None = None
+    """Weight of the scene-compliance term; None = the per-loss default."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in LOSS_KINDS:
+            raise ValueError(
+                f"LossConfig.kind must be one of {list(LOSS_KINDS)}, got {self.kind!r}"
+            )
+        truncation_value(self.truncation)
+        if self.lam is not None and not (math.isfinite(self.lam) and self.lam >= 0):
+            raise ValueError(f"LossConfig.lam (--lambda) must be >= 0, got {self.lam!r}")
+
+    @property
+    def weight(self) -> float:
+        """The effective lambda."""
+        return DEFAULT_LAMBDA[self.kind] if self.lam is None else float(self.lam)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Train the joint detection + prediction model (``agents train``)."""
+
+    data: str = "data/urban"
+    """Dataset directory written by 'scenegym generate'."""
+    out: str = "runs/train"
+    """Output directory: checkpoints, metrics.jsonl, config.json."""
+    loss: Literal["vanilla", "offroad", "ellipse", "point_dtr"] = "ellipse"
+    """Scene-compliance term added to the vanilla trajectory loss."""
+    truncation: Literal["0.5", "1", "2", "none"] = "1"
+    """Ellipse-loss truncation (Mahalanobis radius); 'none' = untruncated."""
+    lam: Annotated[float | None, tyro.conf.arg(name="lambda")] = None
+    """Weight lambda of the scene-compliance term; None = per-loss default (offroad 5, ellipse 1, point_dtr 1)."""
+    seed: int = 0
+    """Seed of torch, numpy, the data order and the DataLoader workers."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Device to train on."""
+    split: str = "train"
+    """Dataset split to train on."""
+    steps: int = 600
+    """Optimizer steps."""
+    batch_size: int = 4
+    """Samples per step (per process under DDP)."""
+    lr: float = 2e-3
+    """Peak learning rate (AdamW, one-cycle cosine schedule)."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup: int = 30
+    """Linear warm-up steps."""
+    grad_clip: float = 10.0
+    """Gradient-norm clip; 0 disables."""
+    workers: int = 0
+    """DataLoader worker processes."""
+    cache: bool = True
+    """Keep featurized samples in memory after the first epoch (the BEV is recomputed otherwise)."""
+    bf16: bool = False
+    """bf16 autocast (CPU with AMX, or CUDA)."""
+    channels_last: bool = True
+    """channels_last memory format for the convolutions."""
+    deterministic: bool = True
+    """torch.use_deterministic_algorithms (warn-only where an op has none)."""
+    threads: int = 0
+    """torch intra-op threads; 0 = leave torch's default."""
+    ckpt_every: int = 100
+    """Write a checkpoint every this many steps (and at the end)."""
+    log_every: int = 10
+    """Write a metrics.jsonl line every this many steps."""
+    resume: bool = False
+    """Continue from OUT/checkpoint.pt if it exists."""
+    rrd: str | None = None
+    """Also log the loss terms to this Rerun file (scenegym.viz.ScalarLogger)."""
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    """The network."""
+
+    def __post_init__(self) -> None:
+        if self.loss not in LOSS_KINDS:
+            raise ValueError(
+                f"TrainConfig.loss must be one of {list(LOSS_KINDS)}, got {self.loss!r}"
+            )
+        truncation_value(self.truncation)
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(
+                f"TrainConfig.device must be one of ['cpu', 'cuda'], got {self.device!r}"
+            )
+        for name in ("steps", "batch_size", "ckpt_every", "log_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.workers < 0 or self.warmup < 0 or self.threads < 0:
+            raise ValueError("TrainConfig.workers, warmup and threads must be >= 0")
+        _positive("TrainConfig", "lr", self.lr)
+        if self.weight_decay < 0 or self.grad_clip < 0:
+            raise ValueError("TrainConfig.weight_decay and grad_clip must be >= 0")
+        if self.lam is not None and not (math.isfinite(self.lam) and self.lam >= 0):
+            raise ValueError(f"TrainConfig.lam (--lambda) must be >= 0, got {self.lam!r}")
+
+    @property
+    def loss_config(self) -> LossConfig:
+        return LossConfig(kind=self.loss, truncation=self.truncation, lam=self.lam)

@@ -1,0 +1,203 @@
+"""First stage: per-cell objectness and box regression, its targets, losses and decoding.
+
+Box encoding at a feature cell with centre ``(cx, cy)`` and size ``s = stride * cell`` [m]:
+``((x - cx) / s, (y - cy) / s, log l, log w, sin theta, cos theta)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.model.rotated import nms_rotated
+from scenegym.geometry import Grid
+
+__all__ = [
+    "DetectionHead",
+    "feature_cell_centers",
+    "build_targets",
+    "sigmoid_focal_loss",
+    "encode_boxes",
+    "decode_boxes",
+    "detect",
+]
+
+BOX_CODE = 6  # (dx, dy, log l, log w, sin, cos)
+
+
+class DetectionHead(nn.Module):
+    """Objectness logit and 6 box parameters per feature cell.
+
+    Shapes: ``(B, C, H, W)`` -> logits ``(B, H, W)``, box codes ``(B, H, W, 6)``.
+    """
+
+    def __init__(self, channels: int, prior_prob: float = 0.01) -> None:
+        super().__init__()
+        self.tower = nn.Sequential(
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(inplace=True)
+        )
+        self.cls = nn.Conv2d(channels, 1, 3, padding=1)
+        self.box = nn.Conv2d(channels, BOX_CODE, 3, padding=1)
+        nn.init.normal_(self.cls.weight, std=0.01)
+        nn.init.constant_(self.cls.bias, -math.log((1 - prior_prob) / prior_prob))
+        nn.init.normal_(self.box.weight, std=0.01)
+        nn.init.zeros_(self.box.bias)
+
+    def forward(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.tower(feats)
+        logits = self.cls(h)[:, 0]
+        codes = self.box(h).permute(0, 2, 3, 1)
+        return logits, codes
+
+
+def feature_cell_centers(
+    grid: Grid, stride: int, shape: tuple[int, int], device: torch.device | str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centres ``(xs [H], ys [W])`` [m] of the cells of a stride-``stride`` feature map."""
+    size = stride * grid.cell
+    xs = grid.x_min + (torch.arange(shape[0], device=device, dtype=torch.float32) + 0.5) * size
+    ys = grid.y_min + (torch.arange(shape[1], device=device, dtype=torch.float32) + 0.5) * size
+    return xs, ys
+
+
+def encode_boxes(
+    boxes: torch.Tensor, cx: torch.Tensor, cy: torch.Tensor, size: float
+) -> torch.Tensor:
+    """Boxes ``[..., 5]`` at cells with centres ``cx, cy [...]`` -> codes ``[..., 6]``."""
+    return torch.stack(
+        [
+            (boxes[..., 0] - cx) / size,
+            (boxes[..., 1] - cy) / size,
+            boxes[..., 2].clamp(min=1e-3).log(),
+            boxes[..., 3].clamp(min=1e-3).log(),
+            boxes[..., 4].sin(),
+            boxes[..., 4].cos(),
+        ],
+        dim=-1,
+    )
+
+
+def decode_boxes(
+    codes: torch.Tensor, cx: torch.Tensor, cy: torch.Tensor, size: float
+) -> torch.Tensor:
+    """Inverse of :func:`encode_boxes`: codes ``[..., 6]`` -> boxes ``[..., 5]``."""
+    return torch.stack(
+        [
+            cx + codes[..., 0] * size,
+            cy + codes[..., 1] * size,
+            codes[..., 2].clamp(-5.0, 5.0).exp(),
+            codes[..., 3].clamp(-5.0, 5.0).exp(),
+            torch.atan2(codes[..., 4], codes[..., 5]),
+        ],
+        dim=-1,
+    )
+
+
+@torch.no_grad()
+def build_targets(
+    gt_boxes: torch.Tensor, gt_valid: torch.Tensor, grid: Grid, stride: int, shape: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Assign ground-truth boxes to feature cells.
+
+    A cell is positive for a box when its centre lies inside the box, or when it holds the box
+    centre (so that thin boxes get at least one cell); a cell claimed by several boxes goes to
+    the nearest centre.
+
+    Args:
+        gt_boxes: ``[B, A, 5]`` boxes in the ego frame.
+        gt_valid: ``[B, A]`` bool.
+        grid: the BEV grid.
+        stride: feature stride.
+        shape: ``(H, W)`` of the feature map.
+
+    Returns:
+        ``assigned`` int64 ``[B, H, W]`` (the box index, -1 for background) and the box codes
+        ``[B, H, W, 6]`` (zeros on background).
+    """
+    b, a = gt_valid.shape
+    h, w = shape
+    device = gt_boxes.device
+    xs, ys = feature_cell_centers(grid, stride, shape, device)
+    cx = xs[:, None].expand(h, w).reshape(-1)
+    cy = ys[None, :].expand(h, w).reshape(-1)
+    boxes = torch.nan_to_num(gt_boxes.float())
+    dx = cx[None, None] - boxes[..., 0:1]  # [B, A, HW]
+    dy = cy[None, None] - boxes[..., 1:2]
+    c, s = boxes[..., 4:5].cos(), boxes[..., 4:5].sin()
+    u = c * dx + s * dy
+    v = -s * dx + c * dy
+    inside = (u.abs() <= boxes[..., 2:3] / 2) & (v.abs() <= boxes[..., 3:4] / 2)
+    size = stride * grid.cell
+    ci = torch.floor((boxes[..., 0] - grid.x_min) / size).long()
+    cj = torch.floor((boxes[..., 1] - grid.y_min) / size).long()
+    in_map = (ci >= 0) & (ci < h) & (cj >= 0) & (cj < w)
+    centre_cell = (ci * w + cj).clamp(0, h * w - 1)
+    inside.scatter_(
+        2, centre_cell[..., None], (in_map[..., None]) | inside.gather(2, centre_cell[..., None])
+    )
+    inside &= gt_valid[..., None]
+    dist = dx * dx + dy * dy
+    dist = torch.where(inside, dist, torch.full_like(dist, float("inf")))
+    best_d, best = dist.min(dim=1)  # [B, HW]
+    assigned = torch.where(torch.isfinite(best_d), best, torch.full_like(best, -1))
+    matched = boxes.gather(1, best.clamp(min=0)[..., None].expand(b, h * w, 5))
+    codes = encode_boxes(matched, cx[None], cy[None], size)
+    codes = torch.where((assigned >= 0)[..., None], codes, torch.zeros_like(codes))
+    return assigned.reshape(b, h, w), codes.reshape(b, h, w, BOX_CODE)
+
+
+def sigmoid_focal_loss(
+    logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> torch.Tensor:
+    """Element-wise sigmoid focal loss (Lin et al.), same shape as ``logits``."""
+    p = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    p_t = p * targets + (1 - p) * (1 - targets)
+    loss = ce * (1 - p_t) ** gamma
+    if alpha >= 0:
+        loss = loss * (alpha * targets + (1 - alpha) * (1 - targets))
+    return loss
+
+
+@torch.no_grad()
+def detect(
+    logits: torch.Tensor,
+    codes: torch.Tensor,
+    grid: Grid,
+    stride: int,
+    *,
+    score_threshold: float,
+    pre_nms_top_k: int,
+    nms_iou: float,
+    max_detections: int,
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Decode the first-stage outputs into detections.
+
+    Args:
+        logits: ``[B, H, W]`` objectness logits.
+        codes: ``[B, H, W, 6]`` box codes.
+
+    Returns:
+        Per sample ``(scores [K], boxes [K, 5])``, by decreasing score, after rotated NMS.
+    """
+    b, h, w = logits.shape
+    xs, ys = feature_cell_centers(grid, stride, (h, w), logits.device)
+    cx = xs[:, None].expand(h, w).reshape(-1)
+    cy = ys[None, :].expand(h, w).reshape(-1)
+    size = stride * grid.cell
+    out = []
+    for i in range(b):
+        scores = torch.sigmoid(logits[i].float()).reshape(-1)
+        k = min(pre_nms_top_k, scores.numel())
+        top_s, top_i = scores.topk(k)
+        keep = top_s > score_threshold
+        top_s, top_i = top_s[keep], top_i[keep]
+        boxes = decode_boxes(
+            codes[i].float().reshape(-1, BOX_CODE)[top_i], cx[top_i], cy[top_i], size
+        )
+        kept = nms_rotated(boxes, top_s, nms_iou)[:max_detections]
+        out.append((top_s[kept], boxes[kept]))
+    return out

@@ -1,0 +1,504 @@
+"""``agents train``: train the joint detection + prediction model on a scenegym dataset.
+
+Reads top to bottom: parse the config, seed everything, open the dataset, build the model and
+optimizer, resume if asked, then loop: batch -> named loss terms -> check finite -> step ->
+log -> checkpoint. Runs the same on CUDA, and under ``torchrun`` as DDP (gloo on the CPU).
+
+Reproducibility: the data order is a pure function of ``(seed, step)`` and every RNG state is
+in the checkpoint, so a killed run continued with ``--resume`` ends with the same weights and
+the same metrics as a straight run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from agents.config import ModelConfig, TrainConfig
+
+__all__ = [
+    "NonFiniteLossError",
+    "main",
+    "train",
+    "open_dataset",
+    "load_checkpoint",
+    "build_model",
+    "save_checkpoint_atomic",
+    "seed_everything",
+]
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+_BINARY_KEYS = ("lidar", "map", "drivable")
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term became NaN or infinite."""
+
+
+# -- data --------------------------------------------------------------------------------------
+def open_dataset(path: str | os.PathLike[str], split: str) -> Dataset:
+    """Open a scenegym dataset directory.
+
+    Raises:
+        FileNotFoundError: the directory (or its manifest) does not exist.
+        ValueError: the directory is not a readable scenegym dataset, or the split is empty.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(
+            f"dataset directory {str(root)!r} does not exist; create one with "
+            f"'scenegym generate --scenario urban --scenes N --seed 0 --out {root}'"
+        )
+    from scenegym.dataset import SceneDataset
+
+    try:
+        ds = SceneDataset(root, split=split)
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"{root} is not a scenegym dataset: {e}") from e
+    except (OSError, KeyError, json.JSONDecodeError) as e:
+        raise ValueError(f"dataset {str(root)!r} is corrupt or unreadable: {e}") from e
+    if len(ds) == 0:
+        raise ValueError(f"dataset {str(root)!r} has no samples in split {split!r}")
+    return ds
+
+
+class _CachedDataset(Dataset):
+    """Keeps samples in memory after their first read; binary rasters are stored as uint8."""
+
+    def __init__(self, base: Dataset) -> None:
+        self.base = base
+        self.cache: dict[int, dict[str, torch.Tensor]] = {}
+
+    def __len__(self) -> int:
+        return len(self.base)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        item = self.cache.get(index)
+        if item is None:
+            sample = self.base[index]
+            item = {
+                k: (v.to(torch.uint8) if k in _BINARY_KEYS and _is_binary(v) else v)
+                for k, v in sample.items()
+            }
+            self.cache[index] = item
+        return {k: (v.float() if k in _BINARY_KEYS else v) for k, v in item.items()}
+
+
+def _is_binary(t: torch.Tensor) -> bool:
+    return bool(((t == 0) | (t == 1)).all())
+
+
+class StepSampler(Sampler[list[int]]):
+    """Batches as a pure function of the step: epoch ``e`` is a permutation seeded by
+    ``(seed, e)``; global position ``p = step * B * world + rank * B + k``.
+
+    Args:
+        n: dataset size.
+        batch_size: per-process batch size ``B``.
+        seed: data-order seed.
+        start: first step to yield.
+        steps: last step (exclusive).
+        rank, world: DDP position.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        seed: int,
+        start: int,
+        steps: int,
+        rank: int = 0,
+        world: int = 1,
+    ) -> None:
+        self.n, self.b, self.seed = n, batch_size, seed
+        self.start, self.steps, self.rank, self.world = start, steps, rank, world
+        self._perms: dict[int, np.ndarray] = {}
+
+    def _perm(self, epoch: int) -> np.ndarray:
+        if epoch not in self._perms:
+            rng = np.random.default_rng([self.seed, epoch])
+            self._perms = {epoch: rng.permutation(self.n)}
+        return self._perms[epoch]
+
+    def batch(self, step: int) -> list[int]:
+        base = step * self.b * self.world + self.rank * self.b
+        return [int(self._perm((base + k) // self.n)[(base + k) % self.n]) for k in range(self.b)]
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for step in range(self.start, self.steps):
+            yield self.batch(step)
+
+    def __len__(self) -> int:
+        return max(0, self.steps - self.start)
+
+
+def _worker_init(worker_id: int) -> None:
+    # Each worker's torch seed is derived by the DataLoader from its generator; mirror it into
+    # numpy and random so that any augmentation there is reproducible too.
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+# -- model, seeding, checkpoints ----------------------------------------------------------------
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch (CPU and CUDA)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def build_model(
+    model_cfg: ModelConfig, loss_cfg: Any, device: torch.device, channels_last: bool
+) -> torch.nn.Module:
+    from agents.model import MultiXNet
+
+    model = MultiXNet(model_cfg, loss_cfg).to(device)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    return model
+
+
+def save_checkpoint_atomic(path: Path, state: dict[str, Any]) -> None:
+    """``torch.save`` to a temporary name in the same directory, then ``os.replace``."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
+    """Load a training checkpoint; a missing or unreadable file raises a clear error."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint {str(p)!r} does not exist")
+    try:
+        state = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as e:  # torch raises several types for a truncated or foreign file
+        raise ValueError(f"checkpoint {str(p)!r} is corrupt or not a checkpoint: {e}") from e
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise ValueError(f"checkpoint {str(p)!r} lacks 'model'/'config'; not an agents checkpoint")
+    return state
+
+
+def config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    """Rebuild a ``TrainConfig`` from ``dataclasses.asdict`` output."""
+    d = dict(d)
+    model = d.pop("model")
+    model = {k: tuple(v) if isinstance(v, list) else v for k, v in model.items()}
+    return TrainConfig(**d, model=ModelConfig(**model))
+
+
+def _rng_state() -> dict[str, Any]:
+    state = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _lr_lambda(cfg: TrainConfig) -> Callable[[int], float]:
+    def f(step: int) -> float:
+        if step < cfg.warmup:
+            return (step + 1) / (cfg.warmup + 1)
+        span = max(1, cfg.steps - cfg.warmup)
+        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, (step - cfg.warmup) / span)))
+
+    return f
+
+
+def _resolve_model_config(cfg: TrainConfig, sample: dict[str, torch.Tensor]) -> ModelConfig:
+    """Channels from the data (the config's values when they already agree)."""
+    return dataclasses.replace(
+        cfg.model,
+        lidar_channels=int(sample["lidar"].shape[0]),
+        map_channels=int(sample["map"].shape[0]),
+    )
+
+
+def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop metric lines past ``step`` (written by a run killed after its last checkpoint)."""
+    if not path.exists():
+        return
+    keep = [
+        ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step
+    ]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(ln + "\n" for ln in keep))
+    os.replace(tmp, path)
+
+
+# -- the run -----------------------------------------------------------------------------------
+def train(
+    cfg: TrainConfig,
+    *,
+    callback: Callable[[int, dict[str, float]], None] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run one training job.
+
+    Args:
+        cfg: the run.
+        callback: called as ``callback(step, terms)`` after every optimizer step (``step`` counts
+            from 1); an exception raised there stops the run like a kill would.
+        progress: show a tqdm bar (rank 0).
+
+    Returns:
+        ``{"out": dir, "step": final step, "last": last logged terms, "seconds": wall time,
+        "seconds_per_step": mean}``.
+
+    Raises:
+        NonFiniteLossError: a loss term is NaN or infinite (the message names it).
+        FileNotFoundError, ValueError: bad dataset directory, bad checkpoint or config.
+    """
+    from tqdm import tqdm
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    distributed = world > 1
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("nccl" if cfg.device == "cuda" else "gloo")
+    if cfg.device == "cuda":
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = torch.device("cuda", local)
+    else:
+        device = torch.device("cpu")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if cfg.deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        if device.type == "cuda":
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+            torch.backends.cudnn.benchmark = False
+    seed_everything(cfg.seed)
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT
+    metrics_path = out / METRICS
+
+    dataset = open_dataset(cfg.data, cfg.split)
+    if cfg.cache and cfg.workers == 0:
+        dataset = _CachedDataset(dataset)
+    model_cfg = _resolve_model_config(cfg, dataset[0])
+    cfg = dataclasses.replace(cfg, model=model_cfg)
+    model = build_model(model_cfg, cfg.loss_config, device, cfg.channels_last)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _lr_lambda(cfg))
+
+    start = 0
+    if cfg.resume and ckpt_path.exists():
+        state = load_checkpoint(ckpt_path, map_location=device)
+        saved = config_from_dict(state["config"])
+        mismatch = [
+            f.name
+            for f in dataclasses.fields(TrainConfig)
+            if f.name
+            not in (
+                "steps",
+                "resume",
+                "out",
+                "rrd",
+                "workers",
+                "ckpt_every",
+                "log_every",
+                "threads",
+            )
+            and getattr(saved, f.name) != getattr(cfg, f.name)
+        ]
+        if mismatch:
+            raise ValueError(f"--resume: the checkpoint was written with different {mismatch}")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        _set_rng_state(state["rng"])
+        start = int(state["step"])
+        if rank == 0:
+            _truncate_metrics(metrics_path, start)
+    elif rank == 0 and metrics_path.exists():
+        metrics_path.unlink()
+    if rank == 0:
+        (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+
+    train_model: torch.nn.Module = model
+    if distributed:
+        train_model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    sampler = StepSampler(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world)
+    generator = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
+    loader = DataLoader(
+        dataset,
+        batch_sampler=sampler,
+        num_workers=cfg.workers,
+        worker_init_fn=_worker_init if cfg.workers else None,
+        generator=generator,
+        pin_memory=device.type == "cuda",
+        persistent_workers=False,
+    )
+
+    scalars = None
+    if cfg.rrd and rank == 0:
+        try:
+            from scenegym.viz import ScalarLogger
+        except ImportError as e:
+            raise ValueError(f"--rrd needs scenegym.viz.ScalarLogger: {e}") from e
+        scalars = ScalarLogger(cfg.rrd)
+
+    model.train()
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
+    bar = tqdm(
+        total=cfg.steps,
+        initial=start,
+        desc="train",
+        disable=not progress or rank != 0,
+        dynamic_ncols=True,
+    )
+    last: dict[str, float] = {}
+    t0 = time.perf_counter()
+    step = start
+    metrics_file = metrics_path.open("a") if rank == 0 else None
+    try:
+        for batch in loader:
+            batch = _to_device(batch, device)
+            with autocast:
+                terms = train_model(batch)
+            terms = {k: v.float() for k, v in terms.items()}
+            for name, value in terms.items():
+                if not torch.isfinite(value):
+                    raise NonFiniteLossError(
+                        f"loss term {name!r} is {value.item()} at step {step + 1}; stopping "
+                        f"(last finite terms: {last or 'none'})"
+                    )
+            total = torch.stack(list(terms.values())).sum()
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            values = torch.stack([total.detach(), *[v.detach() for v in terms.values()]])
+            if distributed:
+                dist.all_reduce(values)
+                values /= world
+            last = {"total": float(values[0]), **{k: float(v) for k, v in zip(terms, values[1:])}}
+            if rank == 0 and (step % cfg.log_every == 0 or step == cfg.steps):
+                record = {"step": step, "lr": scheduler.get_last_lr()[0], **last}
+                assert metrics_file is not None
+                metrics_file.write(json.dumps(record) + "\n")
+                metrics_file.flush()
+                if scalars is not None:
+                    scalars.log(step, {f"train/{k}": v for k, v in last.items()})
+            if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                if rank == 0:
+                    save_checkpoint_atomic(
+                        ckpt_path,
+                        {
+                            "step": step,
+                            "config": dataclasses.asdict(cfg),
+                            "model": model.state_dict(),
+                            "optimizer": optimizer.state_dict(),
+                            "scheduler": scheduler.state_dict(),
+                            "rng": _rng_state(),
+                        },
+                    )
+                if distributed:
+                    dist.barrier()
+            bar.update(1)
+            bar.set_postfix(total=f"{last['total']:.3f}")
+            if callback is not None:
+                callback(step, last)
+    finally:
+        bar.close()
+        if metrics_file is not None:
+            metrics_file.close()
+        if scalars is not None:
+            scalars.close()
+    seconds = time.perf_counter() - t0
+    done = step - start
+    return {
+        "out": str(out),
+        "step": step,
+        "last": last,
+        "seconds": seconds,
+        "seconds_per_step": seconds / max(done, 1),
+    }
+
+
+def parse(argv: list[str] | None) -> TrainConfig:
+    """Parse ``agents train`` arguments (``--help`` lists every field with its docstring)."""
+    import tyro
+
+    return tyro.cli(
+        TrainConfig,
+        args=argv,
+        prog="agents train",
+        description=(__doc__ or "").split("\n\n")[0],
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``agents train``: returns 0 on success, 1 on a non-finite loss, 2 on bad input."""
+    try:
+        cfg = parse(list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:  # --help, or an argument error already printed by tyro
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
+    except ValueError as e:
+        print(f"agents train: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        result = train(cfg)
+    except NonFiniteLossError as e:
+        print(f"agents train: {e}", file=sys.stderr)
+        return 1
+    except (FileNotFoundError, ValueError) as e:
+        print(f"agents train: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(
+            f"trained {result['step']} steps in {result['seconds']:.1f} s "
+            f"({result['seconds_per_step']:.3f} s/step); checkpoint {Path(result['out']) / CHECKPOINT}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
