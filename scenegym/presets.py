@@ -13,7 +13,19 @@ import numpy as np
 
 from scenegym.geometry import Grid
 
-__all__ = ["LidarConfig", "Preset", "PRESETS", "get_preset", "HDL64E_BEAMS_DEG"]
+__all__ = [
+    "LidarConfig",
+    "Preset",
+    "PRESETS",
+    "get_preset",
+    "HDL64E_BEAMS_DEG",
+    "DEFAULT_REFLECTIVITY",
+]
+
+# Diffuse reflectivity in [0, 1] per material, in the order of ``scenegym.scene.MATERIALS``
+# (asphalt, lane_paint, concrete, grass, vehicle_body, building, pole, vegetation): dark asphalt,
+# retro-reflective paint, brighter concrete than asphalt.
+DEFAULT_REFLECTIVITY: tuple[float, ...] = (0.10, 0.70, 0.30, 0.20, 0.45, 0.35, 0.55, 0.25)
 
 # Velodyne HDL-64E-like vertical table: +2.0 to -24.8 degrees, 64 beams (evenly spaced
 # approximation of the two laser blocks; the real sensor's upper block is slightly denser).
@@ -34,6 +46,9 @@ class LidarConfig:
         range_noise_std: Gaussian range noise [m].
         dropout: probability that a return is lost.
         rate_hz: rotation rate [Hz].
+        reflectivity: diffuse reflectivity in [0, 1] per material (order of
+            ``scenegym.scene.MATERIALS``); intensity = reflectivity * (0.25 + 0.75 cos(incidence)).
+        intensity_noise_std: Gaussian noise on the intensity (fraction of full scale).
     """
 
     beam_angles_deg: tuple[float, ...] = HDL64E_BEAMS_DEG
@@ -45,6 +60,8 @@ class LidarConfig:
     range_noise_std: float = 0.02
     dropout: float = 0.01
     rate_hz: float = 10.0
+    reflectivity: tuple[float, ...] = DEFAULT_REFLECTIVITY
+    intensity_noise_std: float = 0.02
 
     def __post_init__(self) -> None:
         angles = tuple(float(a) for a in self.beam_angles_deg)
@@ -82,6 +99,18 @@ class LidarConfig:
             raise ValueError(f"LidarConfig.dropout must be in [0, 1), got {self.dropout}")
         if not (self.rate_hz > 0):
             raise ValueError(f"LidarConfig.rate_hz must be positive, got {self.rate_hz}")
+        refl = tuple(float(r) for r in self.reflectivity)
+        object.__setattr__(self, "reflectivity", refl)
+        if len(refl) != len(DEFAULT_REFLECTIVITY) or any(not 0 <= r <= 1 for r in refl):
+            raise ValueError(
+                f"LidarConfig.reflectivity must hold {len(DEFAULT_REFLECTIVITY)} values in [0, 1] "
+                f"(one per material of scenegym.scene.MATERIALS), got {refl}"
+            )
+        if not (self.intensity_noise_std >= 0):
+            raise ValueError(
+                "LidarConfig.intensity_noise_std must be non-negative, "
+                f"got {self.intensity_noise_std}"
+            )
 
     @property
     def n_beams(self) -> int:

@@ -1,0 +1,42 @@
+"""Sensors: a spinning multi-beam LiDAR (range image + intensity per frame).
+
+The Sensor -> world interface is :func:`make_lidar_source`; the casters are in
+:mod:`scenegym.sensors.raycast` (numba, culled) with a brute-force numpy reference.
+"""
+
+from __future__ import annotations
+
+from scenegym.sensors.lidar import (
+    ACTOR_PARTS,
+    LidarSource,
+    Sweep,
+    actor_primitives,
+    make_lidar_source,
+    structure_primitives,
+)
+from scenegym.sensors.materials import MaterialRaster, material_index
+from scenegym.sensors.raycast import (
+    GROUND,
+    NO_HIT,
+    Boxes3D,
+    RayHits,
+    cast_rays,
+    cast_rays_reference,
+)
+
+__all__ = [
+    "ACTOR_PARTS",
+    "GROUND",
+    "NO_HIT",
+    "Boxes3D",
+    "LidarSource",
+    "MaterialRaster",
+    "RayHits",
+    "Sweep",
+    "actor_primitives",
+    "cast_rays",
+    "cast_rays_reference",
+    "make_lidar_source",
+    "material_index",
+    "structure_primitives",
+]
