@@ -1,0 +1,380 @@
+"""Rerun replays: files verify, and read back with the expected entities, timelines and rows."""
+
+from __future__ import annotations
+
+import collections
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+import shapely
+from rerun.chunk import RrdReader
+
+from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+from scenegym.viz import (
+    ScalarLogger,
+    lidar_to_world,
+    log_bev,
+    log_predictions,
+    log_scene,
+    new_recording,
+    replay_scene_to_rrd,
+    voxel_downsample,
+    voxel_downsample_reference,
+)
+from scenegym.viz.cli import replay_main
+
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+@pytest.fixture(autouse=True)
+def _strict() -> None:
+    # Rerun logs bad archetype data as a warning by default; make it raise in tests.
+    rr.set_strict_mode(True)
+
+
+# ---------------------------------------------------------------------------------------------
+# A small hand-built scene: a cross junction, five actors, a flat-ground LiDAR.
+
+
+def _lidar_source(n_beams: int, n_az: int, mount: float):
+    beams = np.deg2rad(np.linspace(2.0, -24.0, n_beams))
+    az = np.arange(n_az) * (2 * np.pi / n_az) - np.pi
+
+    def source(frame: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(1000 + frame)
+        r = np.where(beams[:, None] < -0.02, mount / np.sin(-np.minimum(beams, -1e-3))[:, None], 0)
+        r = np.broadcast_to(r, (n_beams, n_az)).copy()
+        r[r > 60] = 0
+        r[r > 0] += rng.normal(0, 0.02, int((r > 0).sum()))
+        inten = np.clip(255 - 3 * r, 0, 255).astype(np.uint8)
+        return r.astype(np.float32), inten
+
+    return source, beams, az
+
+
+def make_scene(n_frames: int = 12, n_beams: int = 8, n_az: int = 64) -> Scene:
+    road_x = shapely.box(-100, -4, 100, 4)
+    road_y = shapely.box(-4, -100, 4, 100)
+    drivable = shapely.union(road_x, road_y)
+    junction = shapely.box(-4, -4, 4, 4)
+    layers = {
+        "drivable": drivable,
+        "lane_surfaces": drivable,
+        "lane_boundaries": drivable.boundary,
+        "markings": shapely.MultiLineString([[(-100, 0), (-4, 0)], [(4, 0), (100, 0)]]),
+        "centerlines": shapely.MultiLineString([[(-100, -2), (100, -2)], [(2, -100), (2, 100)]]),
+        "junctions": junction,
+        "parking": shapely.box(10, 4, 30, 7),
+        "sidewalks": shapely.difference(drivable.buffer(2.0), drivable),
+    }
+    structures = Structures(
+        np.array([[20.0, 15.0, 10.0, 8.0, 0.0], [-15.0, -12.0, 0.3, 0.3, 0.0]]),
+        np.array([[0.0, 9.0], [0.0, 5.0]]),
+        np.array([5, 6], dtype=np.int64),
+    )
+    a = 5
+    boxes = np.full((n_frames, a, 5), np.nan)
+    valid = np.zeros((n_frames, a), bool)
+    t = np.arange(n_frames) * 0.1
+    for i, (x0, y0, vx, vy) in enumerate(
+        [(-30, -2, 10, 0), (-10, -2, 8, 0), (20, 2, -9, 0), (2, -40, 0, 7), (15, 5.5, 0, 0)]
+    ):
+        boxes[:, i, 0] = x0 + vx * t
+        boxes[:, i, 1] = y0 + vy * t
+        boxes[:, i, 2:4] = (4.5, 1.9)
+        boxes[:, i, 4] = math.atan2(vy, vx) if (vx or vy) else 0.0
+        valid[:, i] = True
+    # Actor 2 enters at frame 3 and leaves after frame 8.
+    valid[:3, 2] = False
+    valid[9:, 2] = False
+    boxes[~valid] = np.nan
+    speeds = np.where(valid, 8.0, np.nan)
+    source, beams, az = _lidar_source(n_beams, n_az, 1.8)
+    return Scene(
+        scenario="handmade",
+        seed=7,
+        preset="cpu",
+        map=MapLayers(layers=layers, structures=structures),
+        boxes=boxes,
+        valid=valid,
+        parked=np.array([False, False, False, False, True]),
+        z=np.tile([[0.0, 1.6]], (a, 1)),
+        classes=np.array([0, 1, 2, 3, 0], dtype=np.int64),
+        actor_ids=np.arange(100, 100 + a, dtype=np.int64),
+        speeds=speeds,
+        ego_index=0,
+        lidar_source=source,
+        beam_angles=beams,
+        azimuths=az,
+        sensor_offset=np.array([0.0, 0.0, 1.8]),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading files back
+
+
+def verify(path: Path) -> None:
+    out = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def read_rows(path: Path) -> dict[str, dict[str, object]]:
+    """Per entity: total rows, static flag and the union of timelines, from RrdReader."""
+    rows: dict[str, dict[str, object]] = collections.defaultdict(
+        lambda: {"rows": 0, "static_rows": 0, "timelines": set(), "columns": set()}
+    )
+    for chunk in RrdReader(path).stream():
+        e = rows[chunk.entity_path]
+        if chunk.is_static:
+            e["static_rows"] += chunk.num_rows  # type: ignore[operator]
+        else:
+            e["rows"] += chunk.num_rows  # type: ignore[operator]
+        e["timelines"] |= set(chunk.timeline_names)  # type: ignore[operator]
+        e["columns"] |= set(chunk.to_record_batch().schema.names)  # type: ignore[operator]
+    return dict(rows)
+
+
+# ---------------------------------------------------------------------------------------------
+# Tests
+
+
+def test_scene_replay_entities_timelines_rows(tmp_path: Path) -> None:
+    scene = make_scene()
+    out = replay_scene_to_rrd(scene, tmp_path / "scene.rrd")
+    assert out == tmp_path / "scene.rrd" and out.exists()
+    assert not list(tmp_path.glob(".*.tmp")), "temporary file left behind"
+    verify(out)
+    rows = read_rows(out)
+    f = scene.n_frames
+    for layer in MAP_LAYERS:
+        assert rows[f"/world/map/{layer}"]["static_rows"] == 1
+    for layer in ("drivable", "parking", "sidewalks"):
+        assert rows[f"/world/map/{layer}/mesh"]["static_rows"] == 1
+    assert rows["/world/map/structures"]["static_rows"] >= 1
+    assert rows["/world/ego/box"]["static_rows"] == 1
+    for entity in ("/world/ego", "/world/lidar", "/world/actors/gt", "/world/actors/gt_future"):
+        assert rows[entity]["rows"] == f, entity
+        assert rows[entity]["timelines"] == {"frame", "time"}, entity
+    assert rows["/metrics/scene/actors"]["rows"] == f
+    recs = RrdReader(out).recordings()
+    assert len(recs) == 1 and recs[0].application_id == "scenegym-replay"
+    assert len(RrdReader(out).blueprints()) == 1
+
+
+def _column(path: Path, entity: str, component: str) -> list:
+    values = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            names = [n for n in batch.schema.names if n.endswith(component)]
+            assert names, (entity, component, batch.schema.names)
+            frame = batch.column(batch.schema.names.index("frame")).to_pylist()
+            col = batch.column(batch.schema.names.index(names[0])).to_pylist()
+            values += list(zip(frame, col))
+    return [v for _, v in sorted(values, key=lambda fv: fv[0])]
+
+
+def test_gt_boxes_batched_with_labels_and_world_lidar(tmp_path: Path) -> None:
+    scene = make_scene()
+    out = replay_scene_to_rrd(scene, tmp_path / "s.rrd", lidar_voxel=None)
+    labels = _column(out, "/world/actors/gt", "Boxes3D:labels")
+    # The SDV is not among them; actor 2 is valid in frames 3..8 only.
+    assert [len(x) for x in labels] == [3, 3, 3, 4, 4, 4, 4, 4, 4, 3, 3, 3]
+    assert labels[0] == ["suv #101", "bus #103", "car #104 (parked)"]
+    assert "truck #102" in labels[5]
+    centers = _column(out, "/world/actors/gt", "Boxes3D:centers")
+    np.testing.assert_allclose(np.array(centers[4][0])[:2], scene.boxes[4, 1, :2], atol=1e-4)
+    # LiDAR: the logged points are scene.lidar(frame) moved into the world.
+    pts = _column(out, "/world/lidar", "Points3D:positions")
+    want = lidar_to_world(scene.lidar(6), scene.ego_pose(6))
+    np.testing.assert_allclose(np.array(pts[6]), want, atol=1e-4)
+    assert np.ptp(np.array(pts[6])[:, 0]) > 10  # a real sweep, not a point
+    # Futures: one strip per non-SDV actor, as long as its valid future (T_f = 30 > frames left).
+    strips = _column(out, "/world/actors/gt_future", "LineStrips3D:strips")
+    assert len(strips[0]) == 3 and len(strips[0][0]) == scene.n_frames
+    assert len(strips[4][1]) == 5  # actor 2: frames 4..8
+
+
+def test_lidar_to_world_matches_geometry() -> None:
+    from scenegym.geometry import frame_to_world
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 4)).astype(np.float32)
+    pose = np.array([3.0, -2.0, 2.5])
+    got = lidar_to_world(pts, pose)
+    np.testing.assert_allclose(got[:, :2], frame_to_world(pts[:, :2], pose), atol=1e-4)
+    np.testing.assert_array_equal(got[:, 2], pts[:, 2])
+
+
+@pytest.mark.parametrize("voxel", [0.05, 0.2, 1.0])
+def test_voxel_downsample_matches_reference(voxel: float) -> None:
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.normal(0, 3, (800, 3)), rng.normal(0, 0.1, (200, 3))])
+    fast = voxel_downsample(pts, voxel)
+    ref = voxel_downsample_reference(pts, voxel)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0 < len(fast) <= len(pts)
+    with pytest.raises(ValueError, match="voxel"):
+        voxel_downsample(pts, 0.0)
+
+
+def test_frames_subset_and_intensity(tmp_path: Path) -> None:
+    scene = make_scene()
+    with new_recording("t", tmp_path / "sub.rrd") as rec:
+        n = log_scene(rec, scene, frames=[2, 5, 7], color_by="intensity")
+    assert n == 3
+    verify(tmp_path / "sub.rrd")
+    rows = read_rows(tmp_path / "sub.rrd")
+    assert rows["/world/lidar"]["rows"] == 3
+    with pytest.raises(ValueError, match="frames"):
+        log_scene(new_recording("t", tmp_path / "bad.rrd"), scene, frames=[99])
+    with pytest.raises(ValueError, match="color_by"):
+        log_scene(new_recording("t", tmp_path / "bad2.rrd"), scene, color_by="rainbow")
+
+
+def test_no_lidar_scene(tmp_path: Path) -> None:
+    import dataclasses
+
+    scene = dataclasses.replace(make_scene(), lidar_source=None)
+    out = replay_scene_to_rrd(scene, tmp_path / "nolidar.rrd", with_lidar=False)
+    rows = read_rows(out)
+    assert "/world/lidar" not in rows and rows["/world/actors/gt"]["rows"] == scene.n_frames
+
+
+def test_predictions_and_orfp(tmp_path: Path) -> None:
+    k, t_f = 3, 4
+    boxes = np.array([[5.0, 0, 4.5, 1.9, 0], [10, 2, 4.5, 1.9, 0.3], [20, -3, 4.5, 1.9, 0]])
+    traj = boxes[:, None, :] + np.arange(1, t_f + 1)[None, :, None] * np.array([1.0, 0, 0, 0, 0])
+    flags = np.zeros((k, t_f), bool)
+    flags[1, 2:] = True
+    path = tmp_path / "pred.rrd"
+    with new_recording("agents-evaluate", path) as rec:
+        for frame in range(3):
+            res = log_predictions(
+                rec,
+                frame,
+                np.array([100.0, 50.0, np.pi / 2]),
+                boxes,
+                traj,
+                np.array([0.9, 0.8, 0.3]),
+                gt_boxes=np.concatenate([boxes[:2], np.full((1, 5), np.nan)]),
+                gt_future=traj[:2],
+                orfp_flags=flags,
+                score_threshold=0.5,
+            )
+    assert res == {"detections": 2.0, "orfp_rate": 0.25}
+    verify(path)
+    rows = read_rows(path)
+    for e in ("boxes", "trajectories", "orfp"):
+        assert rows[f"/world/predictions/model/{e}"]["rows"] == 3
+    assert rows["/world/predictions/gt/boxes"]["rows"] == 3
+    orfp = _column(path, "/world/predictions/model/orfp", "Boxes3D:centers")
+    # Two flagged waypoints of detection 1 (x = 10 + 3, 10 + 4 ahead, rotated by 90 deg).
+    np.testing.assert_allclose(np.array(orfp[0])[:, :2], [[98.0, 63.0], [98.0, 64.0]], atol=1e-4)
+    colors = _column(path, "/world/predictions/model/orfp", "Boxes3D:colors")
+    assert colors[0] == [0xFF1E1EFF]  # red, splatted over the batch
+    labels = _column(path, "/world/predictions/model/boxes", "Boxes3D:labels")
+    assert labels[0] == ["0.90", "0.80"]
+    with pytest.raises(ValueError, match="pred_traj"):
+        log_predictions(rec, 0, np.zeros(3), boxes, traj[:2], np.ones(k))
+    with pytest.raises(ValueError, match="orfp_flags"):
+        log_predictions(rec, 0, np.zeros(3), boxes, traj, np.ones(k), orfp_flags=flags[:, :2])
+
+
+def test_bev_images(tmp_path: Path) -> None:
+    from scenegym.presets import get_preset
+
+    pre = get_preset("cpu")
+    n_x, n_y = pre.grid.shape
+    lidar = np.zeros((pre.n_z * pre.t_history, n_x, n_y), np.uint8)
+    lidar[0, 150, 20] = 1  # current sweep, x = 20.2 m, y = -31.8 m
+    lidar[pre.n_z * 2 + 1, 10, 10] = 1  # two sweeps ago
+    bev_map = np.zeros((7, n_x, n_y), np.uint8)
+    bev_map[2, :, 100] = 1
+    drivable = np.zeros((n_x, n_y), np.uint8)
+    drivable[:, 90:110] = 1
+    sample = type("S", (), {"lidar": lidar, "map": bev_map, "drivable": drivable})
+    path = tmp_path / "bev.rrd"
+    with new_recording("t", path) as rec:
+        log_bev(rec, sample, preset=pre, frame=0, gt_boxes=np.array([[0, 0, 4.5, 1.9, 0]]))
+    verify(path)
+    rows = read_rows(path)
+    for e in ("/bev/map", "/bev/drivable", "/bev/lidar", "/bev/gt"):
+        assert rows[e]["rows"] == 1, e
+    buf = _column(path, "/bev/lidar", "Image:buffer")[0]
+    img = np.array(buf, dtype=np.uint8).reshape(n_x, n_y)
+    # x forward is up, y left is left: cell [i, j] -> pixel [n_x-1-i, n_y-1-j].
+    assert img[n_x - 1 - 150, n_y - 1 - 20] == 255
+    assert 0 < img[n_x - 1 - 10, n_y - 1 - 10] < 255
+    assert (img > 0).sum() == 2
+    with pytest.raises(ValueError, match="lidar"):
+        log_bev(rec, type("S", (), {"lidar": lidar[:3], "map": bev_map, "drivable": drivable}))
+
+
+def test_scalar_logger(tmp_path: Path) -> None:
+    path = tmp_path / "train.rrd"
+    with ScalarLogger(path) as log:
+        for step in range(5):
+            log.log(step, {"loss/total": 1.0 / (step + 1), "lr": 1e-3, "bad": float("inf")})
+        with pytest.raises(ValueError, match="step"):
+            log.log(-1, {"x": 1.0})
+        with pytest.raises(ValueError, match="values"):
+            log.log(0, {"x": "high"})  # type: ignore[dict-item]
+    verify(path)
+    rows = read_rows(path)
+    assert rows["/metrics/loss/total"]["rows"] == 5
+    assert rows["/metrics/lr"]["timelines"] == {"step"}
+    totals = _column_step(path, "/metrics/loss/total")
+    np.testing.assert_allclose(totals, [1.0 / (s + 1) for s in range(5)])
+
+
+def _column_step(path: Path, entity: str) -> list[float]:
+    values = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            steps = batch.column(names.index("step")).to_pylist()
+            col = batch.column([n for n in names if n.endswith("Scalars:scalars")][0]).to_pylist()
+            values += list(zip(steps, [c[0] for c in col]))
+    return [v for _, v in sorted(values)]
+
+
+def test_atomic_write_keeps_old_file_on_error(tmp_path: Path) -> None:
+    path = tmp_path / "keep.rrd"
+    path.write_bytes(b"old")
+    scene = make_scene()
+
+    class Boom(RuntimeError):
+        pass
+
+    def broken(frame: int):
+        raise Boom
+
+    import dataclasses
+
+    bad = dataclasses.replace(scene, lidar_source=broken)
+    with pytest.raises(Boom):
+        replay_scene_to_rrd(bad, path)
+    assert path.read_bytes() == b"old"
+    assert not list(tmp_path.glob(".*.tmp"))
+    with pytest.raises(ValueError, match="rrd"):
+        new_recording("t", tmp_path / "x.txt")
+
+
+def test_replay_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "nope"
+    rc = replay_main([str(missing), "--scene", "0", "--out", str(tmp_path / "o.rrd")])
+    err = capsys.readouterr().err
+    assert rc != 0 and "does not exist" in err and str(missing) in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc = replay_main([str(empty), "--scene", "0", "--out", str(tmp_path / "o.rrd")])
+    assert rc != 0 and str(empty) in capsys.readouterr().err
+    assert not (tmp_path / "o.rrd").exists()
