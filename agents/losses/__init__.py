@@ -14,10 +14,7 @@ from agents.losses.ellipse import (
     ellipse_loss_dense,
     point_dtr,
 )
-try:
-    from agents.losses.regression import OFFROAD_WEIGHT, offroad, vanilla
-except ImportError:
-    pass
+from agents.losses.regression import OFFROAD_WEIGHT, offroad, vanilla
 
 __all__ = [
     "K_SIGMA",

@@ -95,7 +95,9 @@ def _prepare(
         [N, T] or an empty tensor, truncation as float or None)``.
     """
     if not isinstance(grid, Grid):
-        raise ValueError(f"{name}: grid must be a scenegym.geometry.Grid, got {type(grid).__name__}")
+        raise ValueError(
+            f"{name}: grid must be a scenegym.geometry.Grid, got {type(grid).__name__}"
+        )
     if not isinstance(waypoints, torch.Tensor):
         raise ValueError(
             f"{name}: waypoints must be a torch.Tensor [N, T, 5], got {type(waypoints).__name__}"
@@ -146,7 +148,9 @@ def _prepare(
                 f"got {tuple(drivable.shape)}"
             )
         if not isinstance(batch_index, torch.Tensor) or batch_index.is_floating_point():
-            raise ValueError(f"{name}: batch_index must be an integer tensor [N], got {batch_index!r}")
+            raise ValueError(
+                f"{name}: batch_index must be an integer tensor [N], got {batch_index!r}"
+            )
         if batch_index.dtype == torch.bool or batch_index.dim() != 1:
             raise ValueError(
                 f"{name}: batch_index must be an integer tensor of shape [N]={[n_actors]}, "
@@ -157,9 +161,7 @@ def _prepare(
                 f"{name}: batch_index must have shape [N]={[n_actors]} (one entry per actor), "
                 f"got {tuple(batch_index.shape)}"
             )
-        if n_actors and (
-            int(batch_index.min()) < 0 or int(batch_index.max()) >= drivable.shape[0]
-        ):
+        if n_actors and (int(batch_index.min()) < 0 or int(batch_index.max()) >= drivable.shape[0]):
             raise ValueError(
                 f"{name}: batch_index values must lie in [0, B={drivable.shape[0]}), "
                 f"got range [{int(batch_index.min())}, {int(batch_index.max())}]"
@@ -276,9 +278,7 @@ def ellipse_loss_dense(
         sl = slice(start, start + per_chunk)
         args = (x[sl], y[sl], theta[sl], sigma_l[sl], sigma_w[sl], nondrivable[sample[sl]])
         if torch.is_grad_enabled() and wp.requires_grad:
-            out = checkpoint(
-                _dense_chunk, *args, xs, ys, r2, grid.cell, use_reentrant=False
-            )
+            out = checkpoint(_dense_chunk, *args, xs, ys, r2, grid.cell, use_reentrant=False)
         else:
             out = _dense_chunk(*args, xs, ys, r2, grid.cell)
         outputs.append(out)
@@ -540,8 +540,10 @@ def point_dtr(
     Returns:
         ``[N, T]`` off-road probability mass per waypoint.
     """
-    if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not (
-        math.isfinite(sigma) and sigma > 0
+    if (
+        isinstance(sigma, bool)
+        or not isinstance(sigma, (int, float))
+        or not (math.isfinite(sigma) and sigma > 0)
     ):
         raise ValueError(f"point_dtr: sigma must be a positive number [m], got {sigma!r}")
     nondrivable, index, gt_inside, _ = _prepare(
