@@ -71,10 +71,12 @@ def polygonal(geometry: Any, half_width: float | None = None) -> Any:
     Returns:
         A shapely Polygon or MultiPolygon (possibly empty), valid.
     """
-    if geometry is None or shapely.is_empty(geometry):
+    if geometry is None:
         return shapely.MultiPolygon()
     if not isinstance(geometry, shapely.Geometry):
         raise ValueError(f"geometry must be a shapely geometry, got {type(geometry).__name__}")
+    if shapely.is_empty(geometry):
+        return shapely.MultiPolygon()
     if geometry.geom_type in _POLYGONAL and shapely.is_valid(geometry):
         return geometry
     parts = shapely.get_parts(geometry)
@@ -144,9 +146,7 @@ def prepare_geometry(geometry: Any, half_width: float | None = None) -> RasterGe
     poly = polygonal(geometry, half_width)
     rings = shapely.get_rings(shapely.get_parts(poly)) if not poly.is_empty else []
     if len(rings) == 0:
-        return RasterGeometry(
-            poly, np.zeros((0, 2)), np.zeros(1, dtype=np.int64), np.zeros((0, 4))
-        )
+        return RasterGeometry(poly, np.zeros((0, 2)), np.zeros(1, dtype=np.int64), np.zeros((0, 4)))
     coords, ring_index = shapely.get_coordinates(rings, return_index=True)
     if not np.isfinite(coords).all():
         raise ValueError("geometry must have finite coordinates, got NaN or inf")

@@ -1,0 +1,378 @@
+"""BEV featurization: LiDAR occupancy voxels, map rasters and the drivable mask on one ``Grid``.
+
+Everything is in the ego frame of the sample's frame (DESIGN.md section 3): x forward, y left,
+z up, origin at the SDV's box centre on the ground. Poses are ``(x, y, theta)`` in the world;
+the ground is flat, so moving a sweep between ego frames is a 2D rigid motion and z is kept.
+
+- ``voxelize``: points -> occupancy ``uint8 [V, n_x, n_y]``, ``V = preset.n_z`` height bins of
+  ``preset.z_cell`` from ``preset.z_min``; a point at ``(x, y, z)`` sets
+  ``[floor((z - z_min) / z_cell), floor((x - x_min) / cell), floor((y - y_min) / cell)]``.
+- ``voxelize_history``: the ``T_h`` most recent sweeps, each moved into the current ego frame,
+  stacked as ``uint8 [V * T_h, n_x, n_y]`` with channel ``t * V + v`` (t = 0 the current sweep).
+- ``drivable_mask`` and ``map_raster``: exact rasters (``scenegym.raster``): a cell is 1 exactly
+  where ``shapely.contains_xy`` holds at its centre. Line layers (lane boundaries, markings,
+  centerlines) are buffered by ``half_width`` (default ``0.5 * grid.cell``: a 1-cell-wide
+  stroke at every resolution) and the raster is exact for the buffered geometry.
+- ``featurize(scene, frame, preset) -> BevSample``: all three for one frame of a scene.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import weakref
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numba
+import numpy as np
+
+from scenegym.geometry import Grid, wrap_angle
+from scenegym.presets import Preset, get_preset
+from scenegym.raster import RasterGeometry, prepare_geometry, rasterize
+from scenegym.scene import MapLayers, Scene
+
+__all__ = [
+    "BEV_MAP_LAYERS",
+    "BevSample",
+    "default_half_width",
+    "drivable_mask",
+    "featurize",
+    "map_raster",
+    "prepared_layer",
+    "relative_pose",
+    "voxelize",
+    "voxelize_history",
+    "voxelize_reference",
+]
+
+#: Map raster channels, in order (``BevSample.map[m]`` is layer ``BEV_MAP_LAYERS[m]``).
+BEV_MAP_LAYERS: tuple[str, ...] = (
+    "lane_surfaces",
+    "lane_boundaries",
+    "centerlines",
+    "junctions",
+    "parking",
+    "markings",
+    "sidewalks",
+)
+
+
+def default_half_width(grid: Grid) -> float:
+    """Buffer half-width [m] of line layers on ``grid``: half a cell (a 1-cell-wide stroke)."""
+    return 0.5 * float(grid.cell)
+
+
+# Prepared (buffered, ring-extracted) layers per map, dropped with the map.
+_PREPARED: weakref.WeakKeyDictionary[MapLayers, dict[tuple[str, float], RasterGeometry]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def prepared_layer(map_layers: MapLayers, name: str, half_width: float) -> RasterGeometry:
+    """The ``RasterGeometry`` of one layer of a map, cached per map object.
+
+    Args:
+        map_layers: the scene's map.
+        name: a key of ``map_layers.layers`` (``"drivable"`` or one of ``BEV_MAP_LAYERS``).
+        half_width: buffer half-width [m] of line geometry.
+    """
+    if not isinstance(map_layers, MapLayers):
+        raise ValueError(
+            f"map_layers must be a scenegym.scene.MapLayers, got {type(map_layers).__name__}"
+        )
+    if name not in map_layers.layers:
+        raise ValueError(f"layer must be one of {sorted(map_layers.layers)}, got {name!r}")
+    cache = _PREPARED.setdefault(map_layers, {})
+    key = (name, float(half_width))
+    rg = cache.get(key)
+    if rg is None:
+        rg = prepare_geometry(map_layers.layers[name], half_width)
+        cache[key] = rg
+    return rg
+
+
+def drivable_mask(map_layers: MapLayers, pose: Any, grid: Grid) -> np.ndarray:
+    """The drivable mask ``D`` in the frame of ``pose``.
+
+    Args:
+        map_layers: the scene's map (``map_layers.drivable``, world frame).
+        pose: ``(x, y, theta)`` of the ego in the world [m, rad].
+        grid: the BEV grid.
+
+    Returns:
+        uint8 ``[n_x, n_y]``: 1 where ``shapely.contains_xy(drivable, centre)``, else 0.
+    """
+    return rasterize(prepared_layer(map_layers, "drivable", default_half_width(grid)), pose, grid)
+
+
+def map_raster(
+    map_layers: MapLayers,
+    pose: Any,
+    grid: Grid,
+    *,
+    layers: Sequence[str] = BEV_MAP_LAYERS,
+    half_width: float | None = None,
+) -> np.ndarray:
+    """Rasterize map layers in the frame of ``pose``.
+
+    Args:
+        map_layers: the scene's map (world frame).
+        pose: ``(x, y, theta)`` of the ego in the world [m, rad].
+        grid: the BEV grid.
+        layers: layer names, one channel each (default ``BEV_MAP_LAYERS``).
+        half_width: buffer half-width [m] of line geometry; default ``0.5 * grid.cell``.
+
+    Returns:
+        uint8 ``[len(layers), n_x, n_y]``.
+    """
+    hw = default_half_width(grid) if half_width is None else float(half_width)
+    if not (math.isfinite(hw) and hw > 0):
+        raise ValueError(f"half_width must be a positive number [m], got {half_width!r}")
+    out = np.empty((len(layers), *grid.shape), dtype=np.uint8)
+    for m, name in enumerate(layers):
+        rasterize(prepared_layer(map_layers, name, hw), pose, grid, out=out[m])
+    return out
+
+
+def _pose3(pose: Any, name: str) -> np.ndarray:
+    p = np.asarray(pose, dtype=np.float64)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise ValueError(f"{name} must be a finite (x, y, theta) of shape (3,), got {pose!r}")
+    return p
+
+
+def relative_pose(pose_from: Any, pose_to: Any) -> np.ndarray:
+    """The pose of frame ``pose_from`` in frame ``pose_to`` (both world poses).
+
+    A point ``p`` in frame ``pose_from`` is ``R(theta) p + (x, y)`` in frame ``pose_to``.
+
+    Returns:
+        float64 ``[3]`` ``(x, y, theta)`` [m, rad].
+    """
+    a = _pose3(pose_from, "pose_from")
+    b = _pose3(pose_to, "pose_to")
+    c, s = math.cos(b[2]), math.sin(b[2])
+    dx, dy = a[0] - b[0], a[1] - b[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(a[2] - b[2]))])
+
+
+@numba.njit(cache=True)
+def _voxelize_kernel(
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, out
+):  # pragma: no cover
+    n = 0
+    for p in range(points.shape[0]):
+        px = np.float64(points[p, 0])
+        py = np.float64(points[p, 1])
+        pz = np.float64(points[p, 2])
+        x = c * px - s * py + tx
+        y = s * px + c * py + ty
+        fi = math.floor((x - x_min) / cell)
+        fj = math.floor((y - y_min) / cell)
+        fk = math.floor((pz - z_min) / z_cell)
+        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y and fk >= 0 and fk < n_z:
+            out[int(fk), int(fi), int(fj)] = 1
+            n += 1
+    return n
+
+
+def _check_points(points: Any) -> np.ndarray:
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3 or not np.issubdtype(pts.dtype, np.floating):
+        raise ValueError(
+            f"points must be a float array of shape [P, 3+] (x, y, z, ...), got "
+            f"{pts.dtype} {pts.shape}"
+        )
+    return pts
+
+
+def _transform_args(transform: Any) -> tuple[float, float, float, float]:
+    if transform is None:
+        return 1.0, 0.0, 0.0, 0.0
+    t = _pose3(transform, "transform")
+    return math.cos(t[2]), math.sin(t[2]), float(t[0]), float(t[1])
+
+
+def voxelize(
+    points: Any,
+    preset: str | Preset,
+    *,
+    transform: Any = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """Occupancy voxels of a point cloud on the preset's grid and height bins.
+
+    Args:
+        points: float ``[P, 3+]`` ``(x, y, z, ...)`` [m] in the source frame; extra columns
+            (intensity) are ignored. NaN points and points outside the grid or the height
+            range are dropped.
+        preset: preset name or ``Preset`` (grid, ``z_min``, ``z_cell``, ``n_z``).
+        transform: ``(x, y, theta)``: the source frame's pose in the target frame
+            (``relative_pose``); a point ``p`` goes to ``R(theta) p + (x, y)``, z kept.
+            None for points already in the target frame.
+        out: optional uint8 ``[V, n_x, n_y]`` C-contiguous array; occupied voxels are set to 1
+            in it (it is not cleared first, so sweeps can be OR-ed together).
+
+    Returns:
+        uint8 ``[V, n_x, n_y]`` with ``V = preset.n_z`` (``out`` when given).
+    """
+    pr = get_preset(preset)
+    pts = _check_points(points)
+    g = pr.grid
+    shape = (pr.n_z, *g.shape)
+    if out is None:
+        out = np.zeros(shape, dtype=np.uint8)
+    elif out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out must be a C-contiguous uint8 array of shape {shape}, got {out.dtype} {out.shape}"
+        )
+    c, s, tx, ty = _transform_args(transform)
+    if pts.shape[0]:
+        _voxelize_kernel(
+            pts, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
+            pr.n_z, out,
+        )  # fmt: skip
+    return out
+
+
+def voxelize_reference(points: Any, preset: str | Preset, *, transform: Any = None) -> np.ndarray:
+    """Plain-loop reference of ``voxelize`` (same arguments, same result; slow)."""
+    pr = get_preset(preset)
+    pts = _check_points(points)
+    g = pr.grid
+    out = np.zeros((pr.n_z, *g.shape), dtype=np.uint8)
+    c, s, tx, ty = _transform_args(transform)
+    for row in pts:
+        px, py, pz = float(row[0]), float(row[1]), float(row[2])
+        x = c * px - s * py + tx
+        y = s * px + c * py + ty
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(pz)):
+            continue
+        i = math.floor((x - g.x_min) / g.cell)
+        j = math.floor((y - g.y_min) / g.cell)
+        k = math.floor((pz - pr.z_min) / pr.z_cell)
+        if 0 <= i < g.n_x and 0 <= j < g.n_y and 0 <= k < pr.n_z:
+            out[k, i, j] = 1
+    return out
+
+
+def voxelize_history(sweeps: Sequence[Any | None], poses: Any, preset: str | Preset) -> np.ndarray:
+    """Stack the occupancy of ``T_h`` sweeps in the current ego frame.
+
+    Args:
+        sweeps: ``T_h`` point clouds, ``sweeps[t]`` float ``[P_t, 3+]`` in the ego frame of the
+            frame ``t`` steps back (t = 0 current); None for a missing sweep (empty channels).
+        poses: float ``[T_h, 3]`` world ego poses ``(x, y, theta)`` of those frames
+            (rows of missing sweeps are ignored).
+        preset: preset name or ``Preset``; ``len(sweeps)`` must equal ``preset.t_history``.
+
+    Returns:
+        uint8 ``[V * T_h, n_x, n_y]``, channel ``t * V + v``.
+    """
+    pr = get_preset(preset)
+    th = pr.t_history
+    if len(sweeps) != th:
+        raise ValueError(f"sweeps must hold preset.t_history = {th} entries, got {len(sweeps)}")
+    ps = np.asarray(poses, dtype=np.float64)
+    if ps.shape != (th, 3):
+        raise ValueError(f"poses must have shape ({th}, 3), got {ps.shape}")
+    v = pr.n_z
+    out = np.zeros((v * th, *pr.grid.shape), dtype=np.uint8)
+    for t, pts in enumerate(sweeps):
+        if pts is None:
+            continue
+        rel = None if t == 0 else relative_pose(ps[t], ps[0])
+        voxelize(pts, pr, transform=rel, out=out[t * v : (t + 1) * v])
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BevSample:
+    """The BEV tensors of one frame, all on ``preset.grid`` in that frame's ego frame.
+
+    Attributes:
+        lidar: uint8 ``[V * T_h, n_x, n_y]`` occupancy, channel ``t * V + v`` (t = 0 the
+            current sweep, t = 1 the previous, ...; frames before 0 are all zero).
+        map: uint8 ``[M, n_x, n_y]``, channel order ``BEV_MAP_LAYERS``.
+        drivable: uint8 ``[n_x, n_y]``, 1 on drivable cells.
+        frame: the frame index.
+        pose: float64 ``[3]`` the ego's world pose ``(x, y, theta)`` at ``frame``.
+    """
+
+    lidar: np.ndarray
+    map: np.ndarray
+    drivable: np.ndarray
+    frame: int
+    pose: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check shapes and dtypes; raises ValueError naming the field."""
+        for name, ndim in (("lidar", 3), ("map", 3), ("drivable", 2)):
+            a = getattr(self, name)
+            if not isinstance(a, np.ndarray) or a.dtype != np.uint8 or a.ndim != ndim:
+                raise ValueError(f"BevSample.{name} must be a uint8 array with {ndim} dims")
+        if self.lidar.shape[1:] != self.drivable.shape or self.map.shape[1:] != self.drivable.shape:
+            raise ValueError(
+                "BevSample.lidar, map and drivable must share the grid shape, got "
+                f"{self.lidar.shape}, {self.map.shape}, {self.drivable.shape}"
+            )
+        if np.asarray(self.pose).shape != (3,):
+            raise ValueError(f"BevSample.pose must have shape (3,), got {np.shape(self.pose)}")
+
+
+def featurize(
+    scene: Scene,
+    frame: int,
+    preset: str | Preset,
+    *,
+    sweeps: Mapping[int, Any] | None = None,
+    half_width: float | None = None,
+) -> BevSample:
+    """The BEV tensors of ``scene`` at ``frame``.
+
+    Args:
+        scene: the scene (map, ego poses and ``scene.lidar``).
+        frame: frame index in ``[0, scene.n_frames)``.
+        preset: preset name or ``Preset`` (grid, height bins, ``T_h``).
+        sweeps: optional point clouds by frame index (``{f: float [P, 3+]}`` in the ego frame
+            of ``f``, as ``scene.lidar(f)`` returns), e.g. a cache shared by consecutive
+            samples; frames not in it are read with ``scene.lidar(f)``.
+        half_width: buffer half-width [m] of line layers; default ``0.5 * grid.cell``.
+
+    Returns:
+        ``BevSample`` with ``lidar [V * T_h, n_x, n_y]``, ``map [len(BEV_MAP_LAYERS), n_x, n_y]``
+        and ``drivable [n_x, n_y]``, all uint8.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a scenegym.scene.Scene, got {type(scene).__name__}")
+    pr = get_preset(preset)
+    if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
+        raise ValueError(f"frame must be an integer, got {frame!r}")
+    frame = int(frame)
+    if not 0 <= frame < scene.n_frames:
+        raise ValueError(f"frame must be in [0, {scene.n_frames}), got {frame}")
+    pose = scene.ego_pose(frame)
+    th = pr.t_history
+    clouds: list[Any | None] = []
+    poses = np.zeros((th, 3))
+    for t in range(th):
+        f = frame - t
+        if f < 0:
+            clouds.append(None)
+            continue
+        pts = sweeps.get(f) if sweeps is not None else None
+        clouds.append(scene.lidar(f) if pts is None else pts)
+        poses[t] = scene.ego_pose(f)
+    lidar = voxelize_history(clouds, poses, pr)
+    grid = pr.grid
+    return BevSample(
+        lidar=lidar,
+        map=map_raster(scene.map, pose, grid, half_width=half_width),
+        drivable=drivable_mask(scene.map, pose, grid),
+        frame=frame,
+        pose=pose,
+    )

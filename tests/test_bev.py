@@ -1,0 +1,483 @@
+"""BEV: exact rasters, occupancy voxels, sweep history and featurize (issue 3, BEV part)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import LineString, MultiLineString, Polygon
+
+from scenegym.bev import (
+    BEV_MAP_LAYERS,
+    BevSample,
+    default_half_width,
+    drivable_mask,
+    featurize,
+    map_raster,
+    relative_pose,
+    voxelize,
+    voxelize_history,
+    voxelize_reference,
+)
+from scenegym.geometry import Grid, frame_to_world, world_to_frame
+from scenegym.presets import PRESETS
+from scenegym.raster import (
+    BAND_EPS,
+    _scanline_fill,
+    _to_cells,
+    cell_centres_world,
+    polygonal,
+    prepare_geometry,
+    rasterize,
+    rasterize_reference,
+)
+from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+
+CPU = PRESETS["cpu"]
+PAPER = PRESETS["paper"]
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def random_map_polygon(rng: np.random.Generator, extent: float = 90.0) -> shapely.Geometry:
+    """A road-like region: union of buffered random polylines (many holes), plus a square
+    with holes and a separate island."""
+    lines = [LineString(rng.uniform(-extent, extent, (4, 2))) for _ in range(14)]
+    roads = shapely.union_all(
+        [ln.buffer(rng.uniform(0.05, 6.0), quad_segs=int(rng.integers(1, 6))) for ln in lines]
+    )
+    c = rng.uniform(-30, 30, 2)
+    holes = [
+        [(c[0] + 2, c[1] + 2), (c[0] + 5, c[1] + 2.5), (c[0] + 4, c[1] + 6)],
+        [(c[0] - 6, c[1] - 6), (c[0] - 2, c[1] - 6.3), (c[0] - 3, c[1] - 1)],
+    ]
+    sq = Polygon(
+        [(c[0] - 9, c[1] - 9), (c[0] + 9, c[1] - 9), (c[0] + 9, c[1] + 9), (c[0] - 9, c[1] + 9)],
+        holes,
+    )
+    return shapely.union_all([roads, sq])
+
+
+def random_pose(rng: np.random.Generator) -> np.ndarray:
+    return np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-math.pi, math.pi)])
+
+
+def make_map(rng: np.random.Generator) -> MapLayers:
+    drivable = random_map_polygon(rng)
+    xs = np.linspace(-80, 80, 9)
+    boundaries = MultiLineString(
+        [[(x, -80), (x + 3, 0), (x, 80)] for x in xs] + [[(-80, y), (80, y)] for y in xs[::2]]
+    )
+    centre = MultiLineString([[(x + 1.7, -80), (x + 4.7, 0), (x + 1.7, 80)] for x in xs])
+    layers = {
+        "drivable": drivable,
+        "lane_surfaces": drivable.buffer(-0.3),
+        "lane_boundaries": boundaries,
+        "markings": shapely.GeometryCollection(
+            [LineString([(0, 0), (5, 5)]), shapely.box(10, 10, 12, 11)]
+        ),
+        "centerlines": centre,
+        "junctions": shapely.MultiPolygon([shapely.box(-5, -5, 5, 5), shapely.box(20, 20, 30, 32)]),
+        "parking": shapely.box(-30, 12, -18, 20),
+        "sidewalks": shapely.box(-60, -60, 60, 60).difference(shapely.box(-55, -55, 55, 55)),
+    }
+    assert set(layers) == set(MAP_LAYERS)
+    return MapLayers(layers=layers, structures=Structures.empty())
+
+
+# --------------------------------------------------------------------------- rasterization
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+def test_raster_equals_contains_xy_random_polygons_rotated_poses(preset):
+    grid = PRESETS[preset].grid
+    rng = np.random.default_rng(3 if preset == "cpu" else 4)
+    trials = 8 if preset == "cpu" else 2
+    for _ in range(trials):
+        geom = random_map_polygon(rng)
+        assert shapely.is_valid(geom) and sum(len(p.interiors) for p in shapely.get_parts(geom))
+        pose = random_pose(rng)
+        fast = rasterize(geom, pose, grid)
+        ref = rasterize_reference(geom, pose, grid)
+        assert fast.dtype == np.uint8 and fast.shape == grid.shape
+        assert 0.05 * fast.size < int(ref.sum()) < fast.size  # a real, partial coverage
+        assert int((fast != ref).sum()) == 0
+
+
+def test_raster_exact_where_edges_run_through_cell_centres():
+    # Edges exactly on cell centres (x = -10.2, y = 5.4 are centres on the cpu grid): the
+    # boundary band is re-tested with shapely, so on-boundary centres are 0 like contains_xy.
+    grid = CPU.grid
+    geom = shapely.union_all(
+        [
+            shapely.box(-10.2, -5.0, 10.2, 5.4),
+            Polygon([(-30.2, -30.2), (-20.2, -30.2), (-20.2, -20.2)]),  # diagonal through centres
+        ]
+    )
+    rg = prepare_geometry(geom)
+    for theta in (0.0, math.pi / 2, math.pi, -math.pi / 2):
+        pose = np.array([0.0, 0.0, theta])
+        fast = rasterize(rg, pose, grid)
+        ref = rasterize_reference(geom, pose, grid)
+        assert int((fast != ref).sum()) == 0
+    # The band really is where the scanline alone would be ambiguous.
+    u, v = _to_cells(rg.coords, 0.0, 0.0, 1.0, 0.0, grid.x_min, grid.y_min, grid.cell)
+    out = np.zeros(grid.shape, np.uint8)
+    band = np.zeros(grid.shape, np.uint8)
+    keep = np.ones(rg.n_rings, dtype=bool)
+    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band)
+    assert n_band == int(band.sum()) > 100
+    xw, yw = cell_centres_world(grid, None)
+    on_boundary = shapely.intersects_xy(shapely.boundary(geom), xw, yw)
+    assert (band[on_boundary] == 1).all()
+
+
+def test_raster_generic_geometry_has_empty_band():
+    grid = CPU.grid
+    rg = prepare_geometry(random_map_polygon(np.random.default_rng(8)))
+    c, s = math.cos(0.3), math.sin(0.3)
+    u, v = _to_cells(rg.coords, 1.1, -2.3, c, s, grid.x_min, grid.y_min, grid.cell)
+    band = np.zeros(grid.shape, np.uint8)
+    keep = np.ones(rg.n_rings, dtype=bool)
+    out = np.zeros(grid.shape, np.uint8)
+    assert _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band) == 0
+
+
+def test_raster_culls_far_rings_and_handles_empty():
+    grid = Grid(-5.0, 5.0, -4.0, 4.0, 0.25)
+    far = shapely.box(1000, 1000, 1010, 1010)
+    near = shapely.box(-2.1, -1.3, 3.3, 2.2)
+    geom = shapely.MultiPolygon([far, near])
+    pose = np.array([0.5, -0.2, 0.4])
+    assert (rasterize(geom, pose, grid) == rasterize_reference(geom, pose, grid)).all()
+    assert rasterize(far, pose, grid).sum() == 0
+    assert rasterize(shapely.Polygon(), pose, grid).sum() == 0
+    assert rasterize(None, pose, grid).shape == grid.shape
+    # The whole grid inside one big polygon: every cell set.
+    assert rasterize(shapely.box(-100, -100, 100, 100), pose, grid).all()
+
+
+def test_raster_invalid_multipolygon_is_unioned():
+    grid = Grid(-5.0, 5.0, -5.0, 5.0, 0.2)
+    a, b = shapely.box(-3, -3, 1, 1), shapely.box(-1, -1, 3, 3)
+    overlapping = shapely.MultiPolygon([a, b])
+    assert not shapely.is_valid(overlapping)
+    fast = rasterize(overlapping, None, grid)
+    assert (fast == rasterize_reference(shapely.union(a, b), None, grid)).all()
+    assert fast[25, 25] == 1  # the overlap is inside (not even-odd cancelled)
+
+
+@pytest.mark.parametrize("half_width", [None, 0.25])
+def test_line_layers_equal_contains_xy_of_buffered_lines(half_width):
+    grid = CPU.grid
+    rng = np.random.default_rng(11)
+    lines = MultiLineString([rng.uniform(-45, 45, (5, 2)) for _ in range(12)])
+    hw = default_half_width(grid) if half_width is None else half_width
+    buffered = polygonal(lines, hw)
+    assert buffered.geom_type in ("Polygon", "MultiPolygon") and shapely.is_valid(buffered)
+    for _ in range(4):
+        pose = random_pose(rng)
+        fast = rasterize(lines, pose, grid, half_width=hw)
+        ref = rasterize_reference(buffered, pose, grid)
+        assert int((fast != ref).sum()) == 0
+        assert fast.sum() > 500  # the strokes are there
+    # A straight axis-aligned line: a 1-cell-wide stroke at the default half-width.
+    stroke = rasterize(LineString([(-20.0, 3.1), (20.0, 3.1)]), None, grid, half_width=hw)
+    if half_width is None:
+        assert (stroke.sum(axis=1)[60:140] == 1).all()
+
+
+def test_raster_bad_input():
+    grid = CPU.grid
+    with pytest.raises(ValueError, match="pose"):
+        rasterize(shapely.box(0, 0, 1, 1), (0.0, 0.0), grid)
+    with pytest.raises(ValueError, match="pose"):
+        rasterize(shapely.box(0, 0, 1, 1), (0.0, np.nan, 0.0), grid)
+    with pytest.raises(ValueError, match="half_width"):
+        rasterize(LineString([(0, 0), (1, 1)]), None, grid)
+    with pytest.raises(ValueError, match="grid"):
+        rasterize(shapely.box(0, 0, 1, 1), None, (0, 1, 0, 1, 0.1))
+    with pytest.raises(ValueError, match="geometry"):
+        rasterize([(0, 0), (1, 1)], None, grid)
+    with pytest.raises(ValueError, match="out"):
+        rasterize(shapely.box(0, 0, 1, 1), None, grid, out=np.zeros((3, 3), np.uint8))
+
+
+# --------------------------------------------------------------------------- voxels
+
+
+def random_points(rng: np.random.Generator, n: int, dtype=np.float32) -> np.ndarray:
+    pts = np.empty((n, 4), dtype=dtype)
+    pts[:, 0] = rng.uniform(-50, 50, n)
+    pts[:, 1] = rng.uniform(-50, 50, n)
+    pts[:, 2] = rng.uniform(-0.6, 3.5, n)
+    pts[:, 3] = rng.uniform(0, 1, n)
+    pts[:7] = np.nan
+    return pts
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_voxelize_equals_plain_loop(dtype):
+    rng = np.random.default_rng(5)
+    pts = random_points(rng, 3000, dtype)
+    for transform in (None, np.array([3.2, -1.7, 0.61])):
+        fast = voxelize(pts, CPU, transform=transform)
+        ref = voxelize_reference(pts, CPU, transform=transform)
+        assert fast.shape == (CPU.n_z, *CPU.grid.shape) and fast.dtype == np.uint8
+        assert (fast == ref).all() and fast.sum() > 1000
+
+
+def test_voxel_occupancy_consistent_with_points():
+    rng = np.random.default_rng(6)
+    pts = random_points(rng, 2000, np.float64)
+    vox = voxelize(pts, CPU)
+    g = CPU.grid
+    # Every occupied voxel holds at least one point, and every in-range point's voxel is set.
+    k, i, j = np.nonzero(vox)
+    lo_x, lo_y = g.x_min + i * g.cell, g.y_min + j * g.cell
+    lo_z = CPU.z_min + k * CPU.z_cell
+    p = pts[~np.isnan(pts[:, 0])]
+    inside = (
+        (p[None, :, 0] >= lo_x[:, None] - 1e-9)
+        & (p[None, :, 0] < lo_x[:, None] + g.cell + 1e-9)
+        & (p[None, :, 1] >= lo_y[:, None] - 1e-9)
+        & (p[None, :, 1] < lo_y[:, None] + g.cell + 1e-9)
+        & (p[None, :, 2] >= lo_z[:, None] - 1e-9)
+        & (p[None, :, 2] < lo_z[:, None] + CPU.z_cell + 1e-9)
+    )
+    assert inside.any(axis=1).all()
+    in_range = (
+        (np.abs(p[:, 0]) < 39.99) & (np.abs(p[:, 1]) < 39.99) & (p[:, 2] > -0.19) & (p[:, 2] < 2.99)
+    )
+    ii = np.floor((p[in_range, 0] - g.x_min) / g.cell).astype(int)
+    jj = np.floor((p[in_range, 1] - g.y_min) / g.cell).astype(int)
+    kk = np.floor((p[in_range, 2] - CPU.z_min) / CPU.z_cell).astype(int)
+    assert (vox[kk, ii, jj] == 1).all()
+    assert vox.sum() <= in_range.sum() + 50
+
+
+def test_voxelize_bad_input():
+    with pytest.raises(ValueError, match="points"):
+        voxelize(np.zeros((5, 2), np.float32), CPU)
+    with pytest.raises(ValueError, match="points"):
+        voxelize(np.zeros((5, 3), np.int64), CPU)
+    with pytest.raises(ValueError, match="preset"):
+        voxelize(np.zeros((5, 3), np.float32), "gpu")
+    with pytest.raises(ValueError, match="transform"):
+        voxelize(np.zeros((5, 3), np.float32), CPU, transform=(1.0, 2.0))
+    with pytest.raises(ValueError, match="out"):
+        voxelize(np.zeros((5, 3), np.float32), CPU, out=np.zeros((2, 2, 2), np.uint8))
+    with pytest.raises(ValueError, match="sweeps"):
+        voxelize_history([None] * 3, np.zeros((3, 3)), CPU)
+
+
+def test_relative_pose_composes_frames():
+    rng = np.random.default_rng(7)
+    a, b = random_pose(rng), random_pose(rng)
+    rel = relative_pose(a, b)
+    p = rng.uniform(-10, 10, (20, 2))
+    via_world = world_to_frame(frame_to_world(p, a), b)
+    c, s = math.cos(rel[2]), math.sin(rel[2])
+    direct = np.stack([c * p[:, 0] - s * p[:, 1] + rel[0], s * p[:, 0] + c * p[:, 1] + rel[1]], -1)
+    np.testing.assert_allclose(direct, via_world, atol=1e-9)
+
+
+def test_history_places_past_static_points_at_their_current_position():
+    # World points on cell centres of the current frame (z mid-bin): moved into each past ego
+    # frame and back by voxelize_history, they must occupy exactly the same voxels in every t.
+    rng = np.random.default_rng(9)
+    g = CPU.grid
+    xs, ys = g.cell_centers()
+    i = rng.integers(5, g.n_x - 5, 400)
+    j = rng.integers(5, g.n_y - 5, 400)
+    k = rng.integers(0, CPU.n_z, 400)
+    ego_now = np.array([12.0, -4.0, 0.7])
+    p_now = np.stack([xs[i], ys[j]], -1)
+    world = frame_to_world(p_now, ego_now)
+    z = CPU.z_min + (k + 0.5) * CPU.z_cell
+    th = CPU.t_history
+    poses = np.array([ego_now - t * np.array([1.5, 0.4, 0.05]) for t in range(th)])
+    sweeps = []
+    for t in range(th):
+        local = world_to_frame(world, poses[t])
+        sweeps.append(np.column_stack([local, z, np.ones_like(z)]).astype(np.float64))
+    sweeps[3] = None  # a missing sweep stays empty
+    hist = voxelize_history(sweeps, poses, CPU)
+    v = CPU.n_z
+    assert hist.shape == (v * th, *g.shape)
+    expected = np.zeros((v, *g.shape), np.uint8)
+    expected[k, i, j] = 1
+    for t in range(th):
+        block = hist[t * v : (t + 1) * v]
+        if t == 3:
+            assert block.sum() == 0
+        else:
+            assert (block == expected).all(), t
+    # Without the ego-motion transform the past sweep lands elsewhere.
+    assert (voxelize(sweeps[2], CPU) != expected).sum() > 100
+
+
+# --------------------------------------------------------------------------- featurize
+
+WALL_X = 18.0  # world x of a static wall [m]
+WALL_Y = (-25.0, 25.0)
+WALL_H = 3.0
+
+
+def synthetic_scene(n_frames: int = 7, beams: int = 24, n_az: int = 540) -> Scene:
+    """A scene with a flat ground, one static wall and an SDV driving and turning."""
+    rng = np.random.default_rng(1)
+    f, a = n_frames, 2
+    boxes = np.full((f, a, 5), np.nan)
+    t = np.arange(f)
+    boxes[:, 0] = np.stack(
+        [-6.0 + 1.4 * t, 2.0 + 0.3 * t, np.full(f, 4.6), np.full(f, 1.9), 0.1 + 0.06 * t], -1
+    )
+    boxes[:, 1] = [30.0, 10.0, 4.5, 1.8, 0.0]
+    valid = np.ones((f, a), dtype=bool)
+    beam_angles = np.deg2rad(np.linspace(2.0, -24.8, beams))
+    azimuths = np.arange(n_az) * (2 * np.pi / n_az) - np.pi
+    offset = np.array([0.0, 0.0, 1.8])
+
+    def source(frame: int) -> tuple[np.ndarray, np.ndarray]:
+        x0, y0, th = boxes[frame, 0, 0], boxes[frame, 0, 1], boxes[frame, 0, 4]
+        el = beam_angles[:, None]
+        az = azimuths[None, :] + th  # world azimuth
+        dx, dy, dz = np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) + 0 * az
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_ground = np.where(dz < 0, -offset[2] / dz, np.inf)
+            r_wall = np.where(dx > 1e-9, (WALL_X - x0) / dx, np.inf)
+        hy = y0 + r_wall * dy
+        hz = offset[2] + r_wall * dz
+        r_wall = np.where(
+            (hy > WALL_Y[0]) & (hy < WALL_Y[1]) & (hz > 0) & (hz < WALL_H), r_wall, np.inf
+        )
+        r = np.minimum(r_ground, r_wall)
+        r = np.where(r < 80.0, r, 0.0).astype(np.float32)
+        inten = rng.integers(0, 255, r.shape).astype(np.uint8)
+        return r, inten
+
+    layers = {
+        "drivable": shapely.box(-70, -8, 70, 8)
+        .union(shapely.box(-6, -70, 6, 70))
+        .difference(shapely.box(-2, -2, 2, 2)),
+        "lane_surfaces": shapely.box(-70, -7.5, 70, 7.5),
+        "lane_boundaries": MultiLineString([[(-70, y), (70, y)] for y in (-8.0, 0.0, 8.0)]),
+        "markings": LineString([(-5, -7), (-5, 7)]),
+        "centerlines": MultiLineString([[(-70, -4.0), (70, -4.0)], [(-70, 4.0), (70, 4.0)]]),
+        "junctions": shapely.box(-8, -8, 8, 8),
+        "parking": shapely.box(10, 9, 22, 14),
+        "sidewalks": shapely.box(-70, 8, 70, 10.5).union(shapely.box(-70, -10.5, 70, -8)),
+    }
+    return Scene(
+        scenario="synthetic",
+        seed=0,
+        preset="cpu",
+        map=MapLayers(layers=layers, structures=Structures.empty()),
+        boxes=boxes,
+        valid=valid,
+        parked=np.zeros(a, dtype=bool),
+        z=np.tile([0.0, 1.6], (a, 1)),
+        classes=np.zeros(a, dtype=np.int64),
+        actor_ids=np.arange(a, dtype=np.int64),
+        speeds=np.ones((f, a)),
+        ego_index=0,
+        lidar_source=source,
+        beam_angles=beam_angles,
+        azimuths=azimuths,
+        sensor_offset=offset,
+    )
+
+
+def wall_distance(block: np.ndarray, pose: np.ndarray, grid: Grid) -> np.ndarray:
+    """World distance of the wall line to the centres of occupied above-ground cells."""
+    occ = block[1:].any(axis=0)  # bins above the ground bin
+    i, j = np.nonzero(occ)
+    xw, _ = cell_centres_world(grid, pose, i, j)
+    return np.abs(xw - WALL_X)
+
+
+def test_featurize_past_sweeps_land_where_ego_motion_says():
+    scene = synthetic_scene()
+    frame = 5
+    s = featurize(scene, frame, CPU)
+    v, th, g = CPU.n_z, CPU.t_history, CPU.grid
+    assert s.lidar.shape == (v * th, *g.shape) and s.lidar.dtype == np.uint8
+    pose = scene.ego_pose(frame)
+    tol = g.cell * math.sqrt(2) / 2 + 0.05
+    for t in range(th):
+        block = s.lidar[t * v : (t + 1) * v]
+        d = wall_distance(block, pose, g)
+        assert d.size > 30 and d.max() <= tol, (t, d.max())
+        # Ground points of every sweep sit in the ground bin (z about 0 in the current frame).
+        assert block[0].sum() > 500
+    # Uncompensated, the previous sweep's wall is off by the ego motion (1.4 m / frame).
+    raw = voxelize(scene.lidar(frame - 2), CPU)
+    assert wall_distance(raw, pose, g).max() > 2.0
+
+
+def test_featurize_frames_before_zero_are_empty_and_maps_are_exact():
+    scene = synthetic_scene()
+    s = featurize(scene, 1, CPU)
+    v = CPU.n_z
+    assert s.lidar[: 2 * v].any(axis=(1, 2)).sum() >= 2
+    assert s.lidar[2 * v :].sum() == 0
+    pose = scene.ego_pose(1)
+    g = CPU.grid
+    assert (s.drivable == rasterize_reference(scene.drivable, pose, g)).all()
+    assert s.map.shape == (len(BEV_MAP_LAYERS), *g.shape)
+    hw = default_half_width(g)
+    for m, name in enumerate(BEV_MAP_LAYERS):
+        ref = rasterize_reference(polygonal(scene.map.layers[name], hw), pose, g)
+        assert (s.map[m] == ref).all(), name
+        assert s.map[m].sum() > 0, name
+    # Sweeps passed in are used instead of scene.lidar.
+    empty = {f: np.zeros((0, 4), np.float32) for f in range(scene.n_frames)}
+    assert featurize(scene, 1, CPU, sweeps=empty).lidar.sum() == 0
+
+
+def test_featurize_paper_preset_shapes_and_drivable():
+    scene = synthetic_scene(n_frames=3, beams=8, n_az=180)
+    s = featurize(scene, 2, "paper")
+    assert PAPER.grid.shape == (938, 625)
+    assert s.lidar.shape == (16 * 10, 938, 625)
+    assert s.map.shape == (len(BEV_MAP_LAYERS), 938, 625) and s.drivable.shape == (938, 625)
+    assert s.lidar[3 * 16 :].sum() == 0 and s.lidar[:16].sum() > 0
+    ref = rasterize_reference(scene.drivable, scene.ego_pose(2), PAPER.grid)
+    assert int((s.drivable != ref).sum()) == 0
+
+
+def test_drivable_mask_and_map_raster_on_random_map_rotated():
+    rng = np.random.default_rng(12)
+    m = make_map(rng)
+    hw = default_half_width(CPU.grid)
+    for _ in range(3):
+        pose = random_pose(rng)
+        d = drivable_mask(m, pose, CPU.grid)
+        assert (d == rasterize_reference(m.drivable, pose, CPU.grid)).all()
+        r = map_raster(m, pose, CPU.grid, layers=("lane_boundaries", "markings", "parking"))
+        assert r.shape == (3, *CPU.grid.shape)
+        for c, name in enumerate(("lane_boundaries", "markings", "parking")):
+            ref = rasterize_reference(polygonal(m.layers[name], hw), pose, CPU.grid)
+            assert (r[c] == ref).all(), name
+
+
+def test_featurize_bad_input():
+    scene = synthetic_scene(n_frames=3)
+    for bad in (-1, 3, 1.5, True):
+        with pytest.raises(ValueError, match="frame"):
+            featurize(scene, bad, CPU)
+    with pytest.raises(ValueError, match="preset"):
+        featurize(scene, 0, "nope")
+    with pytest.raises(ValueError, match="scene"):
+        featurize(object(), 0, CPU)
+    with pytest.raises(ValueError, match="half_width"):
+        map_raster(scene.map, scene.ego_pose(0), CPU.grid, half_width=-1.0)
+    with pytest.raises(ValueError, match="layer"):
+        map_raster(scene.map, scene.ego_pose(0), CPU.grid, layers=("roads",))
+    good = featurize(scene, 0, CPU)
+    with pytest.raises(ValueError, match="BevSample.map"):
+        BevSample(good.lidar, good.map.astype(np.float32), good.drivable, 0, good.pose)
