@@ -1,0 +1,470 @@
+"""Tests of the LiDAR (scenegym.sensors): caster vs brute force, occlusion, frames, materials."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pickle
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import LineString, Point, box
+
+from scenegym.geometry import boxes_world_to_frame, world_to_frame
+from scenegym.presets import PRESETS, LidarConfig
+from scenegym.scene import MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
+from scenegym.sensors import (
+    GROUND,
+    NO_HIT,
+    Boxes3D,
+    LidarSource,
+    MaterialRaster,
+    Sweep,
+    actor_primitives,
+    cast_rays,
+    cast_rays_reference,
+    make_lidar_source,
+)
+
+M = {name: i for i, name in enumerate(MATERIALS)}
+
+# A small sensor for the brute-force comparisons; includes a horizontal beam (0 deg) and beams
+# pointing up, which exercise the degenerate branches of the slab tests.
+SMALL = LidarConfig(
+    beam_angles_deg=(10.0, 2.0, 0.0, -1.0, -3.0, -6.0, -10.0, -15.0, -20.0, -24.8),
+    n_azimuth=720,
+    range_noise_std=0.0,
+    dropout=0.0,
+    intensity_noise_std=0.0,
+)
+QUIET = dataclasses.replace(
+    PRESETS["cpu"].lidar, range_noise_std=0.0, dropout=0.0, intensity_noise_std=0.0
+)
+
+
+def cross_map(structures: Structures | None = None) -> MapLayers:
+    """Two crossing 14 m roads, 3 m sidewalks, a centre line on the x road; world frame."""
+    drivable = box(-150, -7, 150, 7).union(box(-7, -150, 7, 150))
+    sidewalks = box(-150, -10, 150, 10).union(box(-10, -150, 10, 150)).difference(drivable)
+    layers = {name: shapely.GeometryCollection() for name in MAP_LAYERS}
+    layers.update(
+        drivable=drivable,
+        lane_surfaces=drivable,
+        sidewalks=sidewalks,
+        markings=LineString([(-150, 0), (-8, 0)]).union(LineString([(8, 0), (150, 0)])),
+    )
+    return MapLayers(layers, structures if structures is not None else Structures.empty())
+
+
+def random_world(seed: int, n_actors: int = 30, n_structures: int = 25):
+    """A random layout around an ego at the origin (two frames, actors move)."""
+    rng = np.random.default_rng(seed)
+    a = n_actors + 1
+    boxes = np.zeros((2, a, 5))
+    # Actors at least 12 m and structures at least 35 m from the ego (none contains the sensor).
+    ang, dist = rng.uniform(-np.pi, np.pi, a), rng.uniform(12, 60, a)
+    boxes[:, :, 0] = dist * np.cos(ang)
+    boxes[:, :, 1] = dist * np.sin(ang)
+    boxes[:, :, 2] = rng.uniform(3.5, 12.0, a)
+    boxes[:, :, 3] = rng.uniform(1.6, 2.6, a)
+    boxes[:, :, 4] = rng.uniform(-np.pi, np.pi, a)
+    boxes[1, :, 0] += rng.uniform(-1, 1, a)
+    boxes[:, 0] = [0.0, 0.0, 4.6, 1.9, rng.uniform(-np.pi, np.pi)]
+    valid = np.ones((2, a), dtype=bool)
+    valid[1, 1] = False
+    boxes[1, 1] = np.nan
+    z = np.stack([rng.uniform(0, 0.3, a), rng.uniform(1.4, 3.8, a)], axis=1)
+    classes = rng.integers(0, 4, a)
+    s = n_structures
+    ang, dist = rng.uniform(-np.pi, np.pi, s), rng.uniform(35, 110, s)
+    st_boxes = np.stack(
+        [
+            dist * np.cos(ang),
+            dist * np.sin(ang),
+            rng.uniform(0.3, 30, s),
+            rng.uniform(0.3, 20, s),
+            rng.uniform(-np.pi, np.pi, s),
+        ],
+        axis=1,
+    )
+    st_z = np.stack([rng.uniform(0, 3, s), rng.uniform(0.5, 25, s)], axis=1)
+    # An overpass above the sensor (its footprint contains the sensor) and a box straddling
+    # the azimuth seam (directly behind the ego).
+    st_boxes[0] = [0.0, 0.0, 100.0, 12.0, 0.3]
+    st_z[0] = [4.0, 1.5]
+    st_boxes[1] = [-25.0, 0.0, 3.0, 12.0, 0.0]
+    st_z[1] = [0.0, 5.0]
+    structures = Structures(st_boxes, st_z, rng.integers(5, 8, s))
+    return cross_map(structures), boxes, valid, z, classes
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_caster_matches_brute_force_reference(seed):
+    scene_map, boxes, valid, z, classes = random_world(seed)
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, SMALL, seed)
+    for frame in range(2):
+        fast, prims = src.cast(frame, method="numba")
+        ref, _ = src.cast(frame, method="reference")
+        assert fast.t.shape == (SMALL.n_beams, SMALL.n_azimuth)
+        np.testing.assert_array_equal(np.isfinite(fast.t), np.isfinite(ref.t))
+        both = np.isfinite(ref.t)
+        assert np.abs(fast.t[both] - ref.t[both]).max() < 1e-3  # 1 mm
+        # Ties (rays through an edge shared by two boxes) may pick either box.
+        assert (fast.prim == ref.prim).mean() > 0.999
+        same = fast.prim == ref.prim
+        assert np.abs(fast.cos_incidence[same] - ref.cos_incidence[same]).max() < 1e-4
+        kinds = set(np.unique(fast.prim[fast.prim >= 0]))
+        assert len(kinds) > 10, "the layout should put many boxes in view"
+        assert (fast.prim == GROUND).any() and (fast.prim == NO_HIT).any()
+        # The overpass (structure 0) is hit from below by the upward beam.
+        assert (prims.owner[fast.prim[fast.prim >= 0]] == -1).any()
+
+
+def test_caster_matches_reference_paper_preset():
+    scene_map, boxes, valid, z, classes = random_world(7, n_actors=45, n_structures=40)
+    lidar = dataclasses.replace(PRESETS["paper"].lidar, range_noise_std=0.0, dropout=0.0)
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 0)
+    fast = src.sweep(0, noise=False)
+    ref = src.sweep(0, method="reference", noise=False)
+    assert fast.range.shape == (64, 2083) and fast.range.dtype == np.float32
+    assert np.abs(fast.range.astype(np.float64) - ref.range).max() < 1e-3
+    assert (fast.owner == ref.owner).mean() > 0.999
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_sweep_finish_matches_reference(noise):
+    scene_map, boxes, valid, z, classes = random_world(3)
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, PRESETS["cpu"].lidar, 5)
+    hits, prims = src.cast(0)
+    fast = src._finish(0, hits, prims, noise=noise, fast=True)
+    ref = src._finish(0, hits, prims, noise=noise, fast=False)
+    np.testing.assert_array_equal(fast.range > 0, ref.range > 0)
+    assert np.abs(fast.range - ref.range).max() < 1e-5
+    assert np.abs(fast.intensity.astype(int) - ref.intensity).max() <= 1
+    assert (fast.material == ref.material).mean() > 0.9999
+    np.testing.assert_array_equal(fast.owner == Sweep.GROUND_OWNER, ref.owner == Sweep.GROUND_OWNER)
+
+
+def make_scene(boxes, z, classes, lidar, *, structures=None, seed=0) -> Scene:
+    f, a = boxes.shape[:2]
+    valid = np.isfinite(boxes).all(axis=-1)
+    scene_map = cross_map(structures)
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, seed)
+    return Scene(
+        scenario="test",
+        seed=seed,
+        preset="cpu",
+        map=scene_map,
+        boxes=boxes,
+        valid=valid,
+        parked=np.zeros(a, dtype=bool),
+        z=z,
+        classes=np.asarray(classes, dtype=np.int64),
+        actor_ids=np.arange(a, dtype=np.int64),
+        speeds=np.zeros((f, a)),
+        ego_index=0,
+        lidar_source=src,
+        beam_angles=lidar.beam_angles(),
+        azimuths=lidar.azimuths(),
+        sensor_offset=np.array([lidar.mount_x, 0.0, lidar.mount_height]),
+    )
+
+
+def labelled_points(scene: Scene, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """``scene.lidar(frame)`` and the owner of each point (same order: row-major hits)."""
+    src = scene.lidar_source
+    assert isinstance(src, LidarSource)
+    sweep = src.sweep(frame)
+    pts = scene.lidar(frame)
+    return pts, sweep.owner[sweep.range > 0]
+
+
+def three_actor_boxes(ego_heading: float) -> np.ndarray:
+    """Ego at (5, -3.5); a car 12 m ahead of it; a second car hidden behind a bus; a far car."""
+    pose = np.array([5.0, -3.5, ego_heading])
+    c, s = math.cos(ego_heading), math.sin(ego_heading)
+
+    def ahead(dx, dy, theta, length, width):
+        return [pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, length, width, theta]
+
+    frame = np.array(
+        [
+            [pose[0], pose[1], 4.6, 1.9, ego_heading],  # 0: SDV
+            ahead(12.0, 0.0, ego_heading + 0.2, 4.5, 1.9),  # 1: visible car
+            ahead(0.0, 14.0, ego_heading, 12.0, 2.6),  # 2: bus, left of the ego
+            ahead(0.0, 24.0, ego_heading + 0.1, 4.4, 1.8),  # 3: car hidden behind the bus
+            ahead(-30.0, 0.0, ego_heading, 4.4, 1.8),  # 4: car behind the ego
+        ]
+    )
+    return np.stack([frame, frame])
+
+
+Z = np.array([[0.0, 1.6], [0.0, 1.5], [0.0, 3.2], [0.0, 1.5], [0.0, 1.5]])
+CLASSES = np.array([0, 0, 3, 1, 0])
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.4, -1.1])
+def test_visible_actor_points_inside_its_box(heading):
+    lidar = dataclasses.replace(QUIET, mount_x=0.8)
+    scene = make_scene(three_actor_boxes(heading), Z, CLASSES, lidar)
+    pts, owner = labelled_points(scene, 0)
+    assert pts.dtype == np.float32 and pts.shape[1] == 4
+    ego_box = scene.boxes[0, 0]
+    pose = np.array([ego_box[0], ego_box[1], ego_box[4]])
+    for actor in (1, 4):
+        mine = pts[owner == actor]
+        assert len(mine) > 30, f"actor {actor} should be seen"
+        b = boxes_world_to_frame(scene.boxes[0, actor], pose)
+        local = world_to_frame(mine[:, :2].astype(np.float64), np.array([b[0], b[1], b[4]]))
+        assert (np.abs(local[:, 0]) <= b[2] / 2 + 1e-3).all()
+        assert (np.abs(local[:, 1]) <= b[3] / 2 + 1e-3).all()
+        assert (mine[:, 2] >= Z[actor, 0] - 1e-3).all()
+        assert (mine[:, 2] <= Z[actor, 0] + Z[actor, 1] + 1e-3).all()
+    assert not (owner == 0).any(), "the SDV's own box must not be hit"
+
+
+def test_noisy_points_near_their_box():
+    scene = make_scene(three_actor_boxes(0.3), Z, CLASSES, PRESETS["cpu"].lidar, seed=3)
+    pts, owner = labelled_points(scene, 0)
+    mine = pts[owner == 1]
+    b = boxes_world_to_frame(scene.boxes[0, 1], scene.ego_pose(0))
+    local = world_to_frame(mine[:, :2].astype(np.float64), np.array([b[0], b[1], b[4]]))
+    tol = 6 * PRESETS["cpu"].lidar.range_noise_std
+    assert len(mine) > 30
+    assert (np.abs(local[:, 0]) <= b[2] / 2 + tol).all()
+    assert (np.abs(local[:, 1]) <= b[3] / 2 + tol).all()
+
+
+def test_hidden_actor_gets_no_points():
+    boxes = three_actor_boxes(0.7)
+    scene = make_scene(boxes, Z, CLASSES, QUIET)
+    _, owner = labelled_points(scene, 0)
+    assert (owner == 2).sum() > 50
+    assert not (owner == 3).any(), "the car behind the bus must be occluded"
+    # Without the bus the same car is seen: the test can fail.
+    boxes_no_bus = boxes.copy()
+    boxes_no_bus[:, 2] = np.nan
+    scene = make_scene(boxes_no_bus, Z, CLASSES, QUIET)
+    _, owner = labelled_points(scene, 0)
+    assert (owner == 3).sum() > 10
+
+
+def test_structures_occlude_and_are_hit():
+    boxes = three_actor_boxes(0.0)
+    # A building wall between the ego and the car ahead.
+    wall = Structures(
+        np.array([[11.0, -3.5, 0.5, 8.0, 0.0]]), np.array([[0.0, 6.0]]), np.array([5])
+    )
+    scene = make_scene(boxes, Z, CLASSES, QUIET, structures=wall)
+    pts, owner = labelled_points(scene, 0)
+    assert not (owner == 1).any()
+    wall_pts = pts[owner == -1]
+    assert len(wall_pts) > 50
+    np.testing.assert_allclose(wall_pts[:, 0], 6.0 - 0.25, atol=1e-3)  # the wall's near face
+
+
+@pytest.mark.parametrize("heading", [0.0, 1.9])
+def test_ground_points_at_zero_height(heading):
+    lidar = dataclasses.replace(QUIET, mount_x=1.2, mount_height=1.9)
+    scene = make_scene(three_actor_boxes(heading), Z, CLASSES, lidar)
+    pts, owner = labelled_points(scene, 0)
+    ground = pts[owner == Sweep.GROUND_OWNER]
+    assert len(ground) > 0.5 * len(pts)
+    assert np.abs(ground[:, 2]).max() < 1e-3
+    # The nearest ground ring: lowest beam from the mount height, around the sensor.
+    horiz = np.hypot(ground[:, 0] - lidar.mount_x, ground[:, 1])
+    expected = lidar.mount_height / math.tan(math.radians(24.8))
+    assert horiz.min() == pytest.approx(expected, rel=1e-3)
+
+
+def test_scene_lidar_matches_independent_projection():
+    """``Scene.lidar`` (ego frame) equals world hit points from the reference, transformed."""
+    lidar = dataclasses.replace(QUIET, mount_x=0.5)
+    scene = make_scene(three_actor_boxes(2.0), Z, CLASSES, lidar)
+    src = scene.lidar_source
+    ref, _ = src.cast(1, method="reference")
+    origin, heading = src.sensor_pose(1)
+    ok = np.isfinite(ref.t) & (ref.t >= lidar.min_range)
+    b, a = np.nonzero(ok)
+    el, phi = lidar.beam_angles()[b], lidar.azimuths()[a] + heading
+    world = origin + ref.t[b, a, None] * np.stack(
+        [np.cos(el) * np.cos(phi), np.cos(el) * np.sin(phi), np.sin(el)], axis=1
+    )
+    ego = world_to_frame(world[:, :2], scene.ego_pose(1))
+    pts = scene.lidar(1)
+    assert pts.shape == (len(b), 4)
+    np.testing.assert_allclose(pts[:, :2], ego, atol=1e-3)
+    np.testing.assert_allclose(pts[:, 2], world[:, 2], atol=1e-3)
+    assert (pts[:, 3] >= 0).all() and (pts[:, 3] <= 1).all()
+
+
+def test_ground_materials_follow_the_map():
+    scene = make_scene(three_actor_boxes(0.0), Z, CLASSES, QUIET)
+    src = scene.lidar_source
+    sweep = src.sweep(0)
+    ground = sweep.owner == Sweep.GROUND_OWNER
+    origin, heading = src.sensor_pose(0)
+    b, a = np.nonzero(ground)
+    el, phi = src.beam_angles[b], src.azimuths[a] + heading
+    horiz = sweep.true_range[b, a] * np.cos(el)
+    x, y = origin[0] + horiz * np.cos(phi), origin[1] + horiz * np.sin(phi)
+    layers = scene.map.layers
+    expected = np.full(len(x), M["grass"])
+    expected[shapely.contains_xy(layers["drivable"], x, y)] = M["asphalt"]
+    expected[shapely.contains_xy(layers["sidewalks"], x, y)] = M["concrete"]
+    paint = shapely.buffer(layers["markings"], 0.075)
+    expected[shapely.contains_xy(paint, x, y)] = M["lane_paint"]
+    got = sweep.material[b, a]
+    # The raster is exact to about one 0.1 m cell at edges.
+    edge = shapely.dwithin(
+        shapely.union_all(
+            [shapely.boundary(g) for g in (layers["drivable"], layers["sidewalks"], paint)]
+        ),
+        shapely.points(x, y),
+        0.2,
+    )
+    assert (got[~edge] == expected[~edge]).all()
+    for name in ("asphalt", "concrete", "grass", "lane_paint"):
+        assert (got == M[name]).sum() > 0, name
+    inten = sweep.intensity[b, a].astype(float)
+    assert inten[got == M["lane_paint"]].mean() > 2 * inten[got == M["asphalt"]].mean()
+    assert inten[got == M["concrete"]].mean() > inten[got == M["asphalt"]].mean()
+
+
+def test_material_raster_lookup():
+    raster = MaterialRaster.from_map(cross_map())
+    x = np.array([20.0, 20.0, 20.0, 50.0, 1e6])
+    y = np.array([3.0, 8.5, 0.0, 50.0, 0.0])
+    np.testing.assert_array_equal(
+        raster.lookup(x, y),
+        [M["asphalt"], M["concrete"], M["lane_paint"], M["grass"], M["grass"]],
+    )
+    assert raster.codes.dtype == np.uint8
+    assert Point(20.0, 8.5).within(cross_map().layers["sidewalks"])
+
+
+def test_deterministic_and_seeded_per_frame():
+    scene_map, boxes, valid, z, classes = random_world(4)
+    lidar = PRESETS["cpu"].lidar
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 11)
+    again = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 11)
+    other = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 12)
+    r0, i0 = src(0)
+    assert r0.dtype == np.float32 and i0.dtype == np.uint8
+    assert r0.shape == i0.shape == (lidar.n_beams, lidar.n_azimuth)
+    np.testing.assert_array_equal(r0, again(0)[0])
+    np.testing.assert_array_equal(i0, again(0)[1])
+    assert not np.array_equal(r0, other(0)[0])
+    # Evaluation order does not matter, and a pickled source gives the same sweeps.
+    r1 = src(1)[0]
+    np.testing.assert_array_equal(src(0)[0], r0)
+    clone = pickle.loads(pickle.dumps(src))
+    np.testing.assert_array_equal(clone(1)[0], r1)
+    # Noise and dropout are there, at about the configured sizes.
+    quiet = src.sweep(0, noise=False)
+    both = (r0 > 0) & (quiet.range > 0)
+    assert np.std(r0[both] - quiet.range[both]) == pytest.approx(lidar.range_noise_std, rel=0.2)
+    dropped = (quiet.range > 0) & (r0 == 0)
+    assert dropped.sum() / (quiet.range > 0).sum() == pytest.approx(lidar.dropout, rel=0.4)
+    assert (i0[r0 == 0] == 0).all()
+    assert (r0[r0 > 0] <= lidar.max_range).all() and (r0[r0 > 0] >= lidar.min_range - 0.2).all()
+
+
+def test_max_range_limits_returns():
+    lidar = dataclasses.replace(QUIET, max_range=20.0, min_range=0.5)
+    scene = make_scene(three_actor_boxes(0.0), Z, CLASSES, lidar)
+    rng, _ = scene.range_image(0)
+    assert rng.max() <= 20.0 and (rng > 0).any()
+    assert not (labelled_points(scene, 0)[1] == 4).any(), "the car 30 m behind is out of range"
+
+
+def test_actor_parts_stay_inside_the_box():
+    boxes = np.array([[3.0, -2.0, 4.5, 1.9, 0.7]] * 4)
+    z = np.array([[0.2, 1.5]] * 4)
+    parts = actor_primitives(boxes, z, np.arange(4), np.arange(4))
+    assert len(parts) == 7  # two parts per class, one for the bus
+    for p in range(len(parts)):
+        local = world_to_frame(parts.boxes[p, None, :2], np.array([3.0, -2.0, 0.7]))[0]
+        assert abs(local[0]) + parts.boxes[p, 2] / 2 <= 4.5 / 2 + 1e-9
+        assert abs(local[1]) + parts.boxes[p, 3] / 2 <= 1.9 / 2 + 1e-9
+        assert parts.z[p, 0] >= 0.2 - 1e-9 and parts.z[p].sum() <= 1.7 + 1e-9
+    np.testing.assert_array_equal(parts.owner, [0, 0, 1, 1, 2, 2, 3])
+
+
+def test_caster_handles_empty_and_far_geometry():
+    empty = Boxes3D(
+        np.zeros((0, 5)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    )
+    args = (np.array([0.0, 0.0, 1.8]), 0.3, SMALL.beam_angles(), SMALL.azimuths(), 120.0)
+    fast, ref = cast_rays(empty, *args), cast_rays_reference(empty, *args)
+    np.testing.assert_array_equal(fast.prim, ref.prim)
+    up = SMALL.beam_angles() >= 0
+    assert (fast.prim[up] == NO_HIT).all() and (fast.prim[~up] == GROUND).all()
+    far = Boxes3D(
+        np.array([[500.0, 0.0, 10.0, 10.0, 0.0]]),
+        np.array([[0.0, 50.0]]),
+        np.array([5]),
+        np.array([-1]),
+    )
+    assert (cast_rays(far, *args).prim >= 0).sum() == 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"beam_angles_deg": ()}, "beam_angles_deg"),
+        ({"beam_angles_deg": (-5.0, 1.0)}, "beam_angles_deg"),
+        ({"beam_angles_deg": (2.0, 2.0)}, "beam_angles_deg"),
+        ({"beam_angles_deg": (95.0, 0.0)}, "beam_angles_deg"),
+        ({"max_range": -1.0}, "max_range"),
+        ({"max_range": 0.0}, "max_range"),
+        ({"min_range": -0.5}, "min_range"),
+        ({"n_azimuth": 0}, "n_azimuth"),
+        ({"mount_height": -1.0}, "mount_height"),
+        ({"range_noise_std": -0.1}, "range_noise_std"),
+        ({"dropout": 1.5}, "dropout"),
+        ({"reflectivity": (0.5, 0.5)}, "reflectivity"),
+        ({"reflectivity": (2.0,) * 8}, "reflectivity"),
+        ({"intensity_noise_std": -1.0}, "intensity_noise_std"),
+    ],
+)
+def test_bad_sensor_configuration_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        LidarConfig(**kwargs)
+
+
+def test_bad_source_arguments_name_the_argument():
+    scene_map, boxes, valid, z, classes = random_world(0, n_actors=3, n_structures=2)
+    good = dict(
+        scene_map=scene_map,
+        boxes=boxes,
+        valid=valid,
+        z=z,
+        classes=classes,
+        ego_index=0,
+        lidar=SMALL,
+        seed=0,
+    )
+    make_lidar_source(**good)
+    bad_valid = valid.copy()
+    bad_valid[0, 0] = False
+    cases = [
+        ({"boxes": boxes[..., :4]}, "boxes"),
+        ({"valid": valid.astype(int)}, "valid"),
+        ({"z": z[:, :1]}, "z"),
+        ({"classes": classes + 10}, "classes"),
+        ({"ego_index": 99}, "ego_index"),
+        ({"seed": -1}, "seed"),
+        ({"lidar": PRESETS["cpu"]}, "lidar"),
+        ({"scene_map": {}}, "scene_map"),
+        ({"valid": bad_valid}, "ego_index"),
+    ]
+    for change, name in cases:
+        with pytest.raises(ValueError, match=name):
+            make_lidar_source(**{**good, **change})
+    src = make_lidar_source(**good)
+    with pytest.raises(ValueError, match="frame"):
+        src(2)
+    with pytest.raises(ValueError, match="method"):
+        src.cast(0, method="embree")
