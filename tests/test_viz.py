@@ -378,3 +378,30 @@ def test_replay_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     rc = replay_main([str(empty), "--scene", "0", "--out", str(tmp_path / "o.rrd")])
     assert rc != 0 and str(empty) in capsys.readouterr().err
     assert not (tmp_path / "o.rrd").exists()
+
+
+def test_sweep_projector_matches_scene_lidar() -> None:
+    from scenegym.viz.log import SweepProjector
+
+    scene = make_scene(n_beams=16, n_az=128)
+    proj = SweepProjector.for_scene(scene)
+    assert SweepProjector.for_scene(scene) is proj
+    for frame in (0, 5):
+        want = scene.lidar(frame)
+        got = proj(*scene.range_image(frame))
+        assert got.shape == want.shape and got.dtype == np.float32
+        np.testing.assert_allclose(got, want, atol=1e-4)
+    with pytest.raises(ValueError, match="range"):
+        proj(np.zeros((2, 2), np.float32), np.zeros((2, 2), np.uint8))
+
+
+def test_colormap_packed_matches_rgb() -> None:
+    from scenegym.viz.log import colormap
+
+    v = np.linspace(-1, 5, 40)
+    rgb = colormap(v, -0.3, 4.0).astype(np.uint32)
+    packed = colormap(v, -0.3, 4.0, packed=True)
+    np.testing.assert_array_equal(
+        packed, (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | 255
+    )
+    assert tuple(colormap(np.array([-9.0]), 0, 1)[0]) != tuple(colormap(np.array([9.0]), 0, 1)[0])

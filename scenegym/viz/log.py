@@ -23,9 +23,11 @@ Timelines: ``frame`` (sequence) and ``time`` (duration, ``frame * dt`` seconds).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 import rerun as rr
 import shapely
@@ -40,6 +42,7 @@ __all__ = [
     "DEFAULT_LIDAR_VOXEL",
     "FILLED_LAYERS",
     "LAYER_COLORS",
+    "SweepProjector",
     "colormap",
     "lidar_to_world",
     "log_bev",
@@ -116,21 +119,30 @@ _CMAP_LUT: np.ndarray = np.stack(
 ).astype(np.uint8)
 
 
-def colormap(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Map values to RGB with a blue-green-red ramp.
+_CMAP_PACKED: np.ndarray = (
+    (_CMAP_LUT[:, 0].astype(np.uint32) << 24)
+    | (_CMAP_LUT[:, 1].astype(np.uint32) << 16)
+    | (_CMAP_LUT[:, 2].astype(np.uint32) << 8)
+    | np.uint32(255)
+)
+
+
+def colormap(values: np.ndarray, lo: float, hi: float, *, packed: bool = False) -> np.ndarray:
+    """Map values to colours with a blue-green-red ramp.
 
     Args:
         values: float array ``[N]``.
         lo, hi: the values mapped to the two ends of the ramp.
+        packed: return Rerun's packed ``0xRRGGBBAA`` uint32 (much faster to log).
 
     Returns:
-        uint8 ``[N, 3]``.
+        uint8 ``[N, 3]`` RGB, or uint32 ``[N]`` if ``packed``.
     """
     if not hi > lo:
         raise ValueError(f"colormap needs hi > lo, got lo={lo}, hi={hi}")
     t = (np.asarray(values, dtype=np.float32) - lo) * (255.0 / (hi - lo))
     idx = np.clip(np.nan_to_num(t, nan=0.0), 0, 255).astype(np.uint8)
-    return _CMAP_LUT[idx]
+    return _CMAP_PACKED[idx] if packed else _CMAP_LUT[idx]
 
 
 def _np(x: Any, dtype: Any = np.float64) -> np.ndarray:
@@ -311,6 +323,33 @@ def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = Tr
 # LiDAR
 
 
+@numba.njit(cache=True)
+def _first_per_key(key: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Indices (increasing) of the first occurrence of each value of ``key``; open addressing."""
+    n = key.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    table = np.full(size, -1, dtype=np.int64)
+    keep = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        k = key[i]
+        h = (k * np.int64(-7046029254386353131)) & mask  # multiplicative hash, wraps
+        while True:
+            j = table[h]
+            if j < 0:
+                table[h] = i
+                keep[m] = i
+                m += 1
+                break
+            if key[j] == k:
+                break
+            h = (h + 1) & mask
+    return keep[:m]
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """Indices of the first point (in input order) of each occupied voxel.
 
@@ -331,10 +370,10 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     k = np.floor(p[:, :3].astype(np.float64) / voxel).astype(np.int64)
     k -= k.min(axis=0)
     span = k.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0**62:
+        raise ValueError(f"voxel {voxel} is too small for points spanning {span} voxels")
     key = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
-    _, first = np.unique(key, return_index=True)
-    first.sort()
-    return first.astype(np.int64)
+    return _first_per_key(key)
 
 
 def voxel_downsample_reference(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -353,6 +392,64 @@ def voxel_downsample_reference(points: np.ndarray, voxel: float) -> np.ndarray:
             seen.add(key)
             keep.append(i)
     return np.asarray(keep, dtype=np.int64)
+
+
+class SweepProjector:
+    """Range images to ego-frame points with the sensor's trigonometry tabulated once.
+
+    The fast path of ``Scene.lidar`` (same points, same order, float32 arithmetic).
+
+    Args:
+        beam_angles: float ``[B]`` vertical beam angles [rad].
+        azimuths: float ``[Az]`` column azimuths [rad], ego frame.
+        sensor_offset: float ``[3]`` sensor position in the ego frame [m].
+    """
+
+    def __init__(
+        self, beam_angles: np.ndarray, azimuths: np.ndarray, sensor_offset: np.ndarray
+    ) -> None:
+        el = np.asarray(beam_angles, dtype=np.float64)[:, None]
+        az = np.asarray(azimuths, dtype=np.float64)[None, :]
+        self.offset = np.asarray(sensor_offset, dtype=np.float32).reshape(3)
+        shape = (el.shape[0], az.shape[1])
+        self.dirs = np.stack(
+            [
+                np.cos(el) * np.cos(az),
+                np.cos(el) * np.sin(az),
+                np.broadcast_to(np.sin(el), shape),
+            ]
+        ).astype(np.float32)  # [3, B, Az]
+
+    @classmethod
+    def for_scene(cls, scene: Scene) -> SweepProjector:
+        """The projector of a scene's sensor (cached per scene)."""
+        proj = _PROJECTORS.get(scene)
+        if proj is None:
+            if scene.beam_angles is None or scene.azimuths is None or scene.sensor_offset is None:
+                raise ValueError(
+                    "scene has no sensor tables (beam_angles, azimuths, sensor_offset)"
+                )
+            proj = cls(scene.beam_angles, scene.azimuths, scene.sensor_offset)
+            _PROJECTORS[scene] = proj
+        return proj
+
+    def __call__(self, rng: np.ndarray, intensity: np.ndarray) -> np.ndarray:
+        """``(range [B, Az] m, intensity uint8 [B, Az])`` -> float32 ``[P, 4]`` (x, y, z, i in [0, 1])."""
+        if rng.shape != self.dirs.shape[1:] or intensity.shape != rng.shape:
+            raise ValueError(
+                f"range and intensity must be {list(self.dirs.shape[1:])}, "
+                f"got {list(rng.shape)} and {list(intensity.shape)}"
+            )
+        hit = rng > 0
+        r = rng[hit].astype(np.float32)
+        pts = np.empty((r.shape[0], 4), dtype=np.float32)
+        for c in range(3):
+            pts[:, c] = self.offset[c] + r * self.dirs[c][hit]
+        pts[:, 3] = intensity[hit].astype(np.float32) * np.float32(1 / 255)
+        return pts
+
+
+_PROJECTORS: weakref.WeakKeyDictionary[Scene, SweepProjector] = weakref.WeakKeyDictionary()
 
 
 def lidar_to_world(points: np.ndarray, ego_pose: np.ndarray) -> np.ndarray:
@@ -388,9 +485,9 @@ def _log_lidar(
         points_ego = points_ego[voxel_downsample(points_ego, lidar_voxel)]
     world = lidar_to_world(points_ego, ego_pose)
     if color_by == "height":
-        colors = colormap(points_ego[:, 2], -0.3, 4.0)
+        colors = colormap(points_ego[:, 2], -0.3, 4.0, packed=True)
     else:
-        colors = colormap(points_ego[:, 3], 0.0, 1.0)
+        colors = colormap(points_ego[:, 3], 0.0, 1.0, packed=True)
     rec.log("world/lidar", rr.Points3D(world, colors=colors))
     return int(world.shape[0])
 
@@ -453,7 +550,8 @@ def log_frame(
         color_by: ``"height"`` or ``"intensity"``.
         lidar_voxel: thin the sweep to one point per voxel of this edge [m]; None or 0 keeps all.
         t_future: ground-truth future waypoints drawn per actor; the preset's ``T_f`` if None.
-        lidar_points: float32 ``[P, 4]`` ego-frame sweep to log instead of ``scene.lidar(frame)``.
+        lidar_points: float32 ``[P, 4]`` ego-frame sweep to log instead of the scene's own
+            (``scene.lidar(frame)``, computed by ``SweepProjector``).
 
     Returns:
         Counts logged: ``{"actors": ..., "lidar_points": ...}``.
@@ -474,7 +572,10 @@ def log_frame(
     )
     n_points = 0
     if with_lidar:
-        pts = scene.lidar(frame) if lidar_points is None else np.asarray(lidar_points)
+        if lidar_points is None:
+            pts = SweepProjector.for_scene(scene)(*scene.range_image(frame))
+        else:
+            pts = np.asarray(lidar_points)
         n_points = _log_lidar(rec, pts, pose, color_by=color_by, lidar_voxel=lidar_voxel)
 
     sel = scene.valid[frame].copy()
