@@ -56,12 +56,12 @@ def trajectory_terms(
         if loss.kind != "vanilla":
             terms[loss.kind] = zero
         return terms
-    base = losses.vanilla(pred, gt)  # [N, T]
+    base = losses.vanilla(pred, gt, valid)  # [N, T]
     terms = {"trajectory": _masked_mean(base, valid)}
     if loss.kind == "offroad":
         # Niedoba et al.: x, y terms of off-road false-positive waypoints upweighted by lambda;
         # reported as the extra part beyond the vanilla loss.
-        up = losses.offroad(pred, gt, drivable, grid, factor=lam, batch_index=batch_index)
+        up = losses.offroad(pred, gt, drivable, grid, valid, weight=lam, batch_index=batch_index)
         terms["offroad"] = _masked_mean(up - base, valid)
     elif loss.kind == "ellipse":
         e = losses.ellipse_loss(

@@ -1,0 +1,293 @@
+"""The MultiXNet-style model: rotated IoU/NMS against references, RoI sampling, targets,
+decoding, the frame transform, the forward contract and overfitting one batch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from shapely.geometry import Polygon
+
+from agents.config import LossConfig, ModelConfig
+from agents.model import (
+    MultiXNet,
+    actor_to_ego,
+    box_iou_rotated,
+    build_targets,
+    decode_boxes,
+    encode_boxes,
+    nms_rotated,
+    nms_rotated_reference,
+    rotated_roi_features,
+)
+from agents.model.detection import feature_cell_centers
+from agents.model.roi import roi_sample_points
+from scenegym.geometry import Grid, box_corners
+from scenegym.presets import get_preset
+
+T_F = get_preset("cpu").t_future
+
+
+def _random_boxes(n: int, seed: int, spread: float = 4.0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(n, 2, generator=g) * spread
+    lw = torch.rand(n, 2, generator=g) * 3 + 0.5
+    th = torch.rand(n, 1, generator=g) * 2 * math.pi - math.pi
+    return torch.cat([xy, lw, th], 1)
+
+
+def test_rotated_iou_matches_shapely():
+    a, b = _random_boxes(40, 0), _random_boxes(30, 1)
+    b[0] = a[0]  # identical
+    b[1] = a[1]
+    b[1, 4] = a[1, 4] + math.pi  # same rectangle, flipped heading
+    b[2] = a[2] + torch.tensor([100.0, 0, 0, 0, 0])  # far apart
+    iou = box_iou_rotated(a, b).double().numpy()
+    pa = [Polygon(c) for c in box_corners(a.double().numpy())]
+    pb = [Polygon(c) for c in box_corners(b.double().numpy())]
+    ref = np.array(
+        [
+            [p.intersection(q).area / (p.area + q.area - p.intersection(q).area) for q in pb]
+            for p in pa
+        ]
+    )
+    np.testing.assert_allclose(iou, ref, atol=1e-5)
+    assert iou[0, 0] == pytest.approx(1.0) and iou[1, 1] == pytest.approx(1.0)
+    assert iou[2, 2] == 0.0
+    aligned = box_iou_rotated(a[:30], b, pairwise=False).double().numpy()
+    np.testing.assert_allclose(aligned, np.diag(ref[:30]), atol=1e-5)
+
+
+def test_rotated_iou_axis_aligned_closed_form():
+    a = torch.tensor([[0.0, 0.0, 4.0, 2.0, 0.0]])
+    b = torch.tensor([[1.0, 0.0, 4.0, 2.0, 0.0], [0.0, 0.0, 2.0, 4.0, math.pi / 2]])
+    iou = box_iou_rotated(a, b)[0]
+    assert iou[0].item() == pytest.approx(6.0 / 10.0, abs=1e-6)
+    assert iou[1].item() == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("threshold", [0.05, 0.3, 0.7])
+def test_nms_rotated_matches_reference(threshold):
+    boxes = _random_boxes(60, 3, spread=12.0)
+    # near-duplicates, as neighbouring cells of one object produce
+    boxes = torch.cat(
+        [boxes, boxes[:20] + 0.05 * torch.randn(20, 5, generator=torch.Generator().manual_seed(5))]
+    )
+    scores = torch.rand(80, generator=torch.Generator().manual_seed(4))
+    keep = nms_rotated(boxes, scores, threshold)
+    ref = nms_rotated_reference(boxes, scores, threshold)
+    assert keep.tolist() == ref.tolist()
+    assert len(keep) < 80  # something was suppressed
+    assert nms_rotated(boxes[:0], scores[:0], threshold).numel() == 0
+
+
+def test_encode_decode_roundtrip():
+    boxes = _random_boxes(20, 5)
+    cx, cy = torch.rand(20), torch.rand(20)
+    back = decode_boxes(encode_boxes(boxes, cx, cy, 1.6), cx, cy, 1.6)
+    torch.testing.assert_close(back[:, :4], boxes[:, :4], atol=1e-5, rtol=1e-5)
+    dth = torch.remainder(back[:, 4] - boxes[:, 4] + math.pi, 2 * math.pi) - math.pi
+    assert dth.abs().max() < 1e-5
+
+
+def test_build_targets_against_loop():
+    grid = Grid(-20.0, 20.0, -20.0, 20.0, 0.4)
+    stride = 4
+    shape = (25, 25)
+    gt = torch.tensor(
+        [
+            [[0.0, 0.0, 4.5, 1.9, 0.3], [5.3, -7.1, 10.0, 2.5, 2.0], [30.0, 0.0, 4.0, 2.0, 0.0]],
+            [[-3.0, 4.0, 0.5, 0.5, 0.0], [1.0, 1.0, 4.0, 2.0, -1.0], [0.0, 0.0, 0.0, 0.0, 0.0]],
+        ]
+    )
+    valid = torch.tensor([[True, True, True], [True, True, False]])
+    assigned, codes = build_targets(gt, valid, grid, stride, shape)
+    xs, ys = feature_cell_centers(grid, stride, shape)
+    size = stride * grid.cell
+    for b in range(2):
+        for i in range(shape[0]):
+            for j in range(shape[1]):
+                best, best_d = -1, math.inf
+                for a in range(3):
+                    if not valid[b, a]:
+                        continue
+                    x, y, l, w, th = gt[b, a].tolist()
+                    dx, dy = xs[i].item() - x, ys[j].item() - y
+                    u = math.cos(th) * dx + math.sin(th) * dy
+                    v = -math.sin(th) * dx + math.cos(th) * dy
+                    inside = abs(u) <= l / 2 and abs(v) <= w / 2
+                    centre = (
+                        math.floor((x - grid.x_min) / size) == i
+                        and math.floor((y - grid.y_min) / size) == j
+                    )
+                    if (inside or centre) and dx * dx + dy * dy < best_d:
+                        best, best_d = a, dx * dx + dy * dy
+                assert assigned[b, i, j].item() == best, (b, i, j)
+                if best >= 0:
+                    x, y = gt[b, best, 0].item(), gt[b, best, 1].item()
+                    assert codes[b, i, j, 0].item() == pytest.approx(
+                        (x - xs[i].item()) / size, abs=1e-5
+                    )
+                    assert codes[b, i, j, 1].item() == pytest.approx(
+                        (y - ys[j].item()) / size, abs=1e-5
+                    )
+    # the small box gets its centre cell; the box outside the grid gets nothing
+    assert (assigned[1] == 0).sum() == 1
+    assert (assigned[0] == 2).sum() == 0
+
+
+def test_rotated_roi_features_sample_the_right_points():
+    grid = Grid(-20.0, 20.0, -16.0, 16.0, 0.4)
+    stride = 2
+    h, w = 50, 40
+    xs, ys = feature_cell_centers(grid, stride, (h, w))
+    # channel 0 = x, channel 1 = y: bilinear sampling of a linear ramp is exact
+    feats = torch.stack([xs[:, None].expand(h, w), ys[None, :].expand(h, w)])[None].repeat(
+        2, 1, 1, 1
+    )
+    feats[1] *= 2.0
+    rois = torch.tensor(
+        [[1.0, 2.0, 4.0, 2.0, 0.7], [-3.0, 0.5, 4.0, 2.0, -2.5], [0.0, 0.0, 1.0, 1.0, 0.0]]
+    )
+    batch_index = torch.tensor([0, 1, 1])
+    kw = dict(front=6.0, back=2.0, half_width=3.0)
+    out = rotated_roi_features(feats, rois, batch_index, grid, stride, (5, 4), **kw)
+    pts = roi_sample_points(rois, (5, 4), **kw).float()
+    scale = torch.tensor([1.0, 2.0, 2.0])[:, None, None]
+    torch.testing.assert_close(out[:, 0], pts[..., 0] * scale, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(out[:, 1], pts[..., 1] * scale, atol=1e-4, rtol=1e-4)
+    # heading 0.7: the first sample row lies behind the actor, the last ahead of it
+    ahead = pts[0, -1].mean(0) - pts[0, 0].mean(0)
+    assert torch.allclose(
+        ahead / ahead.norm(), torch.tensor([math.cos(0.7), math.sin(0.7)]), atol=1e-5
+    )
+
+
+def test_actor_to_ego():
+    rois = torch.tensor([[1.0, 2.0, 4.0, 2.0, math.pi / 2]])
+    local = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, -0.2]]])
+    out = actor_to_ego(rois, local)
+    expected = torch.tensor(
+        [
+            [1.0, 2.0, 4.0, 2.0, math.pi / 2],
+            [1.0, 3.0, 4.0, 2.0, math.pi / 2 + 0.1],
+            [0.0, 2.0, 4.0, 2.0, math.pi / 2 - 0.2],
+        ]
+    )
+    torch.testing.assert_close(out[0], expected, atol=1e-6, rtol=1e-6)
+
+
+TINY = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
+
+
+def synthetic_batch(b: int = 2, n_actors: int = 6, seed: int = 0, m: int | None = None) -> dict:
+    """A batch with the training-sample shapes whose LiDAR shows the actors' boxes."""
+    cfg = TINY
+    grid = get_preset(cfg.preset).grid
+    g = torch.Generator().manual_seed(seed)
+    a_max = 64
+    boxes = torch.zeros(b, a_max, 5)
+    boxes[:, :n_actors, 0] = torch.rand(b, n_actors, generator=g) * 50 - 25
+    boxes[:, :n_actors, 1] = torch.rand(b, n_actors, generator=g) * 50 - 25
+    boxes[:, :n_actors, 2] = 4.5
+    boxes[:, :n_actors, 3] = 2.0
+    boxes[:, :n_actors, 4] = torch.rand(b, n_actors, generator=g) * 6 - 3
+    valid = torch.zeros(b, a_max, dtype=torch.bool)
+    valid[:, :n_actors] = True
+    steps = torch.arange(1, T_F + 1, dtype=torch.float32)
+    speed = torch.rand(b, a_max, 1, generator=g) * 1.0
+    future = boxes[:, :, None].repeat(1, 1, T_F, 1)
+    future[..., 0] += boxes[:, :, None, 4].cos() * speed * steps
+    future[..., 1] += boxes[:, :, None, 4].sin() * speed * steps
+    xs, ys = grid.cell_centers()
+    cx = torch.tensor(xs, dtype=torch.float32)[:, None]
+    cy = torch.tensor(ys, dtype=torch.float32)[None, :]
+    occ = torch.zeros(b, *grid.shape)
+    for i in range(b):
+        for a in range(n_actors):
+            x, y, l, w, th = boxes[i, a].tolist()
+            u = math.cos(th) * (cx - x) + math.sin(th) * (cy - y)
+            v = -math.sin(th) * (cx - x) + math.cos(th) * (cy - y)
+            occ[i] = torch.maximum(occ[i], ((u.abs() <= l / 2) & (v.abs() <= w / 2)).float())
+    lidar = occ[:, None].repeat(1, cfg.lidar_channels, 1, 1)
+    raster = torch.zeros(b, cfg.map_channels if m is None else m, *grid.shape)
+    raster[:, 0] = 1.0
+    return {
+        "lidar": lidar,
+        "map": raster,
+        "drivable": torch.ones(b, *grid.shape),
+        "gt_boxes": boxes,
+        "gt_valid": valid,
+        "gt_future": future,
+        "gt_future_valid": valid[:, :, None].repeat(1, 1, T_F),
+        "gt_inside": torch.ones(b, a_max, T_F),
+    }
+
+
+@pytest.mark.parametrize("kind", ["vanilla", "offroad", "ellipse", "point_dtr"])
+def test_training_forward_returns_named_finite_terms(kind):
+    torch.manual_seed(0)
+    model = MultiXNet(TINY, LossConfig(kind=kind)).train()
+    batch = synthetic_batch()
+    batch["drivable"][:, :, :100] = 0.0  # half the grid is off-road
+    terms = model(batch)
+    expected = {"detection", "box", "trajectory"} | ({kind} if kind != "vanilla" else set())
+    assert set(terms) == expected
+    assert all(torch.isfinite(v) and v.dim() == 0 for v in terms.values())
+    sum(terms.values()).backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not missing
+
+
+def test_eval_forward_shapes_and_channels_last():
+    torch.manual_seed(0)
+    model = MultiXNet(TINY).to(memory_format=torch.channels_last).eval()
+    out = model(synthetic_batch(b=3))
+    assert len(out) == 3
+    for det in out:
+        k = det["scores"].shape[0]
+        assert det["boxes"].shape == (k, 5)
+        assert det["trajectories"].shape == (k, T_F, 5)
+        if k:
+            assert torch.all(det["scores"][:-1] >= det["scores"][1:])
+            # box size stays the detected one over the horizon
+            torch.testing.assert_close(
+                det["trajectories"][..., 2:4], det["boxes"][:, None, 2:4].expand(k, T_F, 2)
+            )
+
+
+def test_bad_input_shapes_raise():
+    model = MultiXNet(TINY).eval()
+    batch = synthetic_batch(b=1)
+    batch["lidar"] = batch["lidar"][:, :3]
+    with pytest.raises(ValueError, match="lidar"):
+        model(batch)
+    with pytest.raises(ValueError, match="output_stride"):
+        ModelConfig(output_stride=8)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="kind"):
+        LossConfig(kind="l2")  # type: ignore[arg-type]
+
+
+def test_overfit_one_batch_lowers_total_loss_90_percent():
+    torch.manual_seed(0)
+    model = MultiXNet(TINY, LossConfig(kind="ellipse")).train()
+    batch = synthetic_batch(b=2, n_actors=4)
+    batch["drivable"][:, :, :40] = 0.0
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(150):
+        total = sum(model(batch).values())
+        first = float(total.detach()) if first is None else first
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+    last = float(sum(model(batch).values()))
+    assert last <= 0.1 * first, (first, last)
+    # and the detector now finds the actors
+    model.eval()
+    det = model(batch)[0]
+    gt = batch["gt_boxes"][0, :4]
+    iou = box_iou_rotated(det["boxes"][det["scores"] > 0.3], gt)
+    assert (iou.max(0).values > 0.5).sum() >= 3
