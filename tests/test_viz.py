@@ -405,3 +405,152 @@ def test_colormap_packed_matches_rgb() -> None:
         packed, (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | 255
     )
     assert tuple(colormap(np.array([-9.0]), 0, 1)[0]) != tuple(colormap(np.array([9.0]), 0, 1)[0])
+
+
+@pytest.fixture
+def stored_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A two-scene dataset written by scenegym.dataset from hand-made scenes.
+
+    ``scenegym.world`` is replaced by a stub module so that the test does not depend on the map
+    and traffic generators (and stays fast).
+    """
+    import dataclasses
+    import types
+
+    from scenegym.dataset import GenerateConfig, generate_dataset
+
+    def generate_scene(scenario: str, seed: int = 0, preset: str = "cpu", **kwargs: object):
+        return dataclasses.replace(make_scene(), scenario=scenario, seed=seed)
+
+    world = types.ModuleType("scenegym.world")
+    world.generate_scene = generate_scene  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "scenegym.world", world)
+    root = tmp_path / "ds"
+    generate_dataset(root, GenerateConfig("handmade", scenes=2, seed=3), progress=False)
+    return root
+
+
+def test_replay_cli_from_dataset(stored_dataset: Path, tmp_path: Path) -> None:
+    from scenegym.dataset import open_dataset
+
+    out = tmp_path / "replay" / "scene1.rrd"
+    rc = replay_main([str(stored_dataset), "--scene", "1", "--out", str(out), "--quiet"])
+    assert rc == 0 and out.exists()
+    verify(out)
+    scene = open_dataset(stored_dataset).scene(1)
+    rows = read_rows(out)
+    for entity in ("/world/ego", "/world/lidar", "/world/actors/gt", "/world/actors/gt_future"):
+        assert rows[entity]["rows"] == scene.n_frames, entity
+    recs = RrdReader(out).recordings()
+    assert recs[0].recording_id == f"handmade-{scene.seed}-scene1"
+    # Through the top-level dispatcher too.
+    from scenegym.cli import main
+
+    assert main(["replay", str(stored_dataset), "--scene", "0", "--out", str(out)]) == 0
+
+
+def test_replay_cli_missing_scene(
+    stored_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "x.rrd"
+    rc = replay_main([str(stored_dataset), "--scene", "5", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "scene 5" in err and "2 scenes" in err
+    assert not out.exists()
+
+
+class _FakePredictionEnv:
+    """The parts of ScenePredictionEnv that RerunRecorder uses: scene, frame, BEV obs, actions."""
+
+    @staticmethod
+    def make(n_frames: int = 8):
+        import gymnasium
+        from gymnasium import spaces
+
+        from scenegym.presets import get_preset
+
+        pre = get_preset("cpu")
+        n_x, n_y = pre.grid.shape
+
+        class Env(gymnasium.Env):
+            metadata: dict = {"render_modes": []}
+            observation_space = spaces.Dict(
+                {
+                    "lidar": spaces.Box(0, 1, (pre.n_z * pre.t_history, n_x, n_y), np.uint8),
+                    "map": spaces.Box(0, 1, (7, n_x, n_y), np.uint8),
+                    "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
+                }
+            )
+            action_space = spaces.Dict({"scores": spaces.Box(0, 1, (2,), np.float32)})
+            preset = "cpu"
+
+            def _obs(self):
+                obs = {k: np.zeros(s.shape, np.uint8) for k, s in self.observation_space.items()}
+                obs["lidar"][0, 100 + self.frame, 100] = 1
+                return obs
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.scene = make_scene(n_frames=n_frames)
+                self.frame = 0
+                return self._obs(), {"frame": 0}
+
+            def step(self, action):
+                flags = np.zeros((2, 3), bool)
+                flags[0, 1] = True
+                self.frame += 1
+                done = self.frame >= self.scene.n_frames - 1
+                info = {"frame": self.frame, "l2": 0.5, "orfp": flags, "name": "x"}
+                return self._obs(), -1.0, done, False, info
+
+        return Env()
+
+
+def test_rerun_recorder_records_episodes(tmp_path: Path) -> None:
+    from scenegym.viz import RerunRecorder
+
+    env = RerunRecorder(_FakePredictionEnv.make(n_frames=8), tmp_path / "ep{episode}.rrd")
+    action = {
+        "boxes": np.array([[5.0, 0, 4.5, 1.9, 0], [9, 9, 4.5, 1.9, 0]]),
+        "scores": np.array([0.9, 0.2]),
+        "trajectories": np.zeros((2, 3, 5)) + np.array([6.0, 0, 4.5, 1.9, 0]),
+        "valid": np.array([True, True]),
+    }
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        done = False
+        steps = 0
+        while not done:
+            _, _, term, trunc, _ = env.step(action)
+            done = term or trunc
+            steps += 1
+    env.close()
+    assert [p.name for p in env.written] == ["ep0.rrd", "ep1.rrd"]
+    assert steps == 7
+    for path in env.written:
+        verify(path)
+        rows = read_rows(path)
+        assert rows["/world/ego"]["rows"] == 7  # frames 0..6; the last step ends the episode
+        assert rows["/bev/lidar"]["rows"] == 7
+        assert rows["/world/predictions/agent/boxes"]["rows"] == 7
+        assert rows["/world/predictions/agent/orfp"]["rows"] == 7
+        assert rows["/metrics/env/reward"]["rows"] == 7
+        assert rows["/metrics/env/l2"]["rows"] == 7
+        assert "/metrics/env/name" not in rows
+    with pytest.raises(ValueError, match="rrd"):
+        RerunRecorder(_FakePredictionEnv.make(), tmp_path / "x.txt")
+
+
+def test_log_scene_with_bev_featurizer(tmp_path: Path) -> None:
+    pytest.importorskip("scenegym.bev")
+    scene = make_scene(n_frames=3)
+    path = tmp_path / "bev_scene.rrd"
+    with new_recording("t", path) as rec:
+        log_scene(rec, scene, with_bev=True)
+    verify(path)
+    rows = read_rows(path)
+    for e in ("/bev/map", "/bev/drivable", "/bev/lidar", "/bev/gt"):
+        assert rows[e]["rows"] == 3 and rows[e]["timelines"] == {"frame", "time"}, e
+    # The drivable mask of frame 0 holds the cross junction: some but not all cells drivable.
+    buf = np.array(_column(path, "/bev/drivable", "Image:buffer")[0], dtype=np.uint8)
+    assert 0 < (buf == 255).mean() < 1
