@@ -1,0 +1,98 @@
+"""Ground-truth targets of one frame in the current ego frame (numpy; shared by dataset and env)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenegym.geometry import Grid, box_corners, boxes_world_to_frame
+from scenegym.scene import Scene
+
+__all__ = ["A_MAX", "make_targets", "sample_frames"]
+
+#: Actor slots of a training sample / env info (padded).
+A_MAX = 64
+
+
+def sample_frames(n_frames: int, t_history: int, t_future: int, stride: int = 1) -> range:
+    """Frames with a full history and future: ``T_h-1 .. F-1-T_f`` every ``stride`` frames."""
+    if isinstance(stride, bool) or int(stride) != stride or stride < 1:
+        raise ValueError(f"stride must be a positive integer, got {stride!r}")
+    return range(t_history - 1, n_frames - t_future, int(stride))
+
+
+def make_targets(
+    scene: Scene,
+    frame: int,
+    grid: Grid,
+    t_future: int,
+    drivable: np.ndarray,
+    a_max: int = A_MAX,
+) -> dict[str, np.ndarray]:
+    """Targets of ``frame`` in its ego frame, padded to ``a_max`` actor slots.
+
+    Slots hold the actors that are valid at ``frame``, not the SDV, with their centre inside
+    ``grid`` (the ``a_max`` nearest ones if there are more), in column order; the remaining slots are
+    zeros with every mask False.
+
+    Args:
+        scene: the scene.
+        frame: the current frame.
+        grid: the BEV grid (ego frame).
+        t_future: ``T_f`` future waypoints (t = 1..T_f; frames past the end are not valid).
+        drivable: uint8/bool ``[n_x, n_y]`` drivable raster of ``frame`` on ``grid``.
+        a_max: actor slots.
+
+    Returns:
+        ``gt_boxes`` float32 ``[a_max, 5]``, ``gt_future`` float32 ``[a_max, T_f, 5]``,
+        ``gt_future_valid`` bool ``[a_max, T_f]``, ``gt_inside`` float32 ``[a_max, T_f]`` (1 where
+        the valid future box's four corners lie on drivable cells of the grid),
+        ``gt_valid`` bool ``[a_max]``, ``gt_classes`` int64, ``gt_ids`` int64, ``gt_parked`` bool
+        ``[a_max]``, ``n_actors`` int64 ``[]`` (actors before truncation to ``a_max``).
+    """
+    if drivable.shape != grid.shape:
+        raise ValueError(f"drivable must be {grid.shape}, got {drivable.shape}")
+    pose = scene.ego_pose(frame)
+    now = boxes_world_to_frame(np.nan_to_num(scene.boxes[frame]), pose)  # [A, 5]
+    _, _, inside = grid.cell_index(now[:, 0], now[:, 1])
+    cand = scene.valid[frame] & inside
+    cand[scene.ego_index] = False
+    idx = np.flatnonzero(cand)
+    n_actors = len(idx)
+    if len(idx) > a_max:
+        dist = np.hypot(now[idx, 0], now[idx, 1])
+        idx = np.sort(idx[np.argsort(dist, kind="stable")[:a_max]])
+    n = len(idx)
+    f_total = scene.n_frames
+    fut_frames = frame + np.arange(1, t_future + 1)
+    in_range = fut_frames < f_total
+    fut_idx = np.minimum(fut_frames, f_total - 1)
+    fut_world = scene.boxes[fut_idx][:, idx]  # [T_f, n, 5]
+    fut_valid = scene.valid[fut_idx][:, idx] & in_range[:, None]
+    fut = boxes_world_to_frame(np.nan_to_num(fut_world), pose).transpose(1, 0, 2)  # [n, T_f, 5]
+    fut_valid = fut_valid.T
+    fut = np.where(fut_valid[..., None], fut, 0.0)
+    corners = box_corners(fut)  # [n, T_f, 4, 2]
+    ci, cj, cin = grid.cell_index(corners[..., 0], corners[..., 1])
+    on_road = (np.asarray(drivable)[ci, cj] > 0) & cin
+    gt_inside = np.all(on_road, axis=-1) & fut_valid
+
+    out = {
+        "gt_boxes": np.zeros((a_max, 5), np.float32),
+        "gt_future": np.zeros((a_max, t_future, 5), np.float32),
+        "gt_future_valid": np.zeros((a_max, t_future), np.bool_),
+        "gt_inside": np.zeros((a_max, t_future), np.float32),
+        "gt_valid": np.zeros(a_max, np.bool_),
+        "gt_classes": np.zeros(a_max, np.int64),
+        "gt_ids": np.zeros(a_max, np.int64),
+        "gt_parked": np.zeros(a_max, np.bool_),
+        "n_actors": np.asarray(n_actors, dtype=np.int64),
+    }
+    out["gt_boxes"][:n] = now[idx]
+    out["gt_future"][:n] = fut
+    out["gt_future_valid"][:n] = fut_valid
+    out["gt_inside"][:n] = gt_inside
+    out["gt_valid"][:n] = True
+    out["gt_classes"][:n] = scene.classes[idx]
+    out["gt_ids"][:n] = scene.actor_ids[idx]
+    out["gt_parked"][:n] = scene.parked[idx]
+    return out

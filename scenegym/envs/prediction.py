@@ -1,0 +1,332 @@
+"""``scenegym/ScenePrediction-v0``: joint detection + motion prediction as a Gymnasium env.
+
+An episode is one scene; a step is one frame. The observation is the BEV of the frame (LiDAR
+occupancy of the last ``T_h`` sweeps, map raster, drivable mask); the action is a fixed-size set
+of ``K`` scored detections with ``T_f``-waypoint trajectories in the frame's ego frame; the
+reward scores the action against the frame's ground truth (``RewardConfig`` documents it).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from scenegym.dataset.targets import make_targets, sample_frames
+from scenegym.envs.reward import RewardConfig, check_action, score_action
+from scenegym.presets import Preset, get_preset
+from scenegym.scene import Scene
+
+__all__ = ["ScenePredictionEnv"]
+
+ObsType = dict[str, np.ndarray]
+ActType = dict[str, np.ndarray]
+
+MAX_LENGTH = 30.0  # [m] bound of a detection's length in the action space
+MAX_WIDTH = 6.0  # [m]
+TRAJ_MARGIN = 150.0  # [m] how far beyond the grid a waypoint may lie (3 s at 50 m/s)
+
+
+class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
+    """Score detections and trajectories frame by frame on generated or stored scenes.
+
+    Observation (``spaces.Dict``), all uint8 in ``{0, 1}`` on ``preset.grid`` (ego frame):
+        ``lidar [V*T_h, n_x, n_y]`` (channel ``t*V + v``, t = 0 the current sweep),
+        ``map [M, n_x, n_y]`` (``scenegym.bev.BEV_MAP_LAYERS``), ``drivable [n_x, n_y]``.
+
+    Action (``spaces.Dict`` of float32 Boxes), ego frame of the observed frame:
+        ``scores [K]`` in [0, 1], ``boxes [K, 5]`` ``(x, y, l, w, theta)``,
+        ``trajectories [K, T_f, 5]`` the boxes at t = 1..T_f. A malformed action (missing key,
+        wrong shape or dtype, NaN or inf) raises ``ValueError`` naming the field.
+
+    Episode: frames ``T_h-1 .. F-1-T_f`` of one scene (those with a full history and future);
+    ``terminated`` after the last; never ``truncated``.
+
+    ``info`` (reset and step) holds ``gt`` for the observed frame: ``boxes [A_MAX, 5]``,
+    ``future [A_MAX, T_f, 5]``, ``future_valid``, ``inside`` (I*), ``valid``, ``classes``, ``ids``,
+    ``parked`` (padded, see ``scenegym.dataset.targets.make_targets``), plus ``scenario``,
+    ``scene_seed``, ``scene_index`` (stored source, else -1) and ``frame``; a step adds
+    ``metrics`` of the action it scored (``score_action``).
+
+    Args:
+        scenario: scenario of procedural episodes (``scenegym.world.generate_scene``).
+        preset: ``"cpu"`` or ``"paper"`` (or a ``Preset``).
+        dataset: a dataset directory; episodes then replay its stored scenes instead.
+        max_detections: ``K``.
+        render_mode: None or ``"rgb_array"`` (a BEV picture: map, LiDAR, ground truth green,
+            kept detections and their trajectories red).
+        duration_s: length of generated scenes [s] (shorter scenes make quick tests).
+        reward: scoring of an action; default ``RewardConfig()``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: str = "urban",
+        preset: str | Preset = "cpu",
+        dataset: str | os.PathLike[str] | None = None,
+        max_detections: int = 32,
+        render_mode: str | None = None,
+        duration_s: float = 20.0,
+        reward: RewardConfig | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        if isinstance(max_detections, bool) or not isinstance(max_detections, (int, np.integer)):
+            raise ValueError(f"max_detections must be a positive integer, got {max_detections!r}")
+        if max_detections < 1:
+            raise ValueError(f"max_detections must be a positive integer, got {max_detections}")
+        if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)):
+            raise ValueError(f"duration_s must be a finite number [s], got {duration_s!r}")
+        self.preset = get_preset(preset)
+        self.render_mode = render_mode
+        self.max_detections = int(max_detections)
+        self.duration_s = float(duration_s)
+        self.reward_config = reward if reward is not None else RewardConfig()
+        if not isinstance(self.reward_config, RewardConfig):
+            raise ValueError(f"reward must be a RewardConfig, got {type(reward).__name__}")
+        min_frames = self.preset.t_history + self.preset.t_future + 1
+        if dataset is None and round(self.duration_s / self.preset.dt) < min_frames:
+            raise ValueError(
+                f"duration_s must give at least T_h + T_f + 1 = {min_frames} frames "
+                f"(>= {min_frames * self.preset.dt:.1f} s), got {self.duration_s}"
+            )
+        self.dataset_dir = None if dataset is None else os.fspath(dataset)
+        self._store: Any = None
+        if self.dataset_dir is not None:
+            from scenegym.dataset.reader import open_dataset
+
+            self._store = open_dataset(self.dataset_dir)
+            scenario = self._store.config.scenario
+        self.scenario = _check_scenario(scenario)
+
+        from scenegym.bev import BEV_MAP_LAYERS
+
+        n_x, n_y = self.preset.grid.shape
+        v_th = self.preset.n_z * self.preset.t_history
+        self.observation_space = spaces.Dict(
+            {
+                "lidar": spaces.Box(0, 1, (v_th, n_x, n_y), np.uint8),
+                "map": spaces.Box(0, 1, (len(BEV_MAP_LAYERS), n_x, n_y), np.uint8),
+                "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
+            }
+        )
+        g, k, t_f = self.preset.grid, self.max_detections, self.preset.t_future
+        box_lo = np.array([g.x_min, g.y_min, 0.0, 0.0, -math.pi], np.float32)
+        box_hi = np.array([g.x_max, g.y_max, MAX_LENGTH, MAX_WIDTH, math.pi], np.float32)
+        margin = np.array([TRAJ_MARGIN, TRAJ_MARGIN, 0, 0, 0], np.float32)
+        self.action_space = spaces.Dict(
+            {
+                "scores": spaces.Box(0.0, 1.0, (k,), np.float32),
+                "boxes": spaces.Box(
+                    np.broadcast_to(box_lo, (k, 5)),
+                    np.broadcast_to(box_hi, (k, 5)),
+                    (k, 5),
+                    np.float32,
+                ),
+                "trajectories": spaces.Box(
+                    np.broadcast_to(box_lo - margin, (k, t_f, 5)),
+                    np.broadcast_to(box_hi + margin, (k, t_f, 5)),
+                    (k, t_f, 5),
+                    np.float32,
+                ),
+            }
+        )
+        self._scene: Scene | None = None
+        self._scene_key: tuple[Any, ...] | None = None
+        self._frames: range = range(0)
+        self._frame = -1
+        self._sweeps: dict[int, np.ndarray] = {}
+        self._obs_cache: tuple[int, Any] | None = None
+        self._last_action: dict[str, np.ndarray] | None = None
+
+    # -- pickling: scenes are regenerated (or re-read) from their key, exactly --
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_scene"] = None
+        state["_sweeps"] = {}
+        state["_obs_cache"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self._scene_key is not None:
+            self._scene = self._load_scene(self._scene_key)
+
+    # -- scenes --
+    def _load_scene(self, key: tuple[Any, ...]) -> Scene:
+        if key[0] == "stored":
+            return self._store.scene(key[1])
+        from scenegym.world import generate_scene
+
+        _, scenario, seed = key
+        return generate_scene(
+            scenario, seed=seed, preset=self.preset.name, duration_s=self.duration_s
+        )
+
+    @property
+    def scene(self) -> Scene | None:
+        """The scene of the current episode (None before the first reset)."""
+        return self._scene
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[ObsType, dict[str, Any]]:
+        """Start an episode on a new scene.
+
+        Args:
+            seed: seeds ``self.np_random``, from which the scene (seed or stored index) is drawn.
+            options: ``{"scenario": name}`` picks the scenario of this (procedural) episode;
+                ``{"scene": i}`` picks stored scene ``i`` (with ``dataset``) or uses ``i`` as
+                the generation seed (procedural).
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"scenario", "scene"}
+        if unknown:
+            raise ValueError(f"options may hold 'scenario' and 'scene', got {sorted(unknown)}")
+        scenario = self.scenario
+        if "scenario" in options:
+            scenario = _check_scenario(options["scenario"])
+            if self._store is not None and scenario != self.scenario:
+                raise ValueError(
+                    f"options['scenario'] must be {self.scenario!r} for the stored dataset "
+                    f"{self.dataset_dir!r}, got {scenario!r}"
+                )
+        draw = int(self.np_random.integers(0, 2**31 - 1))
+        scene_opt = options.get("scene")
+        if scene_opt is not None and (
+            isinstance(scene_opt, bool) or not isinstance(scene_opt, (int, np.integer))
+        ):
+            raise ValueError(f"options['scene'] must be an integer, got {scene_opt!r}")
+        if self._store is not None:
+            n = len(self._store)
+            index = draw % n if scene_opt is None else int(scene_opt)
+            if not 0 <= index < n:
+                raise ValueError(f"options['scene'] must be in [0, {n}), got {index}")
+            key: tuple[Any, ...] = ("stored", index)
+        else:
+            if scene_opt is not None and int(scene_opt) < 0:
+                raise ValueError(f"options['scene'] must be a non-negative seed, got {scene_opt}")
+            key = ("procedural", scenario, draw if scene_opt is None else int(scene_opt))
+        if key != self._scene_key or self._scene is None:
+            self._scene = self._load_scene(key)
+            self._scene_key = key
+            self._sweeps = {}
+            self._obs_cache = None
+        t_h, t_f = self.preset.t_history, self.preset.t_future
+        self._frames = sample_frames(self._scene.n_frames, t_h, t_f)
+        if len(self._frames) == 0:
+            raise ValueError(
+                f"scene {key} has {self._scene.n_frames} frames; an episode needs at least "
+                f"T_h + T_f + 1 = {t_h + t_f + 1}"
+            )
+        self._frame = self._frames[0]
+        self._last_action = None
+        obs, drivable = self._observe(self._frame)
+        return obs, self._info(self._frame, drivable)
+
+    def step(self, action: ActType) -> tuple[ObsType, float, bool, bool, dict[str, Any]]:
+        if self._scene is None or self._frame < 0:
+            raise RuntimeError("call reset() before step()")
+        if self._frame > self._frames[-1]:
+            raise RuntimeError("the episode has terminated; call reset()")
+        act = check_action(action, self.max_detections, self.preset.t_future)
+        frame = self._frame
+        _, drivable = self._observe(frame)
+        targets = self._targets(frame, drivable)
+        reward, metrics = score_action(act, targets, drivable, self.preset.grid, self.reward_config)
+        self._last_action = {k: v.copy() for k, v in act.items()}
+        self._frame = frame + 1
+        terminated = self._frame > self._frames[-1]
+        obs, drivable = self._observe(self._frame)
+        info = self._info(self._frame, drivable)
+        info["metrics"] = metrics
+        return obs, reward, bool(terminated), False, info
+
+    # -- observation, ground truth --
+    def _observe(self, frame: int) -> tuple[ObsType, np.ndarray]:
+        from scenegym.bev import featurize
+
+        assert self._scene is not None
+        if self._obs_cache is not None and self._obs_cache[0] == frame:
+            bev = self._obs_cache[1]
+        else:
+            keep = range(frame - self.preset.t_history + 1, frame + 1)
+            self._sweeps = {f: p for f, p in self._sweeps.items() if f in keep}
+            for f in keep:
+                if f >= 0 and f not in self._sweeps:
+                    self._sweeps[f] = self._scene.lidar(f)
+            bev = featurize(self._scene, frame, self.preset, sweeps=self._sweeps)
+            self._obs_cache = (frame, bev)
+        obs = {"lidar": bev.lidar.copy(), "map": bev.map.copy(), "drivable": bev.drivable.copy()}
+        return obs, bev.drivable
+
+    def _targets(self, frame: int, drivable: np.ndarray) -> dict[str, np.ndarray]:
+        assert self._scene is not None
+        return make_targets(self._scene, frame, self.preset.grid, self.preset.t_future, drivable)
+
+    def _info(self, frame: int, drivable: np.ndarray) -> dict[str, Any]:
+        t = self._targets(frame, drivable)
+        assert self._scene is not None and self._scene_key is not None
+        return {
+            "gt": {
+                "boxes": t["gt_boxes"],
+                "future": t["gt_future"],
+                "future_valid": t["gt_future_valid"],
+                "inside": t["gt_inside"],
+                "valid": t["gt_valid"],
+                "classes": t["gt_classes"],
+                "ids": t["gt_ids"],
+                "parked": t["gt_parked"],
+            },
+            "scenario": str(self._scene.scenario),
+            "scene_seed": int(self._scene.seed),
+            "scene_index": int(self._scene_key[1]) if self._scene_key[0] == "stored" else -1,
+            "frame": int(frame),
+        }
+
+    # -- rendering --
+    def render(self) -> np.ndarray | None:
+        """An RGB BEV picture ``uint8 [H, W, 3]`` (x forward is up, y left is left)."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called with render_mode=None; pass render_mode")
+            return None
+        if self._scene is None:
+            raise RuntimeError("call reset() before render()")
+        from scenegym.envs.render import render_bev
+
+        frame = min(self._frame, self._scene.n_frames - 1)
+        obs, drivable = self._observe(frame)
+        t = self._targets(frame, drivable)
+        return render_bev(
+            obs,
+            self.preset,
+            gt_boxes=t["gt_boxes"][t["gt_valid"]],
+            action=self._last_action,
+            score_threshold=self.reward_config.score_threshold,
+        )
+
+    def close(self) -> None:
+        self._scene = None
+        self._sweeps = {}
+        self._obs_cache = None
+
+
+def _check_scenario(name: Any) -> str:
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"scenario must be a scenario name, got {name!r}")
+    try:
+        from scenegym.scenario import load_scenario
+    except ImportError:
+        return name
+    load_scenario(name)  # raises ValueError listing the known scenarios
+    return name

@@ -1,0 +1,172 @@
+"""Scoring an action of ``ScenePredictionEnv`` against the ground truth of its frame."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from scenegym.geometry import Grid
+
+__all__ = ["RewardConfig", "check_action", "score_action"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """How an action is scored.
+
+    The reward of a step is::
+
+        reward = -( l2_term + orfp_weight * orfp_term + fp_weight * fp_term )
+
+        l2_term   = mean over ground-truth actors a of  min(l2_a, l2_cap) / l2_cap,
+                    l2_a = mean centre error [m] over a's valid future waypoints of the detection
+                    matched to a, and l2_a = l2_cap for an actor no detection matched
+        orfp_term = BoxORFP rate: the fraction of the matched detections' valid future waypoints
+                    that are off-road while their ground truth is in-road (agents.metrics.orfp)
+        fp_term   = kept detections matched to no actor / max_detections
+
+    so it lies in ``[-(1 + orfp_weight + fp_weight), 0]`` and is 0 for a perfect action. A frame
+    without ground-truth actors has ``l2_term = 0``. Detections with ``score >= score_threshold``
+    are kept and matched greedily by score at BEV IoU >= ``iou_threshold``
+    (agents.metrics.match_detections).
+
+    Attributes:
+        score_threshold: detections below it are ignored.
+        iou_threshold: minimum BEV IoU of a match.
+        l2_cap: l2 error at which an actor counts as missed [m].
+        orfp_weight: weight of the ORFP term.
+        fp_weight: weight of the false-positive term.
+    """
+
+    score_threshold: float = 0.5
+    iou_threshold: float = 0.5
+    l2_cap: float = 10.0
+    orfp_weight: float = 1.0
+    fp_weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.score_threshold <= 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1], got {self.score_threshold}")
+        if not 0.0 < self.iou_threshold <= 1.0:
+            raise ValueError(f"iou_threshold must be in (0, 1], got {self.iou_threshold}")
+        if not (math.isfinite(self.l2_cap) and self.l2_cap > 0):
+            raise ValueError(f"l2_cap must be positive [m], got {self.l2_cap}")
+        for name in ("orfp_weight", "fp_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative, got {value}")
+
+
+_ACTION_KEYS = ("scores", "boxes", "trajectories")
+
+
+def check_action(action: Any, k: int, t_future: int) -> dict[str, np.ndarray]:
+    """Validate an action; returns its arrays.
+
+    Raises:
+        ValueError: naming the field, for a missing/extra key, a wrong shape or dtype (float32
+            expected), or a NaN/inf value.
+    """
+    if not isinstance(action, dict):
+        raise ValueError(
+            f"action must be a dict with keys {list(_ACTION_KEYS)}, got {type(action).__name__}"
+        )
+    if set(action) != set(_ACTION_KEYS):
+        raise ValueError(
+            f"action must have exactly the keys {list(_ACTION_KEYS)}, got {sorted(action)}"
+        )
+    shapes = {"scores": (k,), "boxes": (k, 5), "trajectories": (k, t_future, 5)}
+    out = {}
+    for name in _ACTION_KEYS:
+        value = action[name]
+        if not isinstance(value, np.ndarray):
+            raise ValueError(f"action['{name}'] must be a numpy array, got {type(value).__name__}")
+        if value.shape != shapes[name]:
+            raise ValueError(
+                f"action['{name}'] must have shape {list(shapes[name])}, got {list(value.shape)}"
+            )
+        if value.dtype != np.float32:
+            raise ValueError(f"action['{name}'] must be float32, got {value.dtype}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"action['{name}'] must be finite, got NaN or inf")
+        out[name] = value
+    return out
+
+
+def score_action(
+    action: dict[str, np.ndarray],
+    targets: dict[str, np.ndarray],
+    drivable: np.ndarray,
+    grid: Grid,
+    config: RewardConfig,
+) -> tuple[float, dict[str, Any]]:
+    """Reward and metrics of a (validated) action against ``make_targets`` of the same frame.
+
+    Returns:
+        ``(reward, metrics)``; metrics hold plain floats/ints/bools (no NaN: a metric without
+        support is 0 with its ``*_valid`` flag False).
+    """
+    from agents.metrics import l2, match_detections, orfp  # agents is optional for scenegym
+
+    k = action["scores"].shape[0]
+    keep = np.flatnonzero(action["scores"] >= config.score_threshold)
+    gt_index = np.flatnonzero(targets["gt_valid"])
+    gt_boxes = targets["gt_boxes"][gt_index].astype(np.float64)
+    det = action["boxes"][keep].astype(np.float64)
+    match = match_detections(
+        det, action["scores"][keep], gt_boxes, iou_threshold=config.iou_threshold
+    )
+    matched = np.flatnonzero(match >= 0)
+    det_idx = keep[matched]
+    gt_idx = gt_index[match[matched]]
+    n_gt, n_kept, n_match = len(gt_index), len(keep), len(matched)
+    metrics: dict[str, Any] = {
+        "n_gt": int(n_gt),
+        "n_detections": int(n_kept),
+        "n_matched": int(n_match),
+        "n_false_positives": int(n_kept - n_match),
+        "recall": float(n_match / n_gt) if n_gt else 0.0,
+        "precision": float(n_match / n_kept) if n_kept else 0.0,
+    }
+    pred = action["trajectories"][det_idx].astype(np.float64)  # [n, T_f, 5]
+    gt = targets["gt_future"][gt_idx].astype(np.float64)
+    valid = targets["gt_future_valid"][gt_idx]
+    t_f = pred.shape[1]
+    horizon = min(30, t_f)
+    per_actor = np.full(n_gt, config.l2_cap)
+    l2_avg = l2_at = 0.0
+    l2_valid = bool(valid.any())
+    orfp_box = 0.0
+    if n_match:
+        err = np.linalg.norm(pred[..., :2] - gt[..., :2], axis=-1)
+        counts = valid.sum(axis=1)
+        mean_err = np.where(
+            counts > 0, (err * valid).sum(axis=1) / np.maximum(counts, 1), config.l2_cap
+        )
+        pos = np.searchsorted(gt_index, gt_idx)
+        per_actor[pos] = np.minimum(mean_err, config.l2_cap)
+        if l2_valid:
+            avg, at = l2(pred, gt, valid, horizon=horizon)
+            l2_avg = avg
+            l2_at = at if math.isfinite(at) else 0.0
+        gt_nan = np.where(valid[..., None], gt, np.nan)
+        flags = orfp(pred, gt_nan, drivable, grid, policy="box") & valid
+        orfp_box = float(flags.sum() / max(valid.sum(), 1))
+    l2_term = float(per_actor.mean()) / config.l2_cap if n_gt else 0.0
+    fp_term = (n_kept - n_match) / max(k, 1)
+    reward = -(l2_term + config.orfp_weight * orfp_box + config.fp_weight * fp_term)
+    metrics.update(
+        {
+            "l2": float(l2_avg),
+            "l2_3s": float(l2_at),
+            "l2_valid": l2_valid,
+            "orfp_box": orfp_box,
+            "l2_term": l2_term,
+            "fp_term": float(fp_term),
+            "reward": float(reward),
+        }
+    )
+    return float(reward), metrics

@@ -1,0 +1,539 @@
+"""Dataset storage: Parquet round trips, manifest, checksums, errors, readers, training samples.
+
+These tests build scenes by hand (real shapely maps, the real LiDAR of ``scenegym.sensors``) so
+that storage is tested independently of the world generator; tests/test_dataset_generate.py
+covers ``scenegym generate`` on generated scenes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import shapely
+
+from scenegym.dataset import (
+    SCHEMA_VERSION,
+    ChecksumError,
+    DatasetError,
+    GenerateConfig,
+    SchemaVersionError,
+    encode_shard,
+    open_dataset,
+    scene_seed,
+)
+from scenegym.dataset.cli import info_main
+from scenegym.dataset.manifest import MANIFEST_NAME, dumps, shard_paths, write_atomic
+from scenegym.dataset.schema import (
+    ROW_GROUP_FRAMES,
+    decode_range_image,
+    encode_range_image,
+)
+from scenegym.dataset.targets import make_targets, sample_frames
+from scenegym.dataset.writer import _build_manifest
+from scenegym.geometry import box_corners, boxes_world_to_frame
+from scenegym.presets import get_preset
+from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+from scenegym.sensors import make_lidar_source
+
+
+def hand_scene(seed: int = 0, n_frames: int = 45, n_actors: int = 6) -> Scene:
+    """A straight two-way road with a parking strip, moving cars, one parked car, two buildings."""
+    rng = np.random.default_rng(seed)
+    road = shapely.box(-200, -7, 200, 7)
+    parking = shapely.box(-200, 7, 200, 10)
+    layers = {name: shapely.GeometryCollection() for name in MAP_LAYERS}
+    layers["drivable"] = road
+    layers["lane_surfaces"] = shapely.MultiPolygon(
+        [shapely.box(-200, -7, 200, 0), shapely.box(-200, 0, 200, 7)]
+    )
+    layers["centerlines"] = shapely.MultiLineString(
+        [[(-200, -3.5), (200, -3.5)], [(200, 3.5), (-200, 3.5)]]
+    )
+    layers["lane_boundaries"] = shapely.MultiLineString(
+        [[(-200, -7), (200, -7)], [(-200, 7), (200, 7)]]
+    )
+    layers["markings"] = shapely.LineString([(-200, 0), (200, 0)])
+    layers["parking"] = parking
+    layers["sidewalks"] = shapely.box(-200, 10, 200, 13)
+    structures = Structures(
+        np.array([[5.0, 20.0, 12.0, 8.0, 0.1], [-15.0, -18.0, 6.0, 6.0, 0.0]]),
+        np.array([[0.0, 9.0], [0.0, 4.0]]),
+        np.array([5, 6], dtype=np.int64),
+    )
+    scene_map = MapLayers(layers, structures)
+    f, a = n_frames, n_actors
+    t = np.arange(f) * 0.1
+    boxes = np.zeros((f, a, 5))
+    speeds = np.zeros((f, a))
+    for k in range(a):
+        lane_y = -3.5 if k % 2 == 0 else 3.5
+        v = rng.uniform(5, 12) * (1 if k % 2 == 0 else -1)
+        boxes[:, k, 0] = -20 + 9 * k + v * t
+        boxes[:, k, 1] = lane_y
+        boxes[:, k, 4] = 0.0 if v > 0 else np.pi
+        speeds[:, k] = abs(v)
+    boxes[:, 0, 0] = 8.0 * t  # the SDV
+    boxes[:, 0, 1] = -3.5
+    boxes[:, 0, 4] = 0.0
+    speeds[:, 0] = 8.0
+    parked = np.zeros(a, bool)
+    parked[a - 1] = True  # parked on the strip, off-road by design
+    boxes[:, a - 1] = [12.0, 8.5, 4.5, 1.9, 0.0]
+    speeds[:, a - 1] = 0.0
+    boxes[:, :, 2] = 4.5
+    boxes[:, :, 3] = 1.9
+    valid = np.ones((f, a), bool)
+    valid[:3, 1] = False  # appears late
+    valid[30:, 2] = False  # leaves early
+    boxes[~valid] = np.nan
+    speeds[~valid] = np.nan
+    z = np.tile([0.0, 1.6], (a, 1))
+    classes = np.arange(a, dtype=np.int64) % 4
+    lidar_cfg = get_preset("cpu").lidar
+    source = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar_cfg, seed)
+    return Scene(
+        scenario="urban",
+        seed=seed,
+        preset="cpu",
+        map=scene_map,
+        boxes=boxes,
+        valid=valid,
+        parked=parked,
+        z=z,
+        classes=classes,
+        actor_ids=np.arange(a, dtype=np.int64) + 100 * seed,
+        speeds=speeds,
+        ego_index=0,
+        lidar_source=source,
+        beam_angles=lidar_cfg.beam_angles(),
+        azimuths=lidar_cfg.azimuths(),
+        sensor_offset=np.array([lidar_cfg.mount_x, 0.0, lidar_cfg.mount_height]),
+        metadata={"note": "hand-built", "n": seed},
+    )
+
+
+def write_hand_dataset(root: Path, scenes: list[Scene], scenes_per_shard: int = 2) -> Path:
+    """Write scenes as a dataset directory the way ``generate`` does (shards, then manifest)."""
+    config = GenerateConfig("urban", len(scenes), 0, "cpu", scenes_per_shard, 4.5)
+    for k in range(config.n_shards):
+        ids = config.shard_scenes(k)
+        frames_bytes, maps_bytes = encode_shard([(i, scenes[i]) for i in ids])
+        frames_path, maps_path = shard_paths(root, k)
+        write_atomic(maps_path, maps_bytes)
+        write_atomic(frames_path, frames_bytes)
+    write_atomic(root / MANIFEST_NAME, dumps(_build_manifest(root, config)))
+    return root
+
+
+@pytest.fixture(scope="module")
+def scenes() -> list[Scene]:
+    return [hand_scene(0), hand_scene(1, n_frames=41, n_actors=4), hand_scene(2)]
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory: pytest.TempPathFactory, scenes: list[Scene]) -> Path:
+    return write_hand_dataset(tmp_path_factory.mktemp("hand") / "ds", scenes)
+
+
+def copy_dataset(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoding
+# ---------------------------------------------------------------------------------------------
+
+
+def test_range_image_quantization() -> None:
+    r = np.array([[0.0, 0.004, 1.234, 99.999], [np.nan, -1.0, 655.36, 800.0]], np.float32)
+    cm = encode_range_image(r)
+    assert cm.dtype == np.uint16
+    assert cm.tolist() == [[0, 1, 123, 10000], [0, 0, 65535, 65535]]
+    back = decode_range_image(cm)
+    assert back.dtype == np.float32
+    hit = np.isfinite(r) & (r >= 0.01) & (r < 655)
+    assert np.all(np.abs(back[hit] - r[hit]) <= 0.005 + 1e-6)
+    assert np.all((back > 0) == (np.nan_to_num(r) > 0))
+
+
+def test_scene_seed_is_stable_and_distinct() -> None:
+    seeds = [scene_seed(7, i) for i in range(100)]
+    assert len(set(seeds)) == 100
+    assert seeds == [scene_seed(7, i) for i in range(100)]
+    assert scene_seed(7, 0) != scene_seed(8, 0)
+    assert all(0 <= s < 2**31 for s in seeds)
+
+
+def test_encoding_is_deterministic(scenes: list[Scene]) -> None:
+    a = encode_shard([(0, scenes[0]), (1, scenes[1])])
+    b = encode_shard([(0, hand_scene(0)), (1, hand_scene(1, n_frames=41, n_actors=4))])
+    assert a == b
+    meta = pq.read_metadata(io.BytesIO(a[0]))
+    assert meta.num_rows == 45 + 41
+    assert meta.num_row_groups == -(-(45 + 41) // ROW_GROUP_FRAMES)
+    assert b"time" not in meta.metadata[b"scenegym"]  # nothing machine- or time-dependent
+    assert meta.row_group(0).column(0).compression == "ZSTD"
+
+
+def test_frames_table_layout(dataset_dir: Path, scenes: list[Scene]) -> None:
+    path = dataset_dir / "frames" / "shard-00000.parquet"
+    table = pq.read_table(path)
+    meta = json.loads(table.schema.metadata[b"scenegym"])
+    lidar = meta["lidar"]
+    assert lidar["n_beams"] == 32 and lidar["n_azimuth"] == 1024 and lidar["range_unit"] == "cm"
+    np.testing.assert_array_equal(lidar["beam_angles"], scenes[0].beam_angles)
+    np.testing.assert_array_equal(lidar["azimuths"], scenes[0].azimuths)
+    assert table.column("range_cm").type == pa.list_(pa.uint16())
+    assert table.column("intensity").type == pa.list_(pa.uint8())
+    row = table.slice(7, 1).to_pylist()[0]
+    assert row["scene_id"] == 0 and row["frame"] == 7
+    assert row["time_s"] == pytest.approx(0.7)
+    np.testing.assert_allclose(row["ego_pose"], scenes[0].ego_pose(7))
+    rng, inten = scenes[0].range_image(7)
+    np.testing.assert_array_equal(
+        np.asarray(row["range_cm"], np.uint16).reshape(32, 1024), encode_range_image(rng)
+    )
+    np.testing.assert_array_equal(np.asarray(row["intensity"], np.uint8).reshape(32, 1024), inten)
+    assert len(row["actor_boxes"]) == scenes[0].n_actors
+    assert row["actor_valid"] == scenes[0].valid[7].tolist()
+
+
+def test_maps_table_is_geoparquet(dataset_dir: Path, scenes: list[Scene]) -> None:
+    table = pq.read_table(dataset_dir / "maps" / "shard-00000.parquet")
+    geo = json.loads(table.schema.metadata[b"geo"])
+    assert geo["version"] == "1.1.0" and geo["primary_column"] == "geometry"
+    col = geo["columns"]["geometry"]
+    assert col["encoding"] == "WKB" and "Polygon" in col["geometry_types"]
+    assert len(col["bbox"]) == 4
+    layers = table.column("layer").to_pylist()
+    assert layers == (list(MAP_LAYERS) + ["structures"]) * 2
+    geoms = shapely.from_wkb(table.column("geometry").to_pylist())
+    assert shapely.equals_exact(geoms[0], scenes[0].map.layers["drivable"], tolerance=0)
+    footprint = geoms[len(MAP_LAYERS)]
+    assert footprint.geom_type == "MultiPolygon" and len(footprint.geoms) == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading back
+# ---------------------------------------------------------------------------------------------
+
+
+def test_scene_round_trip(dataset_dir: Path, scenes: list[Scene]) -> None:
+    ds = open_dataset(dataset_dir)
+    assert len(ds) == 3
+    for i, ref in enumerate(scenes):
+        got = ds.scene(i)
+        assert (got.scenario, got.seed, got.preset, got.ego_index) == (
+            ref.scenario,
+            ref.seed,
+            ref.preset,
+            ref.ego_index,
+        )
+        np.testing.assert_array_equal(got.boxes, ref.boxes)  # NaN where not valid, both
+        for name in ("valid", "parked", "z", "classes", "actor_ids", "speeds"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+        assert got.metadata == ref.metadata
+        for name in MAP_LAYERS:
+            assert shapely.equals_exact(got.map.layers[name], ref.map.layers[name], tolerance=0)
+        np.testing.assert_array_equal(got.map.structures.boxes, ref.map.structures.boxes)
+        np.testing.assert_array_equal(got.map.structures.z, ref.map.structures.z)
+        np.testing.assert_array_equal(got.map.structures.material, ref.map.structures.material)
+        np.testing.assert_array_equal(got.beam_angles, ref.beam_angles)
+        np.testing.assert_array_equal(got.azimuths, ref.azimuths)
+        for frame in (0, 9, 10, ref.n_frames - 1):  # across row-group boundaries
+            r_got, i_got = got.range_image(frame)
+            r_ref, i_ref = ref.range_image(frame)
+            assert r_got.dtype == np.float32 and i_got.dtype == np.uint8
+            np.testing.assert_array_equal(r_got > 0, r_ref > 0)
+            assert np.max(np.abs(r_got - r_ref)) <= 0.005 + 1e-5
+            np.testing.assert_array_equal(i_got, i_ref)
+            p_got, p_ref = got.lidar(frame), ref.lidar(frame)
+            assert p_got.shape == p_ref.shape
+            assert np.max(np.abs(p_got - p_ref)) < 0.01
+
+
+def test_summary_and_info(dataset_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    summary = open_dataset(dataset_dir).summary()
+    assert summary["scenes"] == 3 and summary["frames"] == 45 + 41 + 45
+    assert summary["actors"] == 6 + 4 + 6 and summary["parked"] == 3
+    assert summary["actors_per_class"] == {"car": 5, "suv": 5, "truck": 3, "bus": 3}
+    assert info_main([str(dataset_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "frames" in out and "131" in out and "checksums" in out and "ok" in out
+    assert info_main([str(dataset_dir), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["frames"] == 131
+
+
+def test_corrupted_shard_is_named(
+    dataset_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = copy_dataset(dataset_dir, tmp_path / "ds")
+    shard = root / "frames" / "shard-00001.parquet"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(ChecksumError, match="frames/shard-00001.parquet"):
+        open_dataset(root)
+    assert info_main([str(root)]) == 1
+    assert "frames/shard-00001.parquet" in capsys.readouterr().err
+    from scenegym.dataset import SceneDataset
+
+    with pytest.raises(ChecksumError, match="frames/shard-00001.parquet"):
+        SceneDataset(root, split="all")
+    # the other shard is fine on its own
+    open_dataset(root, verify=False).verify([0])
+
+
+def test_missing_shard_and_maps_corruption(dataset_dir: Path, tmp_path: Path) -> None:
+    root = copy_dataset(dataset_dir, tmp_path / "ds")
+    maps = root / "maps" / "shard-00000.parquet"
+    maps.write_bytes(maps.read_bytes()[:-10])
+    with pytest.raises(ChecksumError, match="maps/shard-00000.parquet"):
+        open_dataset(root)
+    (root / "frames" / "shard-00001.parquet").unlink()
+    with pytest.raises(DatasetError, match="frames/shard-00001.parquet"):
+        open_dataset(root, verify=False).verify([1])
+
+
+def test_schema_version_mismatch(
+    dataset_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = copy_dataset(dataset_dir, tmp_path / "ds")
+    manifest = json.loads((root / MANIFEST_NAME).read_text())
+    manifest["schema_version"] = SCHEMA_VERSION + 1
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(SchemaVersionError, match="schema version"):
+        open_dataset(root)
+    assert info_main([str(root)]) == 2
+    assert "schema version" in capsys.readouterr().err
+
+
+def test_not_a_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        open_dataset(tmp_path / "nope")
+    assert info_main([str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "notes.txt").write_text("hello")
+    with pytest.raises(DatasetError, match="not a scenegym dataset"):
+        open_dataset(tmp_path / "foreign")
+    assert info_main([str(tmp_path / "foreign")]) == 2
+    assert "not a scenegym dataset" in capsys.readouterr().err
+    (tmp_path / "foreign" / MANIFEST_NAME).write_text('{"something": "else"}')
+    with pytest.raises(DatasetError, match="not a scenegym manifest"):
+        open_dataset(tmp_path / "foreign")
+
+
+def test_bad_scene_index(dataset_dir: Path) -> None:
+    ds = open_dataset(dataset_dir, verify=False)
+    for bad in (-1, 3, 1.5, True):
+        with pytest.raises(ValueError, match="scene index"):
+            ds.scene(bad)
+
+
+def test_generate_config_validation() -> None:
+    with pytest.raises(ValueError, match="scenes"):
+        GenerateConfig("urban", 0, 0)
+    with pytest.raises(ValueError, match="preset"):
+        GenerateConfig("urban", 1, 0, preset="gpu")
+    with pytest.raises(ValueError, match="scenes_per_shard"):
+        GenerateConfig("urban", 1, 0, scenes_per_shard=0)
+    with pytest.raises(ValueError, match="duration_s"):
+        GenerateConfig("urban", 1, 0, duration_s=float("nan"))
+    with pytest.raises(ValueError, match="seed"):
+        GenerateConfig("urban", 1, -1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Other readers
+# ---------------------------------------------------------------------------------------------
+
+
+def test_huggingface_datasets_reads_frames(
+    dataset_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    datasets = pytest.importorskip("datasets")
+    files = sorted(str(p) for p in (dataset_dir / "frames").glob("*.parquet"))
+    ds = datasets.load_dataset(
+        "parquet", data_files=files, split="train", cache_dir=str(tmp_path / "hf")
+    )
+    assert len(ds) == 131
+    row = ds[12]
+    assert row["scene_id"] == 0 and row["frame"] == 12
+    assert len(row["range_cm"]) == 32 * 1024 and len(row["actor_boxes"][0]) == 5
+    ref = pq.read_table(files[0]).slice(12, 1).to_pylist()[0]
+    assert row["range_cm"] == ref["range_cm"]
+    maps = datasets.load_dataset(
+        "parquet",
+        data_files=sorted(str(p) for p in (dataset_dir / "maps").glob("*.parquet")),
+        split="train",
+        cache_dir=str(tmp_path / "hf"),
+    )
+    assert shapely.from_wkb(maps[0]["geometry"]).equals(shapely.box(-200, -7, 200, 7))
+
+
+# ---------------------------------------------------------------------------------------------
+# Training samples
+# ---------------------------------------------------------------------------------------------
+
+
+def targets_reference(scene: Scene, frame: int, grid, t_future: int, drivable: np.ndarray):
+    """Plain per-actor loop of ``make_targets`` (no truncation: scenes here have < A_MAX)."""
+    pose = scene.ego_pose(frame)
+    rows = []
+    for a in range(scene.n_actors):
+        if a == scene.ego_index or not scene.valid[frame, a]:
+            continue
+        box = boxes_world_to_frame(scene.boxes[frame, a], pose)
+        _, _, inside = grid.cell_index(box[0], box[1])
+        if not inside:
+            continue
+        fut = np.zeros((t_future, 5))
+        fut_valid = np.zeros(t_future, bool)
+        ins = np.zeros(t_future)
+        for t in range(1, t_future + 1):
+            f = frame + t
+            if f >= scene.n_frames or not scene.valid[f, a]:
+                continue
+            fut[t - 1] = boxes_world_to_frame(scene.boxes[f, a], pose)
+            fut_valid[t - 1] = True
+            ok = True
+            for cx, cy in box_corners(fut[t - 1]):
+                i, j, cin = grid.cell_index(cx, cy)
+                ok &= bool(cin) and drivable[int(i), int(j)] > 0
+            ins[t - 1] = float(ok)
+        rows.append((a, box, fut, fut_valid, ins))
+    return rows
+
+
+def test_make_targets_matches_reference(scenes: list[Scene]) -> None:
+    from scenegym.bev import drivable_mask
+
+    preset = get_preset("cpu")
+    for scene in scenes:
+        for frame in (4, 10, scene.n_frames - 31, scene.n_frames - 1):
+            drivable = drivable_mask(scene.map, scene.ego_pose(frame), preset.grid)
+            got = make_targets(scene, frame, preset.grid, preset.t_future, drivable)
+            ref = targets_reference(scene, frame, preset.grid, preset.t_future, drivable)
+            n = len(ref)
+            assert int(got["gt_valid"].sum()) == n and got["gt_valid"][:n].all()
+            for slot, (a, box, fut, fut_valid, ins) in enumerate(ref):
+                assert got["gt_ids"][slot] == scene.actor_ids[a]
+                assert got["gt_classes"][slot] == scene.classes[a]
+                assert got["gt_parked"][slot] == scene.parked[a]
+                np.testing.assert_allclose(got["gt_boxes"][slot], box, atol=1e-4)
+                np.testing.assert_array_equal(got["gt_future_valid"][slot], fut_valid)
+                np.testing.assert_allclose(got["gt_future"][slot], fut, atol=1e-4)
+                np.testing.assert_array_equal(got["gt_inside"][slot], ins)
+            assert not got["gt_future_valid"][n:].any() and not got["gt_boxes"][n:].any()
+    # the parked car is off-road: never inside; a moving car in its lane: inside
+    drivable = drivable_mask(scenes[0].map, scenes[0].ego_pose(4), preset.grid)
+    got = make_targets(scenes[0], 4, preset.grid, preset.t_future, drivable)
+    slot_parked = int(np.flatnonzero(got["gt_parked"])[0])
+    assert not got["gt_inside"][slot_parked].any()
+    assert got["gt_inside"][0, 0] == 1.0
+
+
+def test_make_targets_truncates_to_nearest(scenes: list[Scene]) -> None:
+    from scenegym.bev import drivable_mask
+
+    preset = get_preset("cpu")
+    scene = scenes[0]
+    drivable = drivable_mask(scene.map, scene.ego_pose(10), preset.grid)
+    full = make_targets(scene, 10, preset.grid, 30, drivable)
+    got = make_targets(scene, 10, preset.grid, 30, drivable, a_max=2)
+    assert got["gt_valid"].tolist() == [True, True] and int(got["n_actors"]) == full["n_actors"]
+    dist = np.hypot(full["gt_boxes"][:, 0], full["gt_boxes"][:, 1])[full["gt_valid"]]
+    nearest = set(full["gt_ids"][full["gt_valid"]][np.argsort(dist)[:2]].tolist())
+    assert set(got["gt_ids"].tolist()) == nearest
+
+
+def test_sample_frames() -> None:
+    assert list(sample_frames(45, 5, 30)) == list(range(4, 15))
+    assert list(sample_frames(45, 5, 30, stride=4)) == [4, 8, 12]
+    assert list(sample_frames(30, 5, 30)) == []
+    with pytest.raises(ValueError, match="stride"):
+        sample_frames(45, 5, 30, stride=0)
+
+
+def test_scene_dataset_samples(dataset_dir: Path) -> None:
+    import torch
+
+    from scenegym.dataset import SceneDataset
+
+    preset = get_preset("cpu")
+    train = SceneDataset(dataset_dir, split="train", val_fraction=0.34)
+    val = SceneDataset(dataset_dir, split="val", val_fraction=0.34)
+    assert train.scenes == [0, 1] and val.scenes == [2]
+    assert len(train) == 11 + 7 and len(val) == 11
+    assert not {s for s, _ in train.index} & {s for s, _ in val.index}
+    sample = train[3]
+    n_x, n_y = preset.grid.shape
+    expected = {
+        "lidar": (torch.float32, (preset.n_z * preset.t_history, n_x, n_y)),
+        "drivable": (torch.float32, (n_x, n_y)),
+        "gt_boxes": (torch.float32, (64, 5)),
+        "gt_future": (torch.float32, (64, 30, 5)),
+        "gt_future_valid": (torch.bool, (64, 30)),
+        "gt_inside": (torch.float32, (64, 30)),
+        "gt_valid": (torch.bool, (64,)),
+        "gt_classes": (torch.int64, (64,)),
+        "gt_ids": (torch.int64, (64,)),
+        "gt_parked": (torch.bool, (64,)),
+        "scene_index": (torch.int64, ()),
+        "frame": (torch.int64, ()),
+    }
+    for key, (dtype, shape) in expected.items():
+        assert sample[key].dtype == dtype and tuple(sample[key].shape) == shape, key
+    assert sample["map"].dtype == torch.float32 and sample["map"].shape[1:] == (n_x, n_y)
+    assert int(sample["scene_index"]) == 0 and int(sample["frame"]) == 7
+    assert sample["lidar"].sum() > 0 and sample["drivable"].sum() > 0
+    strided = SceneDataset(dataset_dir, split="all", stride=5)
+    assert [f for s, f in strided.index if s == 0] == [4, 9, 14]
+    loader = torch.utils.data.DataLoader(val, batch_size=4, shuffle=False)
+    batch = next(iter(loader))
+    assert batch["lidar"].shape[0] == 4 and batch["gt_future"].shape == (4, 64, 30, 5)
+    with pytest.raises(ValueError, match="split"):
+        SceneDataset(dataset_dir, split="test")
+    with pytest.raises(ValueError, match="val_fraction"):
+        SceneDataset(dataset_dir, val_fraction=1.0)
+
+
+def test_scene_dataset_matches_source_scene(dataset_dir: Path, scenes: list[Scene]) -> None:
+    """A sample from storage equals the sample of the original scene (LiDAR within 1 cm)."""
+    from scenegym.dataset import SceneDataset, make_sample
+
+    ds = SceneDataset(dataset_dir, split="all")
+    got = ds[ds.index.index((2, 9))]
+    ref = make_sample(scenes[2], 9, "cpu", scene_index=2)
+    for key in ref:
+        if key == "lidar":  # 1 cm quantization may move a point across a voxel boundary
+            assert (got[key] != ref[key]).float().mean() < 1e-3
+        else:
+            assert bool((got[key] == ref[key]).all()), key
+
+
+def test_pickled_dataset_reads(dataset_dir: Path) -> None:
+    import pickle
+
+    ds = open_dataset(dataset_dir)
+    ds.scene(0).range_image(3)
+    clone = pickle.loads(pickle.dumps(ds))
+    np.testing.assert_array_equal(clone.scene(0).range_image(3)[0], ds.scene(0).range_image(3)[0])
+
+
+def test_dataclass_replace_keeps_validation(scenes: list[Scene]) -> None:
+    with pytest.raises(ValueError, match="no sensor"):
+        encode_shard([(0, dataclasses.replace(scenes[0], beam_angles=None))])
