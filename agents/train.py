@@ -34,6 +34,7 @@ __all__ = [
     "main",
     "train",
     "open_dataset",
+    "CachedDataset",
     "load_checkpoint",
     "build_model",
     "save_checkpoint_atomic",
@@ -76,7 +77,7 @@ def open_dataset(path: str | os.PathLike[str], split: str) -> Dataset:
     return ds
 
 
-class _CachedDataset(Dataset):
+class CachedDataset(Dataset):
     """Keeps samples in memory after their first read; binary rasters are stored as uint8."""
 
     def __init__(self, base: Dataset) -> None:
@@ -151,7 +152,7 @@ def _worker_init(worker_id: int) -> None:
     # Each worker's torch seed is derived by the DataLoader from its generator; mirror it into
     # numpy and random so that any augmentation there is reproducible too.
     seed = torch.initial_seed() % 2**32
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 -- third-party code may draw from the global RNG
     random.seed(seed)
 
 
@@ -159,7 +160,7 @@ def _worker_init(worker_id: int) -> None:
 def seed_everything(seed: int) -> None:
     """Seed python, numpy and torch (CPU and CUDA)."""
     random.seed(seed)
-    np.random.seed(seed % 2**32)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 -- the global RNG, for third-party code
     torch.manual_seed(seed)
 
 
@@ -208,7 +209,7 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 def _rng_state() -> dict[str, Any]:
     state = {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002
         "torch": torch.get_rng_state(),
     }
     if torch.cuda.is_available():
@@ -218,7 +219,7 @@ def _rng_state() -> dict[str, Any]:
 
 def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -265,6 +266,7 @@ def train(
     *,
     callback: Callable[[int, dict[str, float]], None] | None = None,
     progress: bool = True,
+    dataset: Dataset | None = None,
 ) -> dict[str, Any]:
     """Run one training job.
 
@@ -273,6 +275,8 @@ def train(
         callback: called as ``callback(step, terms)`` after every optimizer step (``step`` counts
             from 1); an exception raised there stops the run like a kill would.
         progress: show a tqdm bar (rank 0).
+        dataset: use this dataset instead of opening ``cfg.data`` (``compare`` shares one
+            in-memory copy between runs).
 
     Returns:
         ``{"out": dir, "step": final step, "last": last logged terms, "seconds": wall time,
@@ -311,9 +315,10 @@ def train(
     ckpt_path = out / CHECKPOINT
     metrics_path = out / METRICS
 
-    dataset = open_dataset(cfg.data, cfg.split)
-    if cfg.cache and cfg.workers == 0:
-        dataset = _CachedDataset(dataset)
+    if dataset is None:
+        dataset = open_dataset(cfg.data, cfg.split)
+        if cfg.cache and cfg.workers == 0:
+            dataset = CachedDataset(dataset)
     model_cfg = _resolve_model_config(cfg, dataset[0])
     cfg = dataclasses.replace(cfg, model=model_cfg)
     model = build_model(model_cfg, cfg.loss_config, device, cfg.channels_last)
