@@ -164,6 +164,11 @@ def test_scene_replay_entities_timelines_rows(tmp_path: Path) -> None:
     assert rows["/metrics/scene/actors"]["rows"] == f
     recs = RrdReader(out).recordings()
     assert len(recs) == 1 and recs[0].application_id == "scenegym-replay"
+    for chunk in RrdReader(out).stream():
+        if chunk.entity_path == "/world/actors/gt":
+            schema = chunk.to_record_batch().schema
+            assert str(schema.field("frame").type) == "int64"
+            assert str(schema.field("time").type).startswith("duration")
     assert len(RrdReader(out).blueprints()) == 1
 
 
@@ -366,6 +371,11 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*.tmp"))
     with pytest.raises(ValueError, match="rrd"):
         new_recording("t", tmp_path / "x.txt")
+    with pytest.raises(ValueError, match="application_id"):
+        new_recording(" ", tmp_path / "x.rrd")
+    rec = new_recording("agents.evaluate", tmp_path / "dots.rrd")
+    rec.close()
+    assert RrdReader(tmp_path / "dots.rrd").recordings()[0].application_id == "agents-evaluate"
 
 
 def test_replay_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

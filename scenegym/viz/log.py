@@ -32,7 +32,7 @@ import numpy as np
 import rerun as rr
 import shapely
 
-from scenegym.geometry import box_corners
+from scenegym.geometry import box_corners, boxes_world_to_frame
 from scenegym.presets import Preset, get_preset
 from scenegym.scene import ACTOR_CLASSES, MAP_LAYERS, MATERIALS, MapLayers, Scene
 from scenegym.viz.recording import set_frame
@@ -168,7 +168,7 @@ def _boxes3d(
     colors: Any = None,
     labels: Sequence[str] | None = None,
     class_ids: np.ndarray | None = None,
-    fill_mode: str | None = None,
+    fill_mode: Any = None,
 ) -> rr.Boxes3D:
     """Boxes3D from 2D boxes ``[N, 5]`` and ``z [N, 2]`` as ``(z_bottom, h)``."""
     centers = np.empty((boxes.shape[0], 3), dtype=np.float32)
@@ -568,7 +568,10 @@ def log_frame(
     pose = scene.ego_pose(frame)
     rec.log(
         "world/ego",
-        rr.Transform3D(translation=[pose[0], pose[1], 0.0], quaternion=_yaw_quaternions(pose[2])),
+        rr.Transform3D(
+            translation=[pose[0], pose[1], 0.0],
+            quaternion=rr.Quaternion(xyzw=_yaw_quaternions(pose[2])),
+        ),
     )
     n_points = 0
     if with_lidar:
@@ -640,10 +643,12 @@ def log_scene(
     for f in frame_list:
         if not 0 <= f < scene.n_frames:
             raise ValueError(f"frames must lie in [0, {scene.n_frames}), got {f}")
-    pre = get_preset(preset if preset is not None else scene.preset) if with_bev else None
-    featurize = None
+    featurize: Any = None
+    pre: Preset | None = None
     if with_bev:
         from scenegym.bev import featurize
+
+        pre = get_preset(preset if preset is not None else scene.preset)
 
     log_scene_static(rec, scene, meshes=meshes)
     it: Iterable[int] = frame_list
@@ -659,8 +664,6 @@ def log_scene(
             pose = scene.ego_pose(f)
             sel = scene.valid[f].copy()
             sel[scene.ego_index] = False
-            from scenegym.geometry import boxes_world_to_frame
-
             gt = boxes_world_to_frame(scene.boxes[f, sel], pose)
             log_bev(rec, sample, preset=pre, gt_boxes=gt)
     return len(frame_list)

@@ -32,7 +32,7 @@ FRAME_TIMELINE = "frame"
 #: Duration timeline: seconds since the first frame.
 TIME_TIMELINE = "time"
 
-_APP_ID = re.compile(r"[A-Za-z0-9_-]+")
+_APP_ID_BAD = re.compile(r"[^A-Za-z0-9_-]")
 _OPEN: weakref.WeakSet[Recording] = weakref.WeakSet()
 
 
@@ -64,7 +64,8 @@ class Recording(rr.RecordingStream):
     end of the process) flushes the stream and renames the file onto ``path``.
 
     Args:
-        application_id: the Rerun application id.
+        application_id: the Rerun application id; characters other than letters, digits, ``_``
+            and ``-`` become ``-``.
         path: the target ``.rrd`` file; its parent folder is created if needed.
         recording_id: recording id; a random one if None.
         blueprint: default blueprint stored in the file; None for ``default_blueprint()``, False
@@ -79,12 +80,11 @@ class Recording(rr.RecordingStream):
         recording_id: str | None = None,
         blueprint: rrb.Blueprint | bool | None = None,
     ) -> None:
-        if not isinstance(application_id, str) or not _APP_ID.fullmatch(application_id):
-            # Rerun rewrites other ids (with a warning) into entry names such as "a-b28e4".
-            raise ValueError(
-                "application_id must be letters, digits, '_' or '-' (e.g. 'scenegym-replay'), "
-                f"got {application_id!r}"
-            )
+        if not isinstance(application_id, str) or not application_id.strip():
+            raise ValueError(f"application_id must be a non-empty string, got {application_id!r}")
+        # Rerun turns other ids into entry names with a hash suffix ("a.b" -> "a-b28e4") and a
+        # warning; map them to a readable id instead ("agents.evaluate" -> "agents-evaluate").
+        application_id = _APP_ID_BAD.sub("-", application_id.strip())
         target = Path(path)
         if target.suffix != ".rrd":
             raise ValueError(f"path must end in '.rrd', got {str(path)!r}")
