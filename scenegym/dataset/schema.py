@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import io
 import json
+import time
 from typing import Any
 
 import numpy as np
@@ -218,13 +219,16 @@ def frames_metadata(lidar: dict[str, Any], records: list[dict[str, Any]]) -> dic
     return {b"scenegym": _canonical_json(meta)}
 
 
-def _frames_table(scene: Scene, scene_id: int) -> pa.Table:
+def _frames_table(scene: Scene, scene_id: int, timings: dict[str, float] | None = None) -> pa.Table:
     f = scene.n_frames
     n_beams = len(scene.beam_angles) if scene.beam_angles is not None else 0
     n_az = len(scene.azimuths) if scene.azimuths is not None else 0
     ranges, intens = [], []
-    for frame in range(f):
-        rng, inten = scene.range_image(frame)
+    t0 = time.perf_counter()
+    images = [scene.range_image(frame) for frame in range(f)]
+    if timings is not None:
+        timings["lidar"] = timings.get("lidar", 0.0) + time.perf_counter() - t0
+    for frame, (rng, inten) in enumerate(images):
         rng = np.asarray(rng)
         inten = np.asarray(inten)
         if rng.shape != (n_beams, n_az) or inten.shape != (n_beams, n_az):
@@ -329,10 +333,15 @@ def geo_metadata(geometries: list[Any]) -> dict[bytes, bytes]:
     return {b"geo": _canonical_json(geo), b"scenegym": _canonical_json(meta)}
 
 
-def scene_to_tables(scene: Scene, scene_id: int) -> tuple[pa.Table, pa.Table]:
-    """Encode one scene as its frames rows and its maps rows (no schema metadata)."""
+def scene_to_tables(
+    scene: Scene, scene_id: int, timings: dict[str, float] | None = None
+) -> tuple[pa.Table, pa.Table]:
+    """Encode one scene as its frames rows and its maps rows (no schema metadata).
+
+    ``timings``, if given, gets the seconds spent casting the LiDAR added under ``"lidar"``.
+    """
     scene.validate()
-    return _frames_table(scene, scene_id), _maps_table(scene, scene_id)
+    return _frames_table(scene, scene_id, timings), _maps_table(scene, scene_id)
 
 
 def write_parquet_bytes(table: pa.Table, *, frames: bool) -> bytes:

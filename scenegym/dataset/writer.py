@@ -93,7 +93,7 @@ def encode_shard(
         scenes: ``(scene_id, scene)`` pairs in increasing ``scene_id``; every scene must carry a
             sensor with the same beam and azimuth tables.
         timings: if given, ``"encode"`` and ``"lidar"`` seconds are added to it (the LiDAR is
-            cast lazily while encoding).
+            cast lazily while encoding; ``"encode"`` excludes it).
 
     Returns:
         ``(frames_bytes, maps_bytes)``.
@@ -109,7 +109,8 @@ def encode_shard(
             raise ValueError(
                 f"scene {scene_id}: its LiDAR tables differ from the first scene of the shard"
             )
-        ft, mt = scene_to_tables(scene, scene_id)
+        lidar_before = timings.get("lidar", 0.0) if timings is not None else 0.0
+        ft, mt = scene_to_tables(scene, scene_id, timings)
         record = scene_record(scene, scene_id)
         record["class_counts"] = _class_counts(scene)
         record["n_parked"] = int(np.count_nonzero(scene.parked))
@@ -117,8 +118,9 @@ def encode_shard(
         frames.append(ft)
         maps.append(mt)
         geoms.extend(maps_geometries(mt))
-        if timings is not None:
-            timings["encode"] = timings.get("encode", 0.0) + time.perf_counter() - t0
+        if timings is not None:  # encode excludes the LiDAR casting done while encoding
+            lidar_s = timings.get("lidar", 0.0) - lidar_before
+            timings["encode"] = timings.get("encode", 0.0) + time.perf_counter() - t0 - lidar_s
     if lidar is None:
         raise ValueError("a shard needs at least one scene")
     t0 = time.perf_counter()
