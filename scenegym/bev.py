@@ -187,6 +187,23 @@ def _check_points(points: Any) -> np.ndarray:
     return pts
 
 
+_OUT_DTYPES = (np.dtype(np.uint8), np.dtype(np.float32))
+
+
+def _check_out(out: Any, shape: tuple[int, ...]) -> None:
+    if (
+        not isinstance(out, np.ndarray)
+        or out.shape != shape
+        or out.dtype not in _OUT_DTYPES
+        or not out.flags.c_contiguous
+        or not out.flags.writeable
+    ):
+        raise ValueError(
+            f"out must be a writeable C-contiguous uint8 or float32 array of shape {shape}, got "
+            f"{getattr(out, 'dtype', type(out).__name__)} {getattr(out, 'shape', '')}"
+        )
+
+
 def _transform_args(transform: Any) -> tuple[float, float, float, float]:
     if transform is None:
         return 1.0, 0.0, 0.0, 0.0
@@ -211,8 +228,9 @@ def voxelize(
         transform: ``(x, y, theta)``: the source frame's pose in the target frame
             (``relative_pose``); a point ``p`` goes to ``R(theta) p + (x, y)``, z kept.
             None for points already in the target frame.
-        out: optional uint8 ``[V, n_x, n_y]`` C-contiguous array; occupied voxels are set to 1
-            in it (it is not cleared first, so sweeps can be OR-ed together).
+        out: optional C-contiguous ``[V, n_x, n_y]`` array, uint8 or float32 (e.g. the numpy
+            view of a torch tensor); occupied voxels are set to 1 in it (it is not cleared
+            first, so sweeps can be OR-ed together).
 
     Returns:
         uint8 ``[V, n_x, n_y]`` with ``V = preset.n_z`` (``out`` when given).
@@ -223,10 +241,8 @@ def voxelize(
     shape = (pr.n_z, *g.shape)
     if out is None:
         out = np.zeros(shape, dtype=np.uint8)
-    elif out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
-        raise ValueError(
-            f"out must be a C-contiguous uint8 array of shape {shape}, got {out.dtype} {out.shape}"
-        )
+    else:
+        _check_out(out, shape)
     c, s, tx, ty = _transform_args(transform)
     if pts.shape[0]:
         _voxelize_kernel(
@@ -257,7 +273,13 @@ def voxelize_reference(points: Any, preset: str | Preset, *, transform: Any = No
     return out
 
 
-def voxelize_history(sweeps: Sequence[Any | None], poses: Any, preset: str | Preset) -> np.ndarray:
+def voxelize_history(
+    sweeps: Sequence[Any | None],
+    poses: Any,
+    preset: str | Preset,
+    *,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """Stack the occupancy of ``T_h`` sweeps in the current ego frame.
 
     Args:
@@ -266,9 +288,11 @@ def voxelize_history(sweeps: Sequence[Any | None], poses: Any, preset: str | Pre
         poses: float ``[T_h, 3]`` world ego poses ``(x, y, theta)`` of those frames
             (rows of missing sweeps are ignored).
         preset: preset name or ``Preset``; ``len(sweeps)`` must equal ``preset.t_history``.
+        out: optional C-contiguous ``[V * T_h, n_x, n_y]`` uint8 or float32 array to reuse
+            (cleared, then filled): avoids faulting in a fresh 94 MB array per paper sample.
 
     Returns:
-        uint8 ``[V * T_h, n_x, n_y]``, channel ``t * V + v``.
+        uint8 ``[V * T_h, n_x, n_y]``, channel ``t * V + v`` (``out`` when given).
     """
     pr = get_preset(preset)
     th = pr.t_history
@@ -278,7 +302,12 @@ def voxelize_history(sweeps: Sequence[Any | None], poses: Any, preset: str | Pre
     if ps.shape != (th, 3):
         raise ValueError(f"poses must have shape ({th}, 3), got {ps.shape}")
     v = pr.n_z
-    out = np.zeros((v * th, *pr.grid.shape), dtype=np.uint8)
+    shape = (v * th, *pr.grid.shape)
+    if out is None:
+        out = np.zeros(shape, dtype=np.uint8)
+    else:
+        _check_out(out, shape)
+        out[...] = 0
     for t, pts in enumerate(sweeps):
         if pts is None:
             continue
@@ -293,7 +322,8 @@ class BevSample:
 
     Attributes:
         lidar: uint8 ``[V * T_h, n_x, n_y]`` occupancy, channel ``t * V + v`` (t = 0 the
-            current sweep, t = 1 the previous, ...; frames before 0 are all zero).
+            current sweep, t = 1 the previous, ...; frames before 0 are all zero); float32
+            only where the caller passed a float32 ``lidar_out`` to ``featurize``.
         map: uint8 ``[M, n_x, n_y]``, channel order ``BEV_MAP_LAYERS``.
         drivable: uint8 ``[n_x, n_y]``, 1 on drivable cells.
         frame: the frame index.
@@ -313,7 +343,8 @@ class BevSample:
         """Check shapes and dtypes; raises ValueError naming the field."""
         for name, ndim in (("lidar", 3), ("map", 3), ("drivable", 2)):
             a = getattr(self, name)
-            if not isinstance(a, np.ndarray) or a.dtype != np.uint8 or a.ndim != ndim:
+            ok = _OUT_DTYPES if name == "lidar" else (np.dtype(np.uint8),)
+            if not isinstance(a, np.ndarray) or a.dtype not in ok or a.ndim != ndim:
                 raise ValueError(f"BevSample.{name} must be a uint8 array with {ndim} dims")
         if self.lidar.shape[1:] != self.drivable.shape or self.map.shape[1:] != self.drivable.shape:
             raise ValueError(
@@ -331,6 +362,7 @@ def featurize(
     *,
     sweeps: Mapping[int, Any] | None = None,
     half_width: float | None = None,
+    lidar_out: np.ndarray | None = None,
 ) -> BevSample:
     """The BEV tensors of ``scene`` at ``frame``.
 
@@ -342,6 +374,8 @@ def featurize(
             of ``f``, as ``scene.lidar(f)`` returns), e.g. a cache shared by consecutive
             samples; frames not in it are read with ``scene.lidar(f)``.
         half_width: buffer half-width [m] of line layers; default ``0.5 * grid.cell``.
+        lidar_out: optional ``[V * T_h, n_x, n_y]`` uint8 or float32 buffer for the occupancy
+            (see ``voxelize_history``); it becomes ``BevSample.lidar``.
 
     Returns:
         ``BevSample`` with ``lidar [V * T_h, n_x, n_y]``, ``map [len(BEV_MAP_LAYERS), n_x, n_y]``
@@ -367,7 +401,7 @@ def featurize(
         pts = sweeps.get(f) if sweeps is not None else None
         clouds.append(scene.lidar(f) if pts is None else pts)
         poses[t] = scene.ego_pose(f)
-    lidar = voxelize_history(clouds, poses, pr)
+    lidar = voxelize_history(clouds, poses, pr, out=lidar_out)
     grid = pr.grid
     return BevSample(
         lidar=lidar,

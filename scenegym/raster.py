@@ -214,14 +214,18 @@ def rasterize_reference(geometry: Any, pose: Any, grid: Grid) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _scanline_fill(u, v, ring_offsets, ring_keep, n_x, n_y, eps, out, band):  # pragma: no cover
+def _scanline_fill(
+    u, v, ring_offsets, ring_keep, n_x, n_y, eps, out, band, band_idx
+):  # pragma: no cover
     """Even-odd scanline fill of rings in cell coordinates; marks near-boundary cells in band.
 
     Args:
         u, v: float64 ``[N]`` ring vertices in cell coordinates (cell ``[i, j]`` centred at
             ``(i, j)``).
         ring_offsets: int64 ``[R + 1]``; ring_keep: bool ``[R]``.
-        out: uint8 ``[n_x, n_y]`` zeroed, filled in place. band: uint8 ``[n_x, n_y]`` zeroed.
+        out: uint8 ``[n_x, n_y]`` zeroed, filled in place. band: uint8 ``[n_x, n_y]`` zeroed,
+            set to 1 on band cells. band_idx: int64 ``[n_x * n_y]``: the band's flat indices
+            ``i * n_y + j`` are written to its first entries.
 
     Returns:
         Number of band cells.
@@ -271,6 +275,7 @@ def _scanline_fill(u, v, ring_offsets, ring_keep, n_x, n_y, eps, out, band):  # 
                     for j in range(int(j0), int(j1) + 1):
                         if band[i, j] == 0:
                             band[i, j] = 1
+                            band_idx[n_band] = i * n_y + j
                             n_band += 1
     for i in range(n_x):
         counts[i + 1] += counts[i]
@@ -387,9 +392,10 @@ def rasterize(
         rg.coords, x0, y0, math.cos(th), math.sin(th), grid.x_min, grid.y_min, grid.cell
     )
     band = np.zeros((n_x, n_y), dtype=np.uint8)
-    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, n_x, n_y, BAND_EPS, out, band)
+    band_idx = np.empty(n_x * n_y, dtype=np.int64)  # lazily mapped: only the used head is touched
+    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, n_x, n_y, BAND_EPS, out, band, band_idx)
     if n_band:
-        bi, bj = np.nonzero(band)
+        bi, bj = np.divmod(band_idx[:n_band], n_y)
         xw, yw = cell_centres_world(grid, pose, bi, bj)
         out[bi, bj] = shapely.contains_xy(rg.geometry, xw, yw)
     return out

@@ -128,8 +128,10 @@ def test_raster_exact_where_edges_run_through_cell_centres():
     out = np.zeros(grid.shape, np.uint8)
     band = np.zeros(grid.shape, np.uint8)
     keep = np.ones(rg.n_rings, dtype=bool)
-    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band)
+    idx = np.empty(grid.n_x * grid.n_y, np.int64)
+    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band, idx)
     assert n_band == int(band.sum()) > 100
+    assert (np.sort(idx[:n_band]) == np.flatnonzero(band)).all()
     xw, yw = cell_centres_world(grid, None)
     on_boundary = shapely.intersects_xy(shapely.boundary(geom), xw, yw)
     assert (band[on_boundary] == 1).all()
@@ -143,7 +145,8 @@ def test_raster_generic_geometry_has_empty_band():
     band = np.zeros(grid.shape, np.uint8)
     keep = np.ones(rg.n_rings, dtype=bool)
     out = np.zeros(grid.shape, np.uint8)
-    assert _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band) == 0
+    idx = np.empty(grid.n_x * grid.n_y, np.int64)
+    assert _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band, idx) == 0
 
 
 def test_raster_culls_far_rings_and_handles_empty():
@@ -481,3 +484,19 @@ def test_featurize_bad_input():
     good = featurize(scene, 0, CPU)
     with pytest.raises(ValueError, match="BevSample.map"):
         BevSample(good.lidar, good.map.astype(np.float32), good.drivable, 0, good.pose)
+
+
+def test_featurize_into_reused_and_float32_buffers():
+    scene = synthetic_scene(n_frames=4)
+    ref = featurize(scene, 3, CPU)
+    shape = ref.lidar.shape
+    reuse = np.ones(shape, np.uint8)  # stale contents must be cleared
+    s = featurize(scene, 3, CPU, lidar_out=reuse)
+    assert s.lidar is reuse and (s.lidar == ref.lidar).all()
+    as_float = np.full(shape, 7.0, np.float32)
+    s = featurize(scene, 3, CPU, lidar_out=as_float)
+    assert s.lidar.dtype == np.float32 and (s.lidar == ref.lidar.astype(np.float32)).all()
+    with pytest.raises(ValueError, match="out"):
+        featurize(scene, 3, CPU, lidar_out=np.zeros(shape, np.float64))
+    with pytest.raises(ValueError, match="out"):
+        featurize(scene, 3, CPU, lidar_out=np.zeros(shape[::-1], np.uint8).T)
