@@ -130,7 +130,7 @@ class Sweep:
         range: float32 measured range [m]; 0 = no return.
         intensity: uint8 intensity (0 where no return).
         material: int8 material index of the surface hit (``MATERIALS``); -1 = no return.
-        owner: int64 actor column hit, ``-1 - s`` for structure ``s``, ``GROUND_OWNER`` for the
+        owner: int32 actor column hit, ``-1 - s`` for structure ``s``, ``GROUND_OWNER`` for the
             ground, ``NO_RETURN_OWNER`` for no return (or a dropped one).
         true_range: float64 noise-free range of the nearest hit [m]; ``inf`` if none.
     """
@@ -373,14 +373,14 @@ def _finish_reference(
         std_r, dropout, std_i: range noise [m], dropout probability, intensity noise.
 
     Returns:
-        ``(range float32, intensity uint8, material int8, owner int64)``, all ``[B, Az]``.
+        ``(range float32, intensity uint8, material int8, owner int32)``, all ``[B, Az]``.
     """
     shape = t.shape
     ret = (prim != NO_HIT) & (t >= min_range) & (t <= max_range)
     is_box = prim >= 0
     pidx = np.where(is_box, prim, 0)
     material = np.full(shape, -1, dtype=np.int64)
-    owner = np.full(shape, Sweep.NO_RETURN_OWNER, dtype=np.int64)
+    owner = np.full(shape, Sweep.NO_RETURN_OWNER, dtype=np.int32)
     material[is_box] = prim_material[pidx[is_box]]
     owner[is_box] = prim_owner[pidx[is_box]]
     ground = prim == GROUND
@@ -408,7 +408,7 @@ def _finish_reference(
         rng_out,
         inten_u8,
         np.where(ret, material, -1).astype(np.int8),
-        np.where(ret, owner, Sweep.NO_RETURN_OWNER),
+        np.where(ret, owner, Sweep.NO_RETURN_OWNER).astype(np.int32),
     )
 
 
@@ -444,7 +444,7 @@ def _finish_kernel(
     rng_out = np.zeros((n_b, n_az), dtype=np.float32)
     inten_out = np.zeros((n_b, n_az), dtype=np.uint8)
     mat_out = np.full((n_b, n_az), -1, dtype=np.int8)
-    own_out = np.full((n_b, n_az), NO_RETURN_OWNER, dtype=np.int64)
+    own_out = np.full((n_b, n_az), NO_RETURN_OWNER, dtype=np.int32)
     n_y, n_x = codes.shape
     use_noise = bits.size > 0
     table = _NORMAL_TABLE

@@ -368,20 +368,25 @@ def _cast_kernel(
     inv_cos = 1.0 / cos_el
     sz = origin[2]
     for bi in numba.prange(n_bins):
-        a_end = min((bi + 1) * bin_cols, n_az)
-        for a in range(bi * bin_cols, a_end):
+        a_start = bi * bin_cols
+        a_end = min(a_start + bin_cols, n_az)
+        # Outputs are [B, Az]: a bin's columns share cache lines, row by row.
+        for b in range(n_b):
+            if sin_el[b] < 0:
+                t_g = -sz / sin_el[b]
+                for a in range(a_start, a_end):
+                    out_t[b, a] = t_g
+                    out_prim[b, a] = -1
+                    out_cos[b, a] = -sin_el[b]
+            else:
+                for a in range(a_start, a_end):
+                    out_t[b, a] = np.inf
+                    out_prim[b, a] = -2
+                    out_cos[b, a] = 0.0
+        for a in range(a_start, a_end):
             phi = azimuths[a] + heading
             cphi = math.cos(phi)
             sphi = math.sin(phi)
-            for b in range(n_b):
-                if sin_el[b] < 0:
-                    out_t[a, b] = -sz / sin_el[b]
-                    out_prim[a, b] = -1
-                    out_cos[a, b] = -sin_el[b]
-                else:
-                    out_t[a, b] = np.inf
-                    out_prim[a, b] = -2
-                    out_cos[a, b] = 0.0
             for k in range(ptr[bi], ptr[bi + 1]):
                 p = idx[k]
                 rel = (a - a_lo[p]) % n_az
@@ -450,16 +455,17 @@ def _cast_kernel(
                     if enter < 0:
                         enter = 0.0
                     t = enter * inv_cos[b]
-                    cur = out_t[a, b]
-                    if t < cur or (t == cur and out_prim[a, b] == -1):
-                        out_t[a, b] = t
-                        out_prim[a, b] = p
-                        out_cos[a, b] = cos_i
-            for b in range(n_b):
-                if out_t[a, b] > max_range:
-                    out_t[a, b] = np.inf
-                    out_prim[a, b] = -2
-                    out_cos[a, b] = 0.0
+                    cur = out_t[b, a]
+                    if t < cur or (t == cur and out_prim[b, a] == -1):
+                        out_t[b, a] = t
+                        out_prim[b, a] = p
+                        out_cos[b, a] = cos_i
+        for b in range(n_b):
+            for a in range(a_start, a_end):
+                if out_t[b, a] > max_range:
+                    out_t[b, a] = np.inf
+                    out_prim[b, a] = -2
+                    out_cos[b, a] = 0.0
 
 
 def cast_rays(
@@ -503,9 +509,9 @@ def cast_rays(
         float(max_range),
     )
     ptr, idx = _bin_lists(a_lo, a_cnt, active, n_az, _BIN_COLUMNS)
-    out_t = np.empty((n_az, n_b))
-    out_prim = np.empty((n_az, n_b), dtype=np.int32)
-    out_cos = np.empty((n_az, n_b), dtype=np.float32)
+    out_t = np.empty((n_b, n_az))
+    out_prim = np.empty((n_b, n_az), dtype=np.int32)
+    out_cos = np.empty((n_b, n_az), dtype=np.float32)
     _cast_kernel(
         boxes,
         zs,
@@ -526,8 +532,4 @@ def cast_rays(
         out_prim,
         out_cos,
     )
-    return RayHits(
-        np.ascontiguousarray(out_t.T),
-        np.ascontiguousarray(out_prim.T),
-        np.ascontiguousarray(out_cos.T),
-    )
+    return RayHits(out_t, out_prim, out_cos)
