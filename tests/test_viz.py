@@ -436,7 +436,7 @@ def stored_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     world.generate_scene = generate_scene  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "scenegym.world", world)
     root = tmp_path / "ds"
-    generate_dataset(root, GenerateConfig("handmade", scenes=2, seed=3), progress=False)
+    generate_dataset(root, GenerateConfig("urban", scenes=2, seed=3), progress=False)
     return root
 
 
@@ -452,7 +452,7 @@ def test_replay_cli_from_dataset(stored_dataset: Path, tmp_path: Path) -> None:
     for entity in ("/world/ego", "/world/lidar", "/world/actors/gt", "/world/actors/gt_future"):
         assert rows[entity]["rows"] == scene.n_frames, entity
     recs = RrdReader(out).recordings()
-    assert recs[0].recording_id == f"handmade-{scene.seed}-scene1"
+    assert recs[0].recording_id == f"urban-{scene.seed}-scene1"
     # Through the top-level dispatcher too.
     from scenegym.cli import main
 
