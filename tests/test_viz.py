@@ -430,7 +430,8 @@ def stored_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     from scenegym.dataset import GenerateConfig, generate_dataset
 
     def generate_scene(scenario: str, seed: int = 0, preset: str = "cpu", **kwargs: object):
-        return dataclasses.replace(make_scene(), scenario=scenario, seed=seed)
+        # 40 frames: enough for one env episode (T_h + T_f + 1 = 36 at the cpu preset).
+        return dataclasses.replace(make_scene(n_frames=40), scenario=scenario, seed=seed)
 
     world = types.ModuleType("scenegym.world")
     world.generate_scene = generate_scene  # type: ignore[attr-defined]
@@ -564,3 +565,36 @@ def test_log_scene_with_bev_featurizer(tmp_path: Path) -> None:
     # The drivable mask of frame 0 holds the cross junction: some but not all cells drivable.
     buf = np.array(_column(path, "/bev/drivable", "Image:buffer")[0], dtype=np.uint8)
     assert 0 < (buf == 255).mean() < 1
+
+
+def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: Path) -> None:
+    import gymnasium
+
+    import scenegym
+    from scenegym.viz import RerunRecorder
+
+    env = RerunRecorder(
+        gymnasium.make(scenegym.ENV_ID, dataset=str(stored_dataset), max_detections=4),
+        tmp_path / "env.rrd",
+    )
+    obs, info = env.reset(seed=0)
+    env.action_space.seed(0)
+    steps = 0
+    done = False
+    while not done:
+        action = env.action_space.sample()
+        action["scores"][:] = np.array([0.9, 0.8, 0.1, 0.1], np.float32)
+        _, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        steps += 1
+    env.close()
+    assert env.written == [tmp_path / "env.rrd"]
+    verify(tmp_path / "env.rrd")
+    rows = read_rows(tmp_path / "env.rrd")
+    assert rows["/world/ego"]["rows"] == steps  # the first frame and every non-final step
+    assert rows["/world/predictions/agent/boxes"]["rows"] == steps
+    assert rows["/metrics/env/reward"]["rows"] == steps
+    assert rows["/metrics/env/recall"]["rows"] == steps
+    assert rows["/bev/map"]["rows"] == steps
+    labels = _column(tmp_path / "env.rrd", "/world/predictions/agent/boxes", "Boxes3D:labels")
+    assert labels[0] == ["0.90", "0.80"]  # below the env's score threshold: not drawn

@@ -42,13 +42,15 @@ class RerunRecorder(gymnasium.Wrapper):
 
     At ``reset`` the episode's scene (``env.unwrapped.scene``) is logged as static data and its
     first frame; each ``step`` logs the new frame, the observation's BEV tensors, the action's
-    detections and trajectories (``world/predictions/agent``) and the reward and numeric info
-    (``metrics/env/*``). An episode's file is written (atomically) when it ends, at the next
+    detections and trajectories (``world/predictions/agent``, those at or above the env's
+    ``reward_config.score_threshold``; off-road false positives in red where ``info`` or
+    ``info["metrics"]`` holds ``orfp_flags [K, T_f]``) and the reward and numeric info and
+    ``info["metrics"]`` entries (``metrics/env/*``). An episode's file is written (atomically) when it ends, at the next
     ``reset`` or at ``close``.
 
     Args:
-        env: the environment; its unwrapped env must expose ``scene`` (a ``Scene``) and ``frame``
-            (the current frame index).
+        env: the environment; its unwrapped env must expose ``scene`` (a ``Scene``), and the
+            frame of each observation must be ``env.unwrapped.frame`` or ``info["frame"]``.
         path: the ``.rrd`` file. With a ``{episode}`` field (``"ep{episode:03d}.rrd"``) each
             episode gets its own file; without one, each episode replaces the previous file.
         app_id: the Rerun application id.
@@ -76,6 +78,7 @@ class RerunRecorder(gymnasium.Wrapper):
         self.with_bev = with_bev
         self.lidar_voxel = lidar_voxel
         self.episode = -1
+        self.frame = -1  # the frame of the last observation
         self.rec: Recording | None = None
         self.written: list[Path] = []
 
@@ -119,6 +122,8 @@ class RerunRecorder(gymnasium.Wrapper):
             return
         boxes, traj, scores = np.asarray(boxes), np.asarray(traj), np.asarray(scores)
         flags = _first(info, _ORFP_KEYS)
+        if flags is None:
+            flags = _first(info.get("metrics"), _ORFP_KEYS)
         flags = np.asarray(flags, bool) if flags is not None else None
         if flags is not None and flags.shape != traj.shape[:2]:
             flags = None
@@ -137,17 +142,27 @@ class RerunRecorder(gymnasium.Wrapper):
             orfp_flags=flags,
             name="agent",
             dt=scene.dt,
+            score_threshold=self._score_threshold(),
         )
+
+    def _score_threshold(self) -> float | None:
+        config = getattr(self.env.unwrapped, "reward_config", None)
+        value = getattr(config, "score_threshold", None)
+        return None if value is None else float(value)
 
     def _log_scalars(self, frame: int, reward: SupportsFloat, info: dict[str, Any]) -> None:
         assert self.rec is not None
         set_frame(self.rec, frame, self._scene().dt)
         self.rec.log("metrics/env/reward", rr.Scalars(float(reward)))
-        for key, value in info.items():
-            if isinstance(value, numbers.Real) and not isinstance(value, bool) and key != "frame":
-                self.rec.log(
-                    f"metrics/env/{rr.escape_entity_path_part(str(key))}", rr.Scalars(float(value))
-                )
+        # Numbers at the top of info and in info["metrics"] (the env's score of the action).
+        values = {k: v for k, v in info.items() if k not in ("frame", "metrics")}
+        metrics = info.get("metrics")
+        if isinstance(metrics, dict):
+            values.update(metrics)
+        for key, value in values.items():
+            if isinstance(value, numbers.Real) and not isinstance(value, bool) and key != "reward":
+                entity = f"metrics/env/{rr.escape_entity_path_part(str(key))}"
+                self.rec.log(entity, rr.Scalars(float(value)))
 
     # -- gymnasium API --
     def reset(
@@ -162,20 +177,21 @@ class RerunRecorder(gymnasium.Wrapper):
             self.app_id, path, recording_id=f"{scene.scenario}-{scene.seed}-ep{self.episode}"
         )
         log_scene_static(self.rec, scene)
-        self._log_obs(scene, self._frame(info), obs)
+        self.frame = self._frame(info)
+        self._log_obs(scene, self.frame, obs)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if self.rec is None:
             raise ValueError("RerunRecorder.step called before reset")
         scene = self._scene()
-        frame_before = self._frame({})
         obs, reward, terminated, truncated, info = self.env.step(action)
         # The action answers the frame it was computed on: log it there.
-        self._log_action(scene, frame_before, action, info)
-        self._log_scalars(frame_before, reward, info)
+        self._log_action(scene, self.frame, action, info)
+        self._log_scalars(self.frame, reward, info)
+        self.frame = self._frame(info)
         if not (terminated or truncated):
-            self._log_obs(scene, self._frame(info), obs)
+            self._log_obs(scene, self.frame, obs)
         else:
             self._finish()
         return obs, reward, terminated, truncated, info
