@@ -21,7 +21,7 @@ from scenegym.bev import (
     voxelize_history,
     voxelize_reference,
 )
-from scenegym.geometry import Grid, frame_to_world, world_to_frame
+from scenegym.geometry import Grid, box_corners, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS
 from scenegym.raster import (
     BAND_EPS,
@@ -500,3 +500,134 @@ def test_featurize_into_reused_and_float32_buffers():
         featurize(scene, 3, CPU, lidar_out=np.zeros(shape, np.float64))
     with pytest.raises(ValueError, match="out"):
         featurize(scene, 3, CPU, lidar_out=np.zeros(shape[::-1], np.uint8).T)
+
+
+# --------------------------------------------------------------------------- real sensor / world
+
+
+def sensor_scene(n_frames: int = 6) -> Scene:
+    """A street lined with buildings, parked and moving cars, the SDV at 10 m/s turning
+    slightly; LiDAR from the real sensor (``scenegym.sensors.make_lidar_source``)."""
+    from scenegym.sensors import make_lidar_source
+
+    f = n_frames
+    t = np.arange(f) * 0.1
+    a = 4
+    boxes = np.full((f, a, 5), np.nan)
+    boxes[:, 0] = np.column_stack(
+        [-5.0 + 10.0 * t, -1.75 + 0.5 * t, np.full(f, 4.6), np.full(f, 1.9), 0.05 + 0.3 * t]
+    )
+    boxes[:, 1] = np.column_stack(
+        [12.0 + 8.0 * t, np.full(f, 1.75), *np.tile([4.5, 1.9, 0.0], (f, 1)).T]
+    )
+    boxes[:, 2] = [20.0, -7.5, 4.4, 1.8, 0.0]  # parked
+    boxes[:, 3] = [-20.0, 1.75, 4.4, 1.8, math.pi]
+    valid = np.ones((f, a), dtype=bool)
+    xs = np.arange(-40.0, 45.0, 14.0)
+    sb = np.array([[x, side * 16.0, 10.0, 6.0, 0.0] for x in xs for side in (-1, 1)])
+    sz = np.tile([0.0, 8.0], (len(sb), 1))
+    structures = Structures(sb, sz, np.full(len(sb), 5, dtype=np.int64))
+    layers = {
+        "drivable": shapely.box(-60, -9, 60, 9),
+        "lane_surfaces": shapely.box(-60, -7, 60, 7),
+        "lane_boundaries": MultiLineString([[(-60, y), (60, y)] for y in (-7.0, 0.0, 7.0)]),
+        "markings": LineString([(10, -7), (10, 7)]),
+        "centerlines": MultiLineString([[(-60, -3.5), (60, -3.5)], [(-60, 3.5), (60, 3.5)]]),
+        "junctions": shapely.box(-5, -9, 5, 9),
+        "parking": shapely.box(15, -9, 30, -6),
+        "sidewalks": shapely.box(-60, 9, 60, 12).union(shapely.box(-60, -12, 60, -9)),
+    }
+    scene_map = MapLayers(layers=layers, structures=structures)
+    z = np.tile([0.0, 1.6], (a, 1))
+    classes = np.zeros(a, dtype=np.int64)
+    lidar = CPU.lidar
+    return Scene(
+        scenario="street",
+        seed=0,
+        preset="cpu",
+        map=scene_map,
+        boxes=boxes,
+        valid=valid,
+        parked=np.array([False, False, True, False]),
+        z=z,
+        classes=classes,
+        actor_ids=np.arange(a, dtype=np.int64),
+        speeds=np.full((f, a), 5.0),
+        ego_index=0,
+        lidar_source=make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 0),
+        beam_angles=lidar.beam_angles(),
+        azimuths=lidar.azimuths(),
+        sensor_offset=np.array([lidar.mount_x, 0.0, lidar.mount_height]),
+    )
+
+
+def check_scene_bev(scene: Scene, frame: int) -> None:
+    """The issue's acceptance checks on one frame of a scene with a LiDAR (cpu preset)."""
+    pr, g = CPU, CPU.grid
+    v, th = pr.n_z, pr.t_history
+    sweeps = {f: scene.lidar(f) for f in range(max(frame - th + 1, 0), frame + 1)}
+    s = featurize(scene, frame, pr, sweeps=sweeps)
+    assert s.lidar.shape == (8 * 5, 200, 200) and s.map.shape == (len(BEV_MAP_LAYERS), 200, 200)
+    pose = scene.ego_pose(frame)
+    # D and the map layers equal contains_xy at the cell centres.
+    assert int((s.drivable != rasterize_reference(scene.drivable, pose, g)).sum()) == 0
+    assert 0 < s.drivable.sum() < s.drivable.size
+    hw = default_half_width(g)
+    for m, name in enumerate(BEV_MAP_LAYERS):
+        ref = rasterize_reference(polygonal(scene.map.layers[name], hw), pose, g)
+        assert int((s.map[m] != ref).sum()) == 0, name
+    # Occupancy of the current sweep: the plain loop over its points.
+    assert (s.lidar[:v] == voxelize_reference(sweeps[frame], pr)).all()
+    assert s.lidar[:v].sum() > 1000
+    # Past sweeps: the independent route ego(f) -> world -> ego(now) gives the same voxels
+    # (up to points within float rounding of a cell edge).
+    for t in range(1, th):
+        if frame - t < 0:
+            assert s.lidar[t * v : (t + 1) * v].sum() == 0
+            continue
+        pts = sweeps[frame - t].astype(np.float64)
+        cur = world_to_frame(frame_to_world(pts[:, :2], scene.ego_pose(frame - t)), pose)
+        expected = voxelize(np.column_stack([cur, pts[:, 2]]), pr)
+        block = s.lidar[t * v : (t + 1) * v]
+        assert (block != expected).sum() <= 1e-3 * expected.sum() + 2
+    # Static structures: above-ground cells on building footprints seen in the oldest sweep
+    # coincide (within one cell) with those of the current sweep.
+    st = scene.map.structures
+    if len(st) == 0:
+        return
+    foot = shapely.union_all([Polygon(c) for c in box_corners(st.boxes)]).buffer(g.cell)
+    on_struct = rasterize(foot, pose, g).astype(bool)
+    high = int(math.ceil((0.6 - pr.z_min) / pr.z_cell))
+    now = s.lidar[high:v].any(axis=0) & on_struct
+    near_now = np.zeros_like(now)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            near_now |= np.roll(np.roll(now, di, 0), dj, 1)
+    t = min(th - 1, frame)
+    past = s.lidar[t * v + high : (t + 1) * v].any(axis=0) & on_struct
+    assert now.sum() > 20 and past.sum() > 20
+    assert (past & near_now).sum() >= 0.8 * past.sum()
+    moved = np.hypot(*(scene.ego_pose(frame)[:2] - scene.ego_pose(frame - t)[:2]))
+    if moved > 1.5:
+        raw = voxelize(sweeps[frame - t], pr)[high:].any(axis=0) & on_struct
+        assert (raw & near_now).sum() < 0.8 * max(raw.sum(), 1)
+
+
+def test_acceptance_on_real_sensor_street_scene():
+    check_scene_bev(sensor_scene(), 5)
+
+
+def test_acceptance_on_generated_urban_scene():
+    try:
+        import scenegym.world  # noqa: F401
+    except ImportError:
+        pytest.skip("scenegym.world (the world generator) is not available yet")
+    import scenegym
+
+    scene = scenegym.generate_scene("urban", seed=0, preset="cpu")
+    assert scene.lidar_source is not None
+    check_scene_bev(scene, min(scene.n_frames - 1, CPU.t_history + 2))
+    paper = featurize(scene, 0, "paper")
+    assert paper.lidar.shape == (16 * 10, 938, 625) and paper.drivable.shape == (938, 625)
+    ref = rasterize_reference(scene.drivable, scene.ego_pose(0), PAPER.grid)
+    assert int((paper.drivable != ref).sum()) == 0
