@@ -169,7 +169,16 @@ def test_scene_replay_entities_timelines_rows(tmp_path: Path) -> None:
             schema = chunk.to_record_batch().schema
             assert str(schema.field("frame").type) == "int64"
             assert str(schema.field("time").type).startswith("duration")
-    assert len(RrdReader(out).blueprints()) == 1
+    blueprints = RrdReader(out).blueprints()
+    assert len(blueprints) == 1
+    views = {}
+    for chunk in RrdReader(out).stream(store=blueprints[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            name = batch.column(batch.schema.names.index("ViewBlueprint:display_name"))
+            origin = batch.column(batch.schema.names.index("ViewBlueprint:space_origin"))
+            views[name.to_pylist()[-1][0]] = origin.to_pylist()[-1][0]
+    assert views == {"3D": "world", "BEV": "bev", "Metrics": "metrics"}
 
 
 def _column(path: Path, entity: str, component: str) -> list:
