@@ -179,7 +179,7 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
     calls = {
         "ours": lambda: src.cast(frame),
         "embree": lambda: rc.cast_rays(rays),
-        "full": lambda: src(frame),
+        "full": lambda: src.sweep(frame),
     }
     rounds = 3
     for _ in tqdm(range(rounds), desc="lidar sweeps", leave=False):

@@ -356,9 +356,14 @@ def test_deterministic_and_seeded_per_frame():
     np.testing.assert_array_equal(r0, again(0)[0])
     np.testing.assert_array_equal(i0, again(0)[1])
     assert not np.array_equal(r0, other(0)[0])
-    # Evaluation order does not matter, and a pickled source gives the same sweeps.
+    # Evaluation order does not matter, the cache changes nothing, and a pickled source gives
+    # the same sweeps.
     r1 = src(1)[0]
-    np.testing.assert_array_equal(src(0)[0], r0)
+    assert src(0)[0] is r0 and not r0.flags.writeable
+    uncached = LidarSource(scene_map, boxes, valid, z, classes, 0, lidar, 11, cache_frames=0)
+    np.testing.assert_array_equal(uncached(1)[0], r1)
+    np.testing.assert_array_equal(uncached(0)[0], r0)
+    assert uncached(0)[0] is not uncached(0)[0]
     clone = pickle.loads(pickle.dumps(src))
     np.testing.assert_array_equal(clone(1)[0], r1)
     # Noise and dropout are there, at about the configured sizes.

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 
 import numba
@@ -153,8 +155,12 @@ class LidarSource:
     """The LiDAR of one scene; call it with a frame index.
 
     Build it with :func:`make_lidar_source`. Picklable (holds arrays and the material raster).
+    Calls keep the last ``cache_frames`` sweeps (read-only arrays): BEV featurization reads each
+    sweep ``T_h`` times, once per sample that has it in its history.
 
-    Args: see :func:`make_lidar_source`.
+    Args:
+        cache_frames: sweeps kept by ``__call__`` (0 turns the cache off).
+        Others: see :func:`make_lidar_source`.
     """
 
     def __init__(
@@ -167,6 +173,8 @@ class LidarSource:
         ego_index: int,
         lidar: LidarConfig,
         seed: int,
+        *,
+        cache_frames: int = 16,
     ) -> None:
         if not isinstance(scene_map, MapLayers):
             raise ValueError(f"scene_map must be a MapLayers, got {type(scene_map).__name__}")
@@ -213,15 +221,48 @@ class LidarSource:
         self.structures = structure_primitives(scene_map)
         self.materials = MaterialRaster.from_map(scene_map)
         self.reflectivity = np.asarray(lidar.reflectivity, dtype=np.float32)
+        if isinstance(cache_frames, bool) or int(cache_frames) != cache_frames or cache_frames < 0:
+            raise ValueError(f"cache_frames must be a non-negative integer, got {cache_frames!r}")
+        self.cache_frames = int(cache_frames)
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_cache"] = OrderedDict()
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     @property
     def n_frames(self) -> int:
         return int(self.boxes.shape[0])
 
     def __call__(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(range float32 [B, Az] m, intensity uint8 [B, Az])`` of ``frame``; range 0 = none."""
-        sweep = self.sweep(frame)
-        return sweep.range, sweep.intensity
+        """``(range float32 [B, Az] m, intensity uint8 [B, Az])`` of ``frame``; range 0 = none.
+
+        The arrays are read-only (they may be shared with the sweep cache).
+        """
+        self._check_frame(frame)
+        key = int(frame)
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        sweep = self.sweep(key)
+        out = (sweep.range, sweep.intensity)
+        for arr in out:
+            arr.setflags(write=False)
+        if self.cache_frames:
+            with self._lock:
+                self._cache[key] = out
+                while len(self._cache) > self.cache_frames:
+                    self._cache.popitem(last=False)
+        return out
 
     def sensor_pose(self, frame: int) -> tuple[np.ndarray, float]:
         """``(origin float64 [3] world [m], heading [rad])`` of the sensor at ``frame``."""
@@ -321,7 +362,9 @@ class LidarSource:
 _U16 = float(1 << 16)
 # Standard-normal quantiles at the 65536 midpoints of [0, 1]: a 16-bit uniform indexes a
 # normal deviate (tails to about 4.3 sigma), much cheaper than Box-Muller's log and cos per ray.
-_NORMAL_TABLE = scipy.special.ndtri((np.arange(1 << 16, dtype=np.float64) + 0.5) / _U16)
+_NORMAL_TABLE = scipy.special.ndtri((np.arange(1 << 16, dtype=np.float64) + 0.5) / _U16).astype(
+    np.float32
+)
 
 
 def _ray_noise(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -331,8 +374,8 @@ def _ray_noise(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Plain numpy; ``_finish_kernel`` repeats it per ray.
     """
     mask = np.uint64(0xFFFF)
-    z_r = _NORMAL_TABLE[(bits & mask).astype(np.int64)]
-    z_i = _NORMAL_TABLE[((bits >> np.uint64(16)) & mask).astype(np.int64)]
+    z_r = _NORMAL_TABLE[(bits & mask).astype(np.int64)].astype(np.float64)
+    z_i = _NORMAL_TABLE[((bits >> np.uint64(16)) & mask).astype(np.int64)].astype(np.float64)
     ud = (bits >> np.uint64(48)).astype(np.float64) / _U16
     return z_r, z_i, ud
 
@@ -464,8 +507,8 @@ def _finish_kernel(
                 ud = np.float64(w >> np.uint64(48)) / _U16
                 if ud < dropout:
                     continue
-                z_r = table[np.int64(w & np.uint64(0xFFFF))]
-                z_i = table[np.int64((w >> np.uint64(16)) & np.uint64(0xFFFF))]
+                z_r = np.float64(table[np.int64(w & np.uint64(0xFFFF))])
+                z_i = np.float64(table[np.int64((w >> np.uint64(16)) & np.uint64(0xFFFF))])
             if p >= 0:
                 m = prim_material[p]
                 own = prim_owner[p]
