@@ -82,7 +82,7 @@ def polygonal(geometry: Any, half_width: float | None = None) -> Any:
     parts = shapely.get_parts(geometry)
     if geometry.geom_type == "GeometryCollection":
         # Nested collections are rare; flatten one more level where they occur.
-        flat = []
+        flat: list[Any] = []
         for p in parts:
             flat.extend(shapely.get_parts(p) if p.geom_type.startswith(("Multi", "Geo")) else [p])
         parts = np.asarray(flat, dtype=object)
