@@ -184,15 +184,16 @@ def bench_scene(preset: str) -> tuple[Scene, str]:
 # --------------------------------------------------------------------------- timing
 
 
-def _time(fn: Callable[[], Any], repeat: int) -> float:
-    """Median wall time of ``fn()`` [ms] over ``repeat`` runs after one warm-up run."""
+def _time(fn: Callable[[], Any], repeat: int, best: bool = False) -> float:
+    """Median (or with ``best``, minimum) wall time of ``fn()`` [ms] over ``repeat`` runs
+    after one warm-up run. The minimum is the better estimate on a shared, loaded machine."""
     fn()
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return 1e3 * (min(times) if best else statistics.median(times))
 
 
 def _fillpoly(rg: RasterGeometry, pose: np.ndarray, grid: Any, shift: int = 8) -> np.ndarray:
@@ -305,12 +306,14 @@ def _bench_featurize(name: str, repeat: int) -> dict:
     reuse = np.zeros_like(s.lidar)
     as_float = np.zeros(s.lidar.shape, dtype=np.float32)
     feat_ms = _time(lambda: featurize(scene, frame, pr, sweeps=clouds), repeat)
+    feat_best_ms = _time(lambda: featurize(scene, frame, pr, sweeps=clouds), repeat, best=True)
     return {
         "scene": source,
         "lidar_shape": list(s.lidar.shape),
         "map_shape": list(s.map.shape),
         "points_per_sweep": int(np.mean([c.shape[0] for c in clouds.values()])),
         "featurize_ms": feat_ms,
+        "featurize_best_ms": feat_best_ms,
         "featurize_reuse_ms": _time(
             lambda: featurize(scene, frame, pr, sweeps=clouds, lidar_out=reuse), repeat
         ),
@@ -334,7 +337,7 @@ def run_featurize_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int
 
     Returns:
         ``{"presets": {name: {...}}}`` with ``featurize_ms`` (point clouds given, fresh
-        output arrays), ``featurize_reuse_ms`` (into a reused uint8 lidar buffer),
+        output arrays; ``featurize_best_ms`` the fastest run), ``featurize_reuse_ms`` (into a reused uint8 lidar buffer),
         ``featurize_float32_out_ms`` (into a float32 buffer), ``voxelize_ms``,
         ``map_raster_ms``, ``drivable_ms``, ``lidar_points_ms`` (all ``scene.lidar`` calls of
         one sample, i.e. LiDAR casting + point conversion) and ``total_ms`` (the two added),
@@ -371,12 +374,13 @@ def _table(raster: dict, feat: dict) -> str:
         )
     lines.append("\nfeaturize per sample (ms)")
     lines.append(
-        f"{'preset':<8}{'featurize':>11}{'reuse':>8}{'f32 out':>9}{'voxelize':>10}{'map':>8}{'drivable':>10}"
+        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}{'voxelize':>10}{'map':>8}{'drivable':>10}"
         f"{'lidar pts':>11}{'total':>9}{'target':>8}  points/sweep"
     )
     for name, f in feat["presets"].items():
         lines.append(
-            f"{name:<8}{f['featurize_ms']:>11.1f}{f['featurize_reuse_ms']:>8.1f}"
+            f"{name:<8}{f['featurize_ms']:>11.1f}{f['featurize_best_ms']:>7.1f}"
+            f"{f['featurize_reuse_ms']:>8.1f}"
             f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}{f['map_raster_ms']:>8.1f}"
             f"{f['drivable_ms']:>10.2f}{f['lidar_points_ms']:>11.1f}{f['total_ms']:>9.1f}"
             f"{f['target_ms']:>8.0f}  {f['points_per_sweep']}"
