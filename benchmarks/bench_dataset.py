@@ -158,11 +158,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--loader-batches", type=int, default=10)
     p.add_argument("--train-steps", type=int, default=3)
+    p.add_argument(
+        "--dataset", default=None, help="measure the loader on this existing dataset directory"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         gen = bench_generation(args, Path(tmp))
-        load = bench_loader(args, Path(tmp) / "ds")
+        load = bench_loader(args, Path(args.dataset) if args.dataset else Path(tmp) / "ds")
     target_fps, target_mb = 50.0, 500.0
     rows = [
         ("generation: frames/s per worker", f"{gen['frames_per_s_per_worker']:.1f}"),

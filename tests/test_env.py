@@ -168,3 +168,85 @@ def test_two_envs_same_rollout_stored(stored_dir: Path) -> None:
                 obs, _ = env.reset()
         rollouts.append(trace)
     assert rollouts[0] == rollouts[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# Procedural source (scenes generated on the fly by scenegym.world)
+# ---------------------------------------------------------------------------------------------
+
+SCENARIOS = ["urban", "highway", "roundabout", "intersection", "parking_merge"]
+SHORT_S = 3.8  # 38 frames: T_h + T_f + 3 steps
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_check_env_procedural(scenario: str) -> None:
+    env = gymnasium.make(ENV_ID, scenario=scenario, duration_s=SHORT_S, max_detections=8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    assert info["scenario"] == scenario and env.observation_space.contains(obs)
+    env.close()
+
+
+def test_two_envs_same_50_step_rollout() -> None:
+    rollouts = []
+    for _ in range(2):
+        env = gymnasium.make(ENV_ID, scenario="urban", duration_s=6.0, max_detections=4)
+        env.action_space.seed(3)
+        obs, info = env.reset(seed=42)
+        trace = [int(obs["lidar"].sum()), info["scene_seed"]]
+        for _ in range(50):
+            obs, r, term, trunc, info = env.step(env.action_space.sample())
+            trace += [r, int(obs["lidar"].sum()), int(obs["map"].sum()), info["frame"]]
+            trace += [info["gt"]["boxes"].tobytes()]
+            if term or trunc:
+                obs, info = env.reset()
+                trace += [info["scene_seed"]]
+        rollouts.append(trace)
+        env.close()
+    assert rollouts[0] == rollouts[1]
+
+
+def test_procedural_options_and_pickle() -> None:
+    env = ScenePredictionEnv(scenario="urban", duration_s=SHORT_S, max_detections=4)
+    _, info = env.reset(seed=0, options={"scenario": "highway", "scene": 7})
+    assert info["scenario"] == "highway" and info["scene_seed"] == 7
+    with pytest.raises(ValueError, match="mars"):
+        env.reset(options={"scenario": "mars"})
+    with pytest.raises(ValueError, match="scenario"):
+        ScenePredictionEnv(scenario="mars")
+    _, info = env.reset(seed=1)
+    assert info["scenario"] == "urban"
+    action = env.action_space.sample()
+    clone = pickle.loads(pickle.dumps(env))
+    a, b = env.step(action), clone.step(action)
+    for key in a[0]:
+        np.testing.assert_array_equal(a[0][key], b[0][key])
+    assert a[1] == b[1] and a[4]["frame"] == b[4]["frame"]
+
+
+def test_async_vector_env_shared_memory() -> None:
+    fns = [
+        lambda: gymnasium.make(ENV_ID, scenario="urban", duration_s=SHORT_S, max_detections=4)
+        for _ in range(2)
+    ]
+    envs = gymnasium.vector.AsyncVectorEnv(fns, shared_memory=True)
+    try:
+        obs, infos = envs.reset(seed=[0, 1])
+        assert obs["lidar"].shape == (2, 40, 200, 200) and obs["lidar"].dtype == np.uint8
+        for _ in range(4):  # crosses an episode end (autoreset)
+            obs, rewards, term, trunc, infos = envs.step(envs.action_space.sample())
+            assert rewards.shape == (2,) and np.all(np.isfinite(rewards))
+        assert envs.observation_space.contains(obs)
+    finally:
+        envs.close()
+
+
+def test_render_procedural() -> None:
+    env = gymnasium.make(ENV_ID, scenario="roundabout", duration_s=SHORT_S, render_mode="rgb_array")
+    env.reset(seed=2)
+    img = env.render()
+    n_x, n_y = env.unwrapped.preset.grid.shape
+    assert img.dtype == np.uint8 and img.shape == (n_x * 2, n_y * 2, 3)
+    env.close()

@@ -173,6 +173,11 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         )
 
     @property
+    def frame(self) -> int:
+        """The frame of the last observation (-1 before the first reset)."""
+        return self._frame
+
+    @property
     def scene(self) -> Scene | None:
         """The scene of the current episode (None before the first reset)."""
         return self._scene

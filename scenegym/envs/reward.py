@@ -96,6 +96,12 @@ def check_action(action: Any, k: int, t_future: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _matched_slots(k: int, det_idx: np.ndarray, gt_idx: np.ndarray) -> np.ndarray:
+    out = np.full(k, -1, np.int64)
+    out[det_idx] = gt_idx
+    return out
+
+
 def score_action(
     action: dict[str, np.ndarray],
     targets: dict[str, np.ndarray],
@@ -107,7 +113,9 @@ def score_action(
 
     Returns:
         ``(reward, metrics)``; metrics hold plain floats/ints/bools (no NaN: a metric without
-        support is 0 with its ``*_valid`` flag False).
+        support is 0 with its ``*_valid`` flag False), plus ``orfp_flags`` bool ``[K, T_f]``
+        (BoxORFP per waypoint of each matched detection; False elsewhere) and ``matched_gt``
+        int64 ``[K]`` (the ground-truth slot each detection matched, -1 for none).
     """
     from agents.metrics import l2, match_detections, orfp  # agents is optional for scenegym
 
@@ -140,6 +148,7 @@ def score_action(
     l2_avg = l2_at = 0.0
     l2_valid = bool(valid.any())
     orfp_box = 0.0
+    orfp_flags = np.zeros((k, t_f), np.bool_)
     if n_match:
         err = np.linalg.norm(pred[..., :2] - gt[..., :2], axis=-1)
         counts = valid.sum(axis=1)
@@ -153,8 +162,9 @@ def score_action(
             l2_avg = avg
             l2_at = at if math.isfinite(at) else 0.0
         gt_nan = np.where(valid[..., None], gt, np.nan)
-        flags = orfp(pred, gt_nan, drivable, grid, policy="box") & valid
+        flags = np.asarray(orfp(pred, gt_nan, drivable, grid, policy="box")) & valid
         orfp_box = float(flags.sum() / max(valid.sum(), 1))
+        orfp_flags[det_idx] = flags
     l2_term = float(per_actor.mean()) / config.l2_cap if n_gt else 0.0
     fp_term = (n_kept - n_match) / max(k, 1)
     reward = -(l2_term + config.orfp_weight * orfp_box + config.fp_weight * fp_term)
@@ -167,6 +177,8 @@ def score_action(
             "l2_term": l2_term,
             "fp_term": float(fp_term),
             "reward": float(reward),
+            "orfp_flags": orfp_flags,
+            "matched_gt": _matched_slots(k, det_idx, gt_idx),
         }
     )
     return float(reward), metrics
