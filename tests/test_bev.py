@@ -631,3 +631,28 @@ def test_acceptance_on_generated_urban_scene():
     assert paper.lidar.shape == (16 * 10, 938, 625) and paper.drivable.shape == (938, 625)
     ref = rasterize_reference(scene.drivable, scene.ego_pose(0), PAPER.grid)
     assert int((paper.drivable != ref).sum()) == 0
+
+
+def test_raster_exact_on_lattice_polygons_with_degeneracies():
+    # Vertices on a lattice of half cells: edges and vertices run exactly through cell centres
+    # and cell corners, in poses rotated by multiples of 90 degrees and offset by half cells.
+    grid = Grid(-4.0, 4.0, -3.0, 3.0, 0.5)
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(200):
+        pts = rng.integers(-10, 11, (int(rng.integers(3, 8)), 2)) * 0.25
+        parts = shapely.get_parts(shapely.make_valid(Polygon(pts)))
+        polys = [p for p in parts if p.geom_type in ("Polygon", "MultiPolygon")]
+        if not polys:
+            continue
+        geom = shapely.union_all(polys)
+        pose = np.array(
+            [
+                rng.integers(-4, 5) * 0.25,
+                rng.integers(-4, 5) * 0.25,
+                rng.integers(0, 4) * math.pi / 2,
+            ]
+        )
+        assert (rasterize(geom, pose, grid) == rasterize_reference(geom, pose, grid)).all()
+        checked += 1
+    assert checked > 150
