@@ -2,10 +2,11 @@
 
 (a) One sweep of the paper preset's 64 x 2083 rays in an urban scene (40 or more actors and the
     map's static structures): our numba caster (``LidarSource.cast``: building the frame's boxes,
-    culling windows, casting) against Open3D's ``RaycastingScene.cast_rays`` (Embree, all threads)
+    culling windows, casting; the default, one thread, and ``parallel=True`` on numba's threads)
+    against Open3D's ``RaycastingScene.cast_rays`` (Embree, all threads)
     casting the same rays at the same geometry as triangles (12 per box, a large ground quad),
     measured in the same run. Embree's scene build and ray set-up are not timed (in its favour).
-    ``lidar_vs_embree`` = our rays/s / Embree's rays/s; ``hit_agreement`` = fraction of rays where
+    ``lidar_vs_embree`` = our rays/s (default caster) / Embree's rays/s; ``hit_agreement`` = fraction of rays where
     both report no hit or ranges within 1 cm. The full sweep (noise, dropout, materials,
     intensity) is timed too.
 (b), (c) ``run_raster_bench()`` and ``run_featurize_bench()`` from ``benchmarks/bench_bev.py``,
@@ -20,12 +21,14 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import shapely
 from tqdm import tqdm
@@ -175,12 +178,18 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
     # Timed in blocks (rounds of ours / Embree / full sweep), not call by call: both runtimes
     # keep their worker threads spinning for a while after a parallel call (OpenMP for numba,
     # TBB for Embree), which on two cores would slow whichever runs next by several times.
-    timings: dict[str, list[float]] = {"ours": [], "embree": [], "full": []}
+    threads = numba.get_num_threads()
+    par = make_lidar_source(
+        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0
+    )
+    par.parallel = True
     calls = {
         "ours": lambda: src.cast(frame),
         "embree": lambda: rc.cast_rays(rays),
         "full": lambda: src.sweep(frame),
+        "ours_parallel": lambda: par.cast(frame),
     }
+    timings: dict[str, list[float]] = {key: [] for key in calls}
     rounds = 3
     for _ in tqdm(range(rounds), desc="lidar sweeps", leave=False):
         for key, fn in calls.items():
@@ -208,6 +217,11 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
         "ours_ms": ms["ours"],
         "embree_ms": ms["embree"],
         "full_sweep_ms": ms["full"],
+        "ours_parallel_ms": ms["ours_parallel"],
+        "lidar_parallel_vs_embree": ms["embree"] / ms["ours_parallel"],
+        "lidar_vs_embree_best": best["embree"] / best["ours"],
+        "numba_threads": threads,
+        "load_average_1min": os.getloadavg()[0],
         "ours_best_ms": best["ours"],
         "embree_best_ms": best["embree"],
         "ours_rays_per_s": ours_rps,
@@ -246,14 +260,17 @@ def _table(r: dict[str, Any]) -> str:
         f"  {r['actors_valid']} actors ({r['actors_added']} added), {r['actor_parts']} actor "
         f"boxes + {r['structures']} structures = {r['boxes']} boxes, {r['triangles']} triangles",
         f"{'caster':<28}{'ms (median)':>12}{'ms (best)':>11}{'Mrays/s':>10}",
-        f"{'ours (numba, culled)':<28}{r['ours_ms']:>12.2f}{r['ours_best_ms']:>11.2f}"
+        f"{'ours (numba, 1 thread)':<28}{r['ours_ms']:>12.2f}{r['ours_best_ms']:>11.2f}"
         f"{r['ours_rays_per_s'] / 1e6:>10.1f}",
         f"{'Open3D RaycastingScene':<28}{r['embree_ms']:>12.2f}{r['embree_best_ms']:>11.2f}"
         f"{r['embree_rays_per_s'] / 1e6:>10.1f}",
+        f"{'ours, {} numba threads'.format(r['numba_threads']):<28}{r['ours_parallel_ms']:>12.2f}",
         f"{'ours, full sweep (noise..)':<28}{r['full_sweep_ms']:>12.2f}",
         f"lidar_vs_embree = {r['lidar_vs_embree']:.2f}x (target 5x), full sweep vs Embree cast = "
         f"{r['full_sweep_vs_embree']:.2f}x, hits agree (1 cm) on {100 * r['hit_agreement']:.3f}% "
         "of rays",
+        f"(best-of-run ratio {r['lidar_vs_embree_best']:.1f}x; 1-min load average "
+        f"{r['load_average_1min']:.1f} on {os.cpu_count()} CPUs: other processes disturb timings)",
     ]
     return "\n".join(lines)
 

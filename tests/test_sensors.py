@@ -103,9 +103,13 @@ def random_world(seed: int, n_actors: int = 30, n_structures: int = 25):
 def test_caster_matches_brute_force_reference(seed):
     scene_map, boxes, valid, z, classes = random_world(seed)
     src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, SMALL, seed)
+    par = LidarSource(scene_map, boxes, valid, z, classes, 0, SMALL, seed, parallel=True)
     for frame in range(2):
         fast, prims = src.cast(frame, method="numba")
         ref, _ = src.cast(frame, method="reference")
+        threaded, _ = par.cast(frame)
+        np.testing.assert_array_equal(threaded.t, fast.t)
+        np.testing.assert_array_equal(threaded.prim, fast.prim)
         assert fast.t.shape == (SMALL.n_beams, SMALL.n_azimuth)
         np.testing.assert_array_equal(np.isfinite(fast.t), np.isfinite(ref.t))
         both = np.isfinite(ref.t)

@@ -160,6 +160,7 @@ class LidarSource:
 
     Args:
         cache_frames: sweeps kept by ``__call__`` (0 turns the cache off).
+        parallel: cast on numba's threads (see ``cast_rays``); results are identical.
         Others: see :func:`make_lidar_source`.
     """
 
@@ -175,6 +176,7 @@ class LidarSource:
         seed: int,
         *,
         cache_frames: int = 16,
+        parallel: bool = False,
     ) -> None:
         if not isinstance(scene_map, MapLayers):
             raise ValueError(f"scene_map must be a MapLayers, got {type(scene_map).__name__}")
@@ -224,6 +226,7 @@ class LidarSource:
         if isinstance(cache_frames, bool) or int(cache_frames) != cache_frames or cache_frames < 0:
             raise ValueError(f"cache_frames must be a non-negative integer, got {cache_frames!r}")
         self.cache_frames = int(cache_frames)
+        self.parallel = bool(parallel)
         self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -455,7 +458,7 @@ def _finish_reference(
     )
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _finish_kernel(
     t: np.ndarray,
     prim: np.ndarray,
@@ -493,7 +496,7 @@ def _finish_kernel(
     table = _NORMAL_TABLE
     cphi = np.cos(azimuths + heading)
     sphi = np.sin(azimuths + heading)
-    for b in numba.prange(n_b):
+    for b in range(n_b):
         ce = math.cos(beam_angles[b])
         for a in range(n_az):
             p = prim[b, a]

@@ -338,8 +338,136 @@ def _bin_lists(
     return ptr, idx
 
 
-@numba.njit(cache=True, parallel=True)
-def _cast_kernel(
+@numba.njit(cache=True)
+def _cast_bin(
+    bi: int,
+    boxes: np.ndarray,
+    zs: np.ndarray,
+    sz: float,
+    heading: float,
+    azimuths: np.ndarray,
+    sin_el: np.ndarray,
+    cos_el: np.ndarray,
+    tan_el: np.ndarray,
+    inv_cos: np.ndarray,
+    max_range: float,
+    local: np.ndarray,
+    a_lo: np.ndarray,
+    a_cnt: np.ndarray,
+    b_lo: np.ndarray,
+    b_hi: np.ndarray,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    bin_cols: int,
+    out_t: np.ndarray,
+    out_prim: np.ndarray,
+    out_cos: np.ndarray,
+) -> None:
+    """Cast the rays of azimuth bin ``bi``: ground first, then the bin's boxes, nearest wins."""
+    n_b = sin_el.shape[0]
+    n_az = azimuths.shape[0]
+    a_start = bi * bin_cols
+    a_end = min(a_start + bin_cols, n_az)
+    # Outputs are [B, Az]: a bin's columns share cache lines, row by row.
+    for b in range(n_b):
+        if sin_el[b] < 0:
+            t_g = -sz / sin_el[b]
+            for a in range(a_start, a_end):
+                out_t[b, a] = t_g
+                out_prim[b, a] = -1
+                out_cos[b, a] = -sin_el[b]
+        else:
+            for a in range(a_start, a_end):
+                out_t[b, a] = np.inf
+                out_prim[b, a] = -2
+                out_cos[b, a] = 0.0
+    for a in range(a_start, a_end):
+        phi = azimuths[a] + heading
+        cphi = math.cos(phi)
+        sphi = math.sin(phi)
+        for k in range(ptr[bi], ptr[bi + 1]):
+            p = idx[k]
+            rel = (a - a_lo[p]) % n_az
+            if rel >= a_cnt[p]:
+                continue
+            ox = local[p, 0]
+            oy = local[p, 1]
+            c = local[p, 2]
+            s = local[p, 3]
+            hl = 0.5 * boxes[p, 2]
+            hw = 0.5 * boxes[p, 3]
+            # Horizontal direction in the box frame (unit); s_* are horizontal distances.
+            dx = c * cphi + s * sphi
+            dy = -s * cphi + c * sphi
+            if abs(dx) < 1e-15:
+                if abs(ox) > hl:
+                    continue
+                sx0 = -np.inf
+                sx1 = np.inf
+            else:
+                u = (-hl - ox) / dx
+                v = (hl - ox) / dx
+                sx0 = min(u, v)
+                sx1 = max(u, v)
+            if abs(dy) < 1e-15:
+                if abs(oy) > hw:
+                    continue
+                sy0 = -np.inf
+                sy1 = np.inf
+            else:
+                u = (-hw - oy) / dy
+                v = (hw - oy) / dy
+                sy0 = min(u, v)
+                sy1 = max(u, v)
+            if sx0 >= sy0:
+                s_near = sx0
+                cos_h = abs(dx)
+            else:
+                s_near = sy0
+                cos_h = abs(dy)
+            s_far = min(sx1, sy1)
+            if s_near > s_far or s_far < 0:
+                continue
+            z0 = zs[p, 0]
+            z1 = zs[p, 0] + zs[p, 1]
+            for b in range(b_lo[p], b_hi[p] + 1):
+                tb = tan_el[b]
+                if abs(sin_el[b]) < 1e-15:
+                    if sz < z0 or sz > z1:
+                        continue
+                    zlo = -np.inf
+                    zhi = np.inf
+                else:
+                    u = (z0 - sz) / tb
+                    v = (z1 - sz) / tb
+                    zlo = min(u, v)
+                    zhi = max(u, v)
+                if zlo > s_near:
+                    enter = zlo
+                    cos_i = abs(sin_el[b])
+                else:
+                    enter = s_near
+                    cos_i = cos_h * cos_el[b]
+                if enter > min(s_far, zhi):
+                    continue
+                if enter < 0:
+                    enter = 0.0
+                t = enter * inv_cos[b]
+                cur = out_t[b, a]
+                if t < cur or (t == cur and out_prim[b, a] == -1):
+                    out_t[b, a] = t
+                    out_prim[b, a] = p
+                    out_cos[b, a] = cos_i
+    for b in range(n_b):
+        for a in range(a_start, a_end):
+            if out_t[b, a] > max_range:
+                out_t[b, a] = np.inf
+                out_prim[b, a] = -2
+                out_cos[b, a] = 0.0
+
+
+@numba.njit(cache=True)
+def _cast_serial(
     boxes: np.ndarray,
     zs: np.ndarray,
     origin: np.ndarray,
@@ -359,113 +487,50 @@ def _cast_kernel(
     out_prim: np.ndarray,
     out_cos: np.ndarray,
 ) -> None:
-    n_b = beam_angles.shape[0]
-    n_az = azimuths.shape[0]
-    n_bins = ptr.shape[0] - 1
     sin_el = np.sin(beam_angles)
     cos_el = np.cos(beam_angles)
     tan_el = sin_el / cos_el
     inv_cos = 1.0 / cos_el
-    sz = origin[2]
-    for bi in numba.prange(n_bins):
-        a_start = bi * bin_cols
-        a_end = min(a_start + bin_cols, n_az)
-        # Outputs are [B, Az]: a bin's columns share cache lines, row by row.
-        for b in range(n_b):
-            if sin_el[b] < 0:
-                t_g = -sz / sin_el[b]
-                for a in range(a_start, a_end):
-                    out_t[b, a] = t_g
-                    out_prim[b, a] = -1
-                    out_cos[b, a] = -sin_el[b]
-            else:
-                for a in range(a_start, a_end):
-                    out_t[b, a] = np.inf
-                    out_prim[b, a] = -2
-                    out_cos[b, a] = 0.0
-        for a in range(a_start, a_end):
-            phi = azimuths[a] + heading
-            cphi = math.cos(phi)
-            sphi = math.sin(phi)
-            for k in range(ptr[bi], ptr[bi + 1]):
-                p = idx[k]
-                rel = (a - a_lo[p]) % n_az
-                if rel >= a_cnt[p]:
-                    continue
-                ox = local[p, 0]
-                oy = local[p, 1]
-                c = local[p, 2]
-                s = local[p, 3]
-                hl = 0.5 * boxes[p, 2]
-                hw = 0.5 * boxes[p, 3]
-                # Horizontal direction in the box frame (unit); s_* are horizontal distances.
-                dx = c * cphi + s * sphi
-                dy = -s * cphi + c * sphi
-                if abs(dx) < 1e-15:
-                    if abs(ox) > hl:
-                        continue
-                    sx0 = -np.inf
-                    sx1 = np.inf
-                else:
-                    u = (-hl - ox) / dx
-                    v = (hl - ox) / dx
-                    sx0 = min(u, v)
-                    sx1 = max(u, v)
-                if abs(dy) < 1e-15:
-                    if abs(oy) > hw:
-                        continue
-                    sy0 = -np.inf
-                    sy1 = np.inf
-                else:
-                    u = (-hw - oy) / dy
-                    v = (hw - oy) / dy
-                    sy0 = min(u, v)
-                    sy1 = max(u, v)
-                if sx0 >= sy0:
-                    s_near = sx0
-                    cos_h = abs(dx)
-                else:
-                    s_near = sy0
-                    cos_h = abs(dy)
-                s_far = min(sx1, sy1)
-                if s_near > s_far or s_far < 0:
-                    continue
-                z0 = zs[p, 0]
-                z1 = zs[p, 0] + zs[p, 1]
-                for b in range(b_lo[p], b_hi[p] + 1):
-                    tb = tan_el[b]
-                    if abs(sin_el[b]) < 1e-15:
-                        if sz < z0 or sz > z1:
-                            continue
-                        zlo = -np.inf
-                        zhi = np.inf
-                    else:
-                        u = (z0 - sz) / tb
-                        v = (z1 - sz) / tb
-                        zlo = min(u, v)
-                        zhi = max(u, v)
-                    if zlo > s_near:
-                        enter = zlo
-                        cos_i = abs(sin_el[b])
-                    else:
-                        enter = s_near
-                        cos_i = cos_h * cos_el[b]
-                    if enter > min(s_far, zhi):
-                        continue
-                    if enter < 0:
-                        enter = 0.0
-                    t = enter * inv_cos[b]
-                    cur = out_t[b, a]
-                    if t < cur or (t == cur and out_prim[b, a] == -1):
-                        out_t[b, a] = t
-                        out_prim[b, a] = p
-                        out_cos[b, a] = cos_i
-        for b in range(n_b):
-            for a in range(a_start, a_end):
-                if out_t[b, a] > max_range:
-                    out_t[b, a] = np.inf
-                    out_prim[b, a] = -2
-                    out_cos[b, a] = 0.0
+    for bi in range(ptr.shape[0] - 1):
+        _cast_bin(
+            bi, boxes, zs, origin[2], heading, azimuths, sin_el, cos_el, tan_el, inv_cos,
+            max_range, local, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, out_t, out_prim,
+            out_cos,
+        )  # fmt: skip
+
+
+# Bins are independent (each writes only its own columns): safe to run in parallel.
+@numba.njit(cache=True, parallel=True)
+def _cast_parallel(
+    boxes: np.ndarray,
+    zs: np.ndarray,
+    origin: np.ndarray,
+    heading: float,
+    beam_angles: np.ndarray,
+    azimuths: np.ndarray,
+    max_range: float,
+    local: np.ndarray,
+    a_lo: np.ndarray,
+    a_cnt: np.ndarray,
+    b_lo: np.ndarray,
+    b_hi: np.ndarray,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    bin_cols: int,
+    out_t: np.ndarray,
+    out_prim: np.ndarray,
+    out_cos: np.ndarray,
+) -> None:
+    sin_el = np.sin(beam_angles)
+    cos_el = np.cos(beam_angles)
+    tan_el = sin_el / cos_el
+    inv_cos = 1.0 / cos_el
+    for bi in numba.prange(ptr.shape[0] - 1):
+        _cast_bin(
+            bi, boxes, zs, origin[2], heading, azimuths, sin_el, cos_el, tan_el, inv_cos,
+            max_range, local, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, out_t, out_prim,
+            out_cos,
+        )  # fmt: skip
 
 
 def cast_rays(
@@ -475,6 +540,8 @@ def cast_rays(
     beam_angles: np.ndarray,
     azimuths: np.ndarray,
     max_range: float,
+    *,
+    parallel: bool = False,
 ) -> RayHits:
     """Fast caster (numba, azimuth and elevation culling); same contract as the reference.
 
@@ -485,6 +552,11 @@ def cast_rays(
         beam_angles: float64 ``[B]`` elevations [rad].
         azimuths: float64 ``[Az]`` ego-frame azimuths [rad], evenly spaced and increasing
             (``LidarConfig.azimuths()``); the culling windows rely on the even spacing.
+        max_range: hits farther than this are dropped [m].
+        parallel: run the azimuth bins on numba's threads. Off by default: a sweep takes about
+            a millisecond on one core, and dataset generation already runs one process per
+            core, where extra threads only oversubscribe (a parallel region waits for its
+            slowest, possibly descheduled, thread).
 
     Returns:
         The nearest hit per ray, ``[B, Az]`` arrays.
@@ -512,7 +584,8 @@ def cast_rays(
     out_t = np.empty((n_b, n_az))
     out_prim = np.empty((n_b, n_az), dtype=np.int32)
     out_cos = np.empty((n_b, n_az), dtype=np.float32)
-    _cast_kernel(
+    kernel = _cast_parallel if parallel else _cast_serial
+    kernel(
         boxes,
         zs,
         origin,
