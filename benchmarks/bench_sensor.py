@@ -45,7 +45,9 @@ def _scene(preset: str) -> tuple[Scene, str]:
     try:
         import scenegym
 
-        return scenegym.generate_scene("urban", seed=0, preset=preset), "generate_scene('urban', 0)"
+        # Two seconds are enough: one frame's geometry is cast (the busiest of 20).
+        scene = scenegym.generate_scene("urban", seed=0, preset=preset, duration_s=2.0)
+        return scene, "generate_scene('urban', seed=0, duration_s=2)"
     except (ImportError, AttributeError, NotImplementedError, ModuleNotFoundError) as exc:
         sys.path.insert(0, str(HERE))
         from bench_bev import synthetic_city_scene

@@ -477,3 +477,73 @@ def test_bad_source_arguments_name_the_argument():
         src(2)
     with pytest.raises(ValueError, match="method"):
         src.cast(0, method="embree")
+
+
+# --------------------------------------------------------------------------- a generated scene
+
+
+@pytest.fixture(scope="module")
+def urban_scene() -> Scene:
+    import scenegym
+
+    return scenegym.generate_scene("urban", seed=0, preset="cpu", duration_s=0.5)
+
+
+def test_generated_scene_has_the_lidar(urban_scene):
+    scene = urban_scene
+    lidar = PRESETS["cpu"].lidar
+    assert isinstance(scene.lidar_source, LidarSource)
+    np.testing.assert_allclose(scene.beam_angles, lidar.beam_angles())
+    np.testing.assert_allclose(scene.azimuths, lidar.azimuths())
+    np.testing.assert_allclose(scene.sensor_offset, [lidar.mount_x, 0.0, lidar.mount_height])
+    rng, inten = scene.range_image(0)
+    assert rng.shape == inten.shape == (lidar.n_beams, lidar.n_azimuth)
+    assert rng.dtype == np.float32 and inten.dtype == np.uint8
+    assert (rng > 0).mean() > 0.5
+
+
+def test_generated_scene_caster_matches_reference(urban_scene):
+    s = urban_scene
+    src = make_lidar_source(s.map, s.boxes, s.valid, s.z, s.classes, s.ego_index, QUIET, 0)
+    for frame in (0, s.n_frames - 1):
+        fast, prims = src.cast(frame)
+        ref, _ = src.cast(frame, method="reference")
+        np.testing.assert_array_equal(np.isfinite(fast.t), np.isfinite(ref.t))
+        both = np.isfinite(ref.t)
+        assert np.abs(fast.t[both] - ref.t[both]).max() < 1e-3
+        assert (fast.prim == ref.prim).mean() > 0.999
+        owners = prims.owner[fast.prim[fast.prim >= 0]]
+        assert (owners >= 0).sum() > 100 and (owners < 0).sum() > 100, "actors and structures"
+
+
+def test_generated_scene_points(urban_scene):
+    s = urban_scene
+    src = make_lidar_source(s.map, s.boxes, s.valid, s.z, s.classes, s.ego_index, QUIET, 0)
+    scene = dataclasses.replace(s, lidar_source=src)
+    frame = 2
+    pts, owner = labelled_points(scene, frame)
+    pose = scene.ego_pose(frame)
+    ground = pts[owner == Sweep.GROUND_OWNER]
+    assert len(ground) > 1000 and np.abs(ground[:, 2]).max() < 1e-3
+    seen = np.unique(owner[owner >= 0]).tolist()
+    assert len(seen) >= 5
+    for actor in seen:
+        mine = pts[owner == actor]
+        b = boxes_world_to_frame(scene.boxes[frame, actor], pose)
+        local = world_to_frame(mine[:, :2].astype(np.float64), np.array([b[0], b[1], b[4]]))
+        assert (np.abs(local[:, 0]) <= b[2] / 2 + 1e-3).all()
+        assert (np.abs(local[:, 1]) <= b[3] / 2 + 1e-3).all()
+        assert (mine[:, 2] <= scene.z[actor].sum() + 1e-3).all()
+    # Ground returns on the drivable region are road materials; the map has sidewalks too.
+    sweep = src.sweep(frame)
+    g = sweep.owner == Sweep.GROUND_OWNER
+    origin, heading = src.sensor_pose(frame)
+    b_i, a_i = np.nonzero(g)
+    horiz = sweep.true_range[b_i, a_i] * np.cos(src.beam_angles[b_i])
+    phi = src.azimuths[a_i] + heading
+    x, y = origin[0] + horiz * np.cos(phi), origin[1] + horiz * np.sin(phi)
+    on_road = shapely.contains_xy(scene.drivable, x, y)
+    mat = sweep.material[b_i, a_i]
+    road = np.isin(mat, [M["asphalt"], M["lane_paint"]])
+    assert road[on_road].mean() > 0.97
+    assert (mat == M["lane_paint"]).any() and (mat[~on_road] != M["asphalt"]).mean() > 0.5
