@@ -37,6 +37,7 @@ Numerical choices (applied identically in both implementations):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -291,140 +292,180 @@ def ellipse_loss_dense(
 # ---------------------------------------------------------------------------------------------
 
 
-def _window(
-    pos: torch.Tensor, extent_cells: float, n: int, origin: float, cell: float
-) -> tuple[torch.Tensor, int]:
-    """Start index ``[P]`` and side ``S`` of the window of cells along one axis.
+@dataclasses.dataclass(frozen=True)
+class _Axis:
+    """One grid axis: ``n`` cells from ``origin`` [m] of size ``cell`` [m]."""
+
+    n: int
+    origin: float
+    cell: float
+
+
+def _starts(pos: torch.Tensor, extent_cells: float, side: int, axis: _Axis) -> torch.Tensor:
+    """First cell index of windows of ``side`` cells centred on ``pos`` [m] (any shape).
 
     The window holds every cell whose centre lies within ``extent_cells`` cells of ``pos``,
-    clamped into ``[0, n)``: if the window sticks out of the grid, it slides back in, which
-    only adds cells (still inside the grid), never drops one inside the grid.
+    clamped into ``[0, n)``: a window that sticks out of the grid slides back in, which only
+    adds cells (still inside the grid), never drops one inside the grid.
     """
-    side = min(n, int(math.ceil(2.0 * extent_cells)) + 3)
     with torch.no_grad():
-        u = (pos.to(torch.float64) - origin) / cell - 0.5  # continuous index of the centre
-        u = u.clamp(-extent_cells - 4.0, n + extent_cells + 4.0)
+        u = (pos.to(torch.float64) - axis.origin) / axis.cell - 0.5  # continuous index
+        u = u.clamp(-extent_cells - 4.0, axis.n + extent_cells + 4.0)
         start = torch.floor(u - extent_cells).to(torch.long) - 1
-        start = start.clamp(0, n - side)
-    return start, side
+        return start.clamp(0, axis.n - side)
 
 
-def _moments(
-    x: torch.Tensor,
-    y: torch.Tensor,
-    qa: torch.Tensor,
-    qb: torch.Tensor,
-    qc: torch.Tensor,
-    nondrivable_flat: torch.Tensor,
+def _sheared_moments(
+    p: torch.Tensor,
+    s: torch.Tensor,
+    q_pp: torch.Tensor,
+    q_ps: torch.Tensor,
+    q_ss: torch.Tensor,
+    windows: torch.Tensor,
     sample: torch.Tensor,
-    grid: Grid,
-    ext_x: float,
-    ext_y: float,
+    ax_p: _Axis,
+    ax_s: _Axis,
+    ext_p: float,
+    ext_s: float,
     r2: float,
     need_moments: bool,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Window sums for waypoints ``[P]`` with precision ``Q = [[qa, qb], [qb, qc]]`` [1/m^2].
+    """Window sums for waypoints ``[P]`` at ``(p, s)`` [m] with precision ``[[q_pp, q_ps],
+    [q_ps, q_ss]]`` [1/m^2], in axes ``(p, s)`` (``(x, y)``, or ``(y, x)`` for waypoints whose
+    ellipse is longer along y).
+
+    The window has ``S_p`` rows along the primary axis ``p``; each row holds the ``S_s`` cells
+    along ``s`` centred on the ellipse's centre line ``ds = -q_ps / q_ss * dp`` of that row, so
+    the window follows the tilt of the ellipse (about half the cells of its bounding box).
+    ``windows[b, i, j]`` is the view ``nondrivable[b, i, j:j + S_s]`` (axes ``(p, s)``).
 
     Returns:
         ``(mass [P], moments [P, 5] or None)``: ``mass = sum_c G`` with
         ``G = exp(-m^2 / 2) * 1[m^2 <= r2] * (1 - D)``, and the moments
-        ``sum G * (dx, dy, dx^2, dx dy, dy^2)`` with ``(dx, dy) = c - mu``.
+        ``sum G * (dp, ds, dp^2, dp ds, ds^2)`` with ``(dp, ds) = c - mu``.
     """
-    cdt = x.dtype
-    n_x, n_y = grid.shape
-    start_i, s_x = _window(x, ext_x, n_x, grid.x_min, grid.cell)
-    start_j, s_y = _window(y, ext_y, n_y, grid.y_min, grid.cell)
-    ar_x = torch.arange(s_x, device=x.device)
-    ar_y = torch.arange(s_y, device=x.device)
-    ii = start_i[:, None] + ar_x  # [P, S_x] cell rows
-    jj = start_j[:, None] + ar_y  # [P, S_y] cell columns
+    cdt = p.dtype
+    s_p = min(ax_p.n, int(math.ceil(2.0 * ext_p)) + 3)
+    s_s = min(ax_s.n, int(math.ceil(2.0 * ext_s)) + 3)
+    start_p = _starts(p, ext_p, s_p, ax_p)
+    ip = start_p[:, None] + torch.arange(s_p, device=p.device)  # [P, S_p] rows
     # Same arithmetic as Grid.cell_centers (float64), so both versions see identical centres.
-    xc = (grid.x_min + (ii.to(torch.float64) + 0.5) * grid.cell).to(cdt)
-    yc = (grid.y_min + (jj.to(torch.float64) + 0.5) * grid.cell).to(cdt)
-    dx = xc - x[:, None]  # [P, S_x] m
-    dy = yc - y[:, None]  # [P, S_y] m
-    ones_x = torch.ones_like(dx)
-    ones_y = torch.ones_like(dy)
-    # -m^2 / 2 = -(qa dx^2 + 2 qb dx dy + qc dy^2) / 2 as one batched product with inner dim 3.
-    left = torch.stack([-qb[:, None] * dx, -0.5 * qa[:, None] * dx * dx, ones_x], dim=2)
-    right = torch.stack([dy, ones_y, -0.5 * qc[:, None] * dy * dy], dim=1)
-    half_m2 = torch.bmm(left, right)  # [P, S_x, S_y] = -m^2 / 2
-    flat = (sample * (n_x * n_y))[:, None, None] + (ii * n_y)[:, :, None] + jj[:, None, :]
-    weight = nondrivable_flat[flat]  # [P, S_x, S_y]
-    g = torch.exp(half_m2) * weight
-    g = g.masked_fill_(half_m2 < -0.5 * r2, 0.0)
-    row = g.sum(dim=2)  # [P, S_x]
-    mass = row.sum(dim=1)
+    dp = (ax_p.origin + (ip.to(torch.float64) + 0.5) * ax_p.cell).to(cdt) - p[:, None]
+    slope = -q_ps / q_ss  # centre line of the ellipse: ds = slope * dp
+    centre_s = s[:, None] + slope[:, None] * dp  # [P, S_p] m
+    start_s = _starts(centre_s, ext_s, s_s, ax_s)  # [P, S_p]
+    ds0 = (ax_s.origin + (start_s.to(torch.float64) + 0.5) * ax_s.cell).to(cdt) - s[:, None]
+    # m^2 = q_ss (ds - slope dp)^2 + kappa dp^2 with kappa = q_pp - q_ps^2 / q_ss: scaled by
+    # sqrt(q_ss / 2), e = ds - slope dp makes -m^2 / 2 = -(row term) - e^2 in one fused op.
+    root = torch.sqrt(0.5 * q_ss)
+    kappa = q_pp - q_ps * q_ps / q_ss
+    e0 = (ds0 - slope[:, None] * dp) * root[:, None]  # [P, S_p]
+    step = torch.arange(s_s, device=p.device, dtype=cdt) * ax_s.cell  # [S_s] m
+    e = e0[:, :, None] + root[:, None, None] * step  # [P, S_p, S_s]
+    half_m2 = torch.addcmul((-0.5 * kappa[:, None] * dp * dp)[:, :, None], e, e, value=-1.0)
+    weight = windows[sample[:, None], ip, start_s]  # [P, S_p, S_s]: whole rows, no big index
+    g = torch.exp(half_m2).mul_(weight)
+    g.masked_fill_(half_m2 < -0.5 * r2, 0.0)
     if not need_moments:
-        return mass, None
-    gv = torch.bmm(g, torch.stack([dy, dy * dy], dim=2))  # [P, S_x, 2]
+        return g.sum(dim=(1, 2)), None
+    powers = torch.stack([torch.ones_like(step), step, step * step], dim=1)  # [S_s, 3]
+    rows = torch.matmul(g, powers)  # [P, S_p, 3]: sum_b G, G b cell, G (b cell)^2
+    r0, r1, r2_ = rows.unbind(-1)
+    row_s = ds0 * r0 + r1  # sum_b G ds per row
+    row_ss = ds0 * ds0 * r0 + 2.0 * ds0 * r1 + r2_
     moments = torch.stack(
         [
-            (row * dx).sum(1),
-            gv[..., 0].sum(1),
-            (row * dx * dx).sum(1),
-            (gv[..., 0] * dx).sum(1),
-            gv[..., 1].sum(1),
+            (dp * r0).sum(1),
+            row_s.sum(1),
+            (dp * dp * r0).sum(1),
+            (dp * row_s).sum(1),
+            row_ss.sum(1),
         ],
         dim=1,
     )
-    return mass, moments
+    return r0.sum(1), moments
+
+
+def _group(
+    p, s, q_pp, q_ps, q_ss, sigma_pp, nondrivable_ps, sample, ax_p, ax_s, r, need
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masses ``[P]`` and moments ``[P, 5]`` (in axes ``(p, s)``) of one group, chunked."""
+    n = p.shape[0]
+    cell = ax_p.cell
+    # Extent of the truncation ellipse: r sqrt(Sigma_pp) along p; its chord along s is at
+    # most 2 r / sqrt(q_ss).
+    ext_p = float((r * torch.sqrt(sigma_pp) / cell).max())
+    ext_s = float((r / torch.sqrt(q_ss) / cell).max())
+    if not math.isfinite(ext_p):
+        ext_p = float(ax_p.n)
+    if not math.isfinite(ext_s):
+        ext_s = float(ax_s.n)
+    # Far outside the grid the truncated ellipse cannot reach a cell: clamping the centre
+    # there changes no value (all zero) and keeps every squared distance finite.
+    pad_p = (ext_p + 4.0) * cell + ax_p.n * cell
+    pad_s = (ext_s + 4.0) * cell + ax_s.n * cell + (ext_p + 4.0) * cell
+    p = p.clamp(ax_p.origin - pad_p, ax_p.origin + ax_p.n * cell + pad_p)
+    s = s.clamp(ax_s.origin - pad_s, ax_s.origin + ax_s.n * cell + pad_s)
+    s_p = min(ax_p.n, int(math.ceil(2.0 * ext_p)) + 3)
+    s_s = min(ax_s.n, int(math.ceil(2.0 * ext_s)) + 3)
+    windows = nondrivable_ps.unfold(2, s_s, 1)  # [B, n_p, n_s - S_s + 1, S_s], a view
+    per_chunk = max(1, _CHUNK_ELEMENTS // (s_p * s_s))
+    masses, moments = [], []
+    for a in range(0, n, per_chunk):
+        sl = slice(a, a + per_chunk)
+        mass, mom = _sheared_moments(
+            p[sl], s[sl], q_pp[sl], q_ps[sl], q_ss[sl], windows, sample[sl], ax_p, ax_s,
+            ext_p, ext_s, r * r, need,
+        )  # fmt: skip
+        masses.append(mass)
+        moments.append(mom if need else p.new_zeros(mass.shape[0], 5))
+    return torch.cat(masses), torch.cat(moments)
 
 
 class _WindowEllipse(torch.autograd.Function):
     """Window-evaluated ellipse loss with an analytic backward pass (see module docstring)."""
 
     @staticmethod
-    def forward(ctx, x, y, theta, sigma_l, sigma_w, nondrivable_flat, sample, grid, r):
-        cdt = x.dtype
+    def forward(ctx, x, y, theta, sigma_l, sigma_w, nondrivable, sample, grid, r):
         alpha = 1.0 / (sigma_l * sigma_l)  # [1/m^2] along the heading
         beta = 1.0 / (sigma_w * sigma_w)  # across it
         c, s = torch.cos(theta), torch.sin(theta)
         qa = c * c * alpha + s * s * beta
         qb = c * s * (alpha - beta)
         qc = s * s * alpha + c * c * beta
-        norm = (grid.cell * grid.cell) / (2.0 * math.pi * sigma_l * sigma_w)
-        n = x.shape[0]
-        need = any(ctx.needs_input_grad[:3])
-        if n == 0:
-            ctx.save_for_backward(x.new_zeros(0, 5), qa, qb, qc, alpha - beta, theta, norm)
-            return x.new_zeros(0)
-        # Extent of the truncation ellipse along x and y: r * sqrt(Sigma_xx), r * sqrt(Sigma_yy).
         sxx = (sigma_l * c) ** 2 + (sigma_w * s) ** 2
         syy = (sigma_l * s) ** 2 + (sigma_w * c) ** 2
-        ext_x = float((r * torch.sqrt(sxx) / grid.cell).max())
-        ext_y = float((r * torch.sqrt(syy) / grid.cell).max())
-        if not math.isfinite(ext_x):
-            ext_x = float(grid.n_x)
-        if not math.isfinite(ext_y):
-            ext_y = float(grid.n_y)
-        # Far outside the grid the truncated ellipse cannot reach a cell: clamping the centre
-        # there changes no value (all zero) and keeps dx^2 finite.
-        pad_x = (ext_x + 4.0) * grid.cell + (grid.x_max - grid.x_min)
-        pad_y = (ext_y + 4.0) * grid.cell + (grid.y_max - grid.y_min)
-        xq = x.clamp(grid.x_min - pad_x, grid.x_max + pad_x)
-        yq = y.clamp(grid.y_min - pad_y, grid.y_max + pad_y)
-        s_x = min(grid.n_x, int(math.ceil(2.0 * ext_x)) + 3)
-        s_y = min(grid.n_y, int(math.ceil(2.0 * ext_y)) + 3)
-        per_chunk = max(1, _CHUNK_ELEMENTS // (s_x * s_y))
-        masses, moments = [], []
-        for a in range(0, n, per_chunk):
-            sl = slice(a, a + per_chunk)
-            mass, mom = _moments(
-                xq[sl], yq[sl], qa[sl], qb[sl], qc[sl], nondrivable_flat, sample[sl], grid,
-                ext_x, ext_y, r * r, need,
-            )  # fmt: skip
-            masses.append(mass)
-            moments.append(mom)
-        mass = torch.cat(masses) * norm
-        mom = torch.cat(moments) * norm[:, None] if need else x.new_zeros(n, 5)
-        ctx.save_for_backward(mom, qa, qb, qc, alpha - beta, theta, norm)
-        return mass.to(cdt)
+        norm = (grid.cell * grid.cell) / (2.0 * math.pi * sigma_l * sigma_w)
+        need = any(ctx.needs_input_grad[:3])
+        ax_x = _Axis(grid.n_x, grid.x_min, grid.cell)
+        ax_y = _Axis(grid.n_y, grid.y_min, grid.cell)
+        mass = x.new_zeros(x.shape[0])
+        mom = x.new_zeros(x.shape[0], 5)
+        along_y = syy > sxx  # ellipses longer along y scan rows of y
+        for flip in (False, True):
+            idx = torch.nonzero(along_y == flip).squeeze(1)
+            if idx.numel() == 0:
+                continue
+            if not flip:
+                m, mo = _group(
+                    x[idx], y[idx], qa[idx], qb[idx], qc[idx], sxx[idx], nondrivable,
+                    sample[idx], ax_x, ax_y, r, need,
+                )  # fmt: skip
+            else:
+                m, mo = _group(
+                    y[idx], x[idx], qc[idx], qb[idx], qa[idx], syy[idx],
+                    nondrivable.transpose(1, 2), sample[idx], ax_y, ax_x, r, need,
+                )  # fmt: skip
+                mo = mo[:, [1, 0, 4, 3, 2]]  # (dy, dx, dy^2, dx dy, dx^2) -> x, y order
+            mass[idx] = m
+            mom[idx] = mo
+        ctx.save_for_backward(mom * norm[:, None], qa, qb, qc, alpha - beta, theta)
+        return mass * norm
 
     @staticmethod
     def backward(ctx, grad_out):
-        mom, qa, qb, qc, diff, theta, _ = ctx.saved_tensors
-        sx, sy, sxx, sxy, syy = mom.unbind(-1) if mom.shape[0] else (mom[:, 0],) * 5
+        mom, qa, qb, qc, diff, theta = ctx.saved_tensors
+        sx, sy, sxx, sxy, syy = mom.unbind(-1)
         # value = sum G with G ~ exp(-m^2/2), m^2 = d^T Q d, d = c - mu:
         # dvalue/dmu = sum G Q d ; dvalue/dtheta = -1/2 sum G d^T (dQ/dtheta) d.
         gx = qa * sx + qb * sy
@@ -454,7 +495,7 @@ def _fast(
         theta = theta.detach() * 0.0
     sample = index.repeat_interleave(horizon)
     values = _WindowEllipse.apply(
-        x, y, theta, sigma_l, sigma_w, nondrivable.reshape(-1), sample, grid, float(radius)
+        x, y, theta, sigma_l, sigma_w, nondrivable, sample, grid, float(radius)
     )
     return values.reshape(n_actors, horizon)
 
