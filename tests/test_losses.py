@@ -338,3 +338,39 @@ def test_offroad_upweights_xy_of_offroad_false_positives():
     assert up[0, 1].item() == pytest.approx(base[0, 1].item() + 4.0 * _sl1(3.0), rel=1e-6)
     flagged = offroad(pred, gt, drivable, grid, weight=1.0)
     torch.testing.assert_close(flagged, base)
+
+
+@pytest.mark.parametrize("truncation", [1.0, 3.0, None])
+def test_elongated_tilted_boxes(truncation):
+    """Thin long boxes at many headings: the sheared windows must still cover each ellipse."""
+    grid = Grid(-8.0, 8.0, -7.0, 7.0, 0.2)
+    theta = torch.linspace(-math.pi, math.pi, 13, dtype=torch.float64)
+    wp = torch.stack(
+        [
+            1.3 * torch.cos(3 * theta),
+            0.9 * torch.sin(2 * theta),
+            torch.full_like(theta, 9.0),
+            torch.full_like(theta, 0.4),
+            theta,
+        ],
+        dim=-1,
+    )[None]
+    mask = _random_mask(grid.shape, seed=21)
+    fast, g_fast = _grads(ellipse_loss, wp, mask, grid, truncation=truncation)
+    dense, g_dense = _grads(ellipse_loss_dense, wp, mask, grid, truncation=truncation)
+    tol = 1e-6 if truncation is not None else 1e-3
+    torch.testing.assert_close(fast, dense, atol=tol, rtol=0)
+    torch.testing.assert_close(g_fast, g_dense, atol=tol, rtol=0)
+    assert dense.min() > 0.01
+
+
+def test_window_is_local():
+    from agents.losses.ellipse import window_cells
+    from scenegym.presets import get_preset
+
+    grid = get_preset("paper").grid
+    wp = _random_waypoints(4, 5, seed=22, grid=grid)
+    wp[..., 2], wp[..., 3] = 4.5, 2.0
+    assert window_cells(wp, grid) < grid.n_x * grid.n_y / 300
+    assert window_cells(wp, grid, truncation=None) < grid.n_x * grid.n_y / 10
+    assert window_cells(wp[:0], grid) == 0.0

@@ -53,6 +53,7 @@ __all__ = [
     "ellipse_loss",
     "ellipse_loss_dense",
     "point_dtr",
+    "window_cells",
 ]
 
 K_SIGMA = math.sqrt(2.0) / 2.0
@@ -592,3 +593,39 @@ def point_dtr(
     )
     values = _fast(waypoints, nondrivable, index, grid, UNTRUNCATED_RADIUS, sigma_override=sigma)
     return _finish(values, gt_inside, waypoints.dtype)
+
+
+def window_cells(waypoints: torch.Tensor, grid: Grid, *, truncation: float | None = 1.0) -> float:
+    """Mean number of cells per waypoint that :func:`ellipse_loss` evaluates for this call.
+
+    For benchmarks and reports; the dense version evaluates ``n_x * n_y`` per waypoint.
+
+    Args:
+        waypoints: ``[N, T, 5]`` as for :func:`ellipse_loss`.
+        grid: the BEV grid.
+        truncation: as for :func:`ellipse_loss`.
+
+    Returns:
+        Cells per waypoint (0.0 for no waypoint).
+    """
+    wp = waypoints.detach().to(torch.float64).reshape(-1, 5)
+    if wp.shape[0] == 0:
+        return 0.0
+    r = UNTRUNCATED_RADIUS if truncation is None else float(truncation)
+    sl, sw = _sigmas(wp[:, 2], wp[:, 3], grid.cell)
+    c, s = torch.cos(wp[:, 4]), torch.sin(wp[:, 4])
+    sxx = (sl * c) ** 2 + (sw * s) ** 2
+    syy = (sl * s) ** 2 + (sw * c) ** 2
+    det = (sl * sw) ** 2
+    total = 0.0
+    for along_y, n_p, n_s in ((False, grid.n_x, grid.n_y), (True, grid.n_y, grid.n_x)):
+        sel = (syy > sxx) == along_y
+        if not bool(sel.any()):
+            continue
+        pp = (syy if along_y else sxx)[sel]
+        ext_p = float((r * torch.sqrt(pp) / grid.cell).max())
+        ext_s = float((r * torch.sqrt(det[sel] / pp) / grid.cell).max())
+        s_p = min(n_p, int(math.ceil(2.0 * ext_p)) + 3)
+        s_s = min(n_s, int(math.ceil(2.0 * ext_s)) + 3)
+        total += float(sel.sum()) * s_p * s_s
+    return total / wp.shape[0]
