@@ -152,7 +152,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     bar.update()
     for name, grid, dtype, trunc in jobs:
         wp, mask = make_inputs(grid, 64, 30, dtype, device=args.device)
-        t = time_call(ellipse_loss, wp, mask, grid, trunc, args.repeats)
+        reps = args.repeats if trunc is not None else max(3, args.repeats // 4)  # ~20x the cells
+        t = time_call(ellipse_loss, wp, mask, grid, trunc, reps)
         mem = peak_memory(ellipse_loss, wp, mask, grid, trunc)
         rows.append(
             {

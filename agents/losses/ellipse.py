@@ -15,13 +15,19 @@ Two implementations share this contract:
 
 * :func:`ellipse_loss_dense` evaluates every grid cell for every waypoint with plain autograd
   (checkpointed per chunk of waypoints so that its memory stays bounded). It is the reference.
-* :func:`ellipse_loss` evaluates only a local window of cells around each waypoint. The window
-  is ``S_x x S_y`` cells, fixed per call (from the largest ellipse extent in the call), placed at
-  each waypoint by index arithmetic and clamped into the grid, so the whole call is a handful of
-  batched tensor operations with no Python loop over waypoints; memory is ``O(N * T * S_x * S_y)``
-  (processed in chunks). Its backward pass is analytic: the forward pass reduces the window to
-  five moments per waypoint, from which the gradients with respect to ``x, y, theta`` follow in
-  closed form, so nothing of window size is kept for the backward pass.
+* :func:`ellipse_loss` evaluates only a local window of cells around each waypoint. Waypoints
+  are split into two groups by the axis along which their ellipse is longer (x or y, the
+  "primary" axis p; the other is s). A window has ``S_p`` rows of the primary axis around the
+  centre and, in each row, ``S_s`` cells centred on the ellipse's centre line in that row, so
+  it follows the tilt of the ellipse (about half the cells of its bounding box). ``S_p`` and
+  ``S_s`` are fixed per call and group from the largest extent of the truncation ellipse
+  (``r sqrt(Sigma_pp)`` and ``r / sqrt(Q_ss)``), and the windows are placed by index arithmetic,
+  clamped into the grid, and read as whole rows from an unfolded view of the mask: a handful of
+  batched tensor operations with no Python loop over waypoints; memory is
+  ``O(N * T * S_p * S_s)``, processed in chunks of waypoints. The backward pass is analytic: the
+  forward pass reduces each window to five moments, from which the gradients with respect to
+  ``x, y, theta`` follow in closed form, so nothing of window size is kept for the backward.
+  (First-order gradients only: a double backward raises.)
 
 Numerical choices (applied identically in both implementations):
 
@@ -41,6 +47,7 @@ import dataclasses
 import math
 
 import torch
+from torch.autograd.function import once_differentiable
 from torch.utils.checkpoint import checkpoint
 
 from scenegym.geometry import Grid
@@ -464,6 +471,7 @@ class _WindowEllipse(torch.autograd.Function):
         return mass * norm
 
     @staticmethod
+    @once_differentiable  # the moments are saved without a graph: first order only
     def backward(ctx, grad_out):
         mom, qa, qb, qc, diff, theta = ctx.saved_tensors
         sx, sy, sxx, sxy, syy = mom.unbind(-1)
