@@ -25,6 +25,7 @@ from scenegym.sensors import (
     cast_rays,
     cast_rays_reference,
     make_lidar_source,
+    raycast,
 )
 
 M = {name: i for i, name in enumerate(MATERIALS)}
@@ -108,6 +109,7 @@ def test_caster_matches_brute_force_reference(seed):
         fast, prims = src.cast(frame, method="numba")
         ref, _ = src.cast(frame, method="reference")
         threaded, _ = par.cast(frame)
+        assert raycast._cast_parallel.signatures, "the threaded kernel ran"
         np.testing.assert_array_equal(threaded.t, fast.t)
         np.testing.assert_array_equal(threaded.prim, fast.prim)
         assert fast.t.shape == (SMALL.n_beams, SMALL.n_azimuth)

@@ -296,7 +296,8 @@ class LidarSource:
             raise ValueError(f"method must be one of {sorted(_METHODS)}, got {method!r}") from None
         prims = self.primitives(frame)
         origin, heading = self.sensor_pose(frame)
-        hits = caster(prims, origin, heading, self.beam_angles, self.azimuths, self.lidar.max_range)
+        args = (prims, origin, heading, self.beam_angles, self.azimuths, self.lidar.max_range)
+        hits = cast_rays(*args, parallel=self.parallel) if method == "numba" else caster(*args)
         return hits, prims
 
     def sweep(self, frame: int, *, method: str = "numba", noise: bool = True) -> Sweep:
