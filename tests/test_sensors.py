@@ -370,7 +370,9 @@ def test_deterministic_and_seeded_per_frame():
     np.testing.assert_array_equal(uncached(1)[0], r1)
     np.testing.assert_array_equal(uncached(0)[0], r0)
     assert uncached(0)[0] is not uncached(0)[0]
-    clone = pickle.loads(pickle.dumps(src))
+    blob = pickle.dumps(src)
+    assert len(blob) < src.materials.codes.nbytes / 10, "the raster is rebuilt, not pickled"
+    clone = pickle.loads(blob)
     np.testing.assert_array_equal(clone(1)[0], r1)
     # Noise and dropout are there, at about the configured sizes.
     quiet = src.sweep(0, noise=False)

@@ -154,7 +154,8 @@ NO_RETURN_OWNER = Sweep.NO_RETURN_OWNER
 class LidarSource:
     """The LiDAR of one scene; call it with a frame index.
 
-    Build it with :func:`make_lidar_source`. Picklable (holds arrays and the material raster).
+    Build it with :func:`make_lidar_source`. Picklable: arrays, the map and the configuration (the
+    ground's material raster is rebuilt on first use, about 0.2 s for an urban map).
     Calls keep the last ``cache_frames`` sweeps (read-only arrays): BEV featurization reads each
     sweep ``T_h`` times, once per sample that has it in its history.
 
@@ -221,7 +222,8 @@ class LidarSource:
         self.azimuths = lidar.azimuths()
         self.sensor_offset = np.array([lidar.mount_x, 0.0, lidar.mount_height])
         self.structures = structure_primitives(scene_map)
-        self.materials = MaterialRaster.from_map(scene_map)
+        self.scene_map = scene_map
+        self._materials: MaterialRaster | None = None  # built on first use, not pickled
         self.reflectivity = np.asarray(lidar.reflectivity, dtype=np.float32)
         if isinstance(cache_frames, bool) or int(cache_frames) != cache_frames or cache_frames < 0:
             raise ValueError(f"cache_frames must be a non-negative integer, got {cache_frames!r}")
@@ -233,12 +235,21 @@ class LidarSource:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_cache"] = OrderedDict()
+        state["_materials"] = None
         del state["_lock"]
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._lock = threading.Lock()
+
+    @property
+    def materials(self) -> MaterialRaster:
+        """The ground's material raster (world frame), built from the map on first use."""
+        with self._lock:
+            if self._materials is None:
+                self._materials = MaterialRaster.from_map(self.scene_map)
+            return self._materials
 
     @property
     def n_frames(self) -> int:
@@ -332,6 +343,7 @@ class LidarSource:
         cfg = self.lidar
         bits = self._noise_bits(frame, hits.t.shape, noise)
         origin, heading = self.sensor_pose(frame)
+        raster = self.materials
         finish = _finish_kernel if fast else _finish_reference
         rng_m, inten, material, owner = finish(
             hits.t,
@@ -343,11 +355,11 @@ class LidarSource:
             self.azimuths,
             origin,
             float(heading),
-            self.materials.codes,
-            self.materials.x0,
-            self.materials.y0,
-            self.materials.cell,
-            self.materials.default,
+            raster.codes,
+            raster.x0,
+            raster.y0,
+            raster.cell,
+            raster.default,
             self.reflectivity,
             float(cfg.min_range),
             float(cfg.max_range),
