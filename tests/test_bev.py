@@ -624,11 +624,12 @@ def test_acceptance_on_generated_urban_scene():
         pytest.skip("scenegym.world (the world generator) is not available yet")
     import scenegym
 
-    scene = scenegym.generate_scene("urban", seed=0, preset="cpu")
-    assert scene.lidar_source is not None
+    scene = scenegym.generate_scene("urban", seed=0, preset="cpu", duration_s=1.0)
+    assert scene.lidar_source is not None and len(scene.map.structures) > 0
     check_scene_bev(scene, min(scene.n_frames - 1, CPU.t_history + 2))
     paper = featurize(scene, 0, "paper")
     assert paper.lidar.shape == (16 * 10, 938, 625) and paper.drivable.shape == (938, 625)
+    assert paper.map.shape == (len(BEV_MAP_LAYERS), 938, 625)
     ref = rasterize_reference(scene.drivable, scene.ego_pose(0), PAPER.grid)
     assert int((paper.drivable != ref).sum()) == 0
 
