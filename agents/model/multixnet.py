@@ -150,17 +150,18 @@ class MultiXNet(nn.Module):
             rois = rois.clone()
             rois[:, :2] += noise[:, :2] * c.roi_jitter_xy
             rois[:, 4] += noise[:, 2] * c.roi_jitter_theta
-        pred = self.predict_trajectories(feats, rois, batch_index)
-        terms = trajectory_terms(
-            pred,
-            torch.nan_to_num(batch["gt_future"].float()[batch_index, actor]),
-            future_valid[batch_index, actor],
-            batch["gt_inside"].float()[batch_index, actor],
-            batch["drivable"].float(),
-            batch_index,
-            self.grid,
-            self.loss_config,
-        )
+        pred = self.predict_trajectories(feats, rois, batch_index).float()
+        with torch.autocast(pred.device.type, enabled=False):  # the losses run in float32
+            terms = trajectory_terms(
+                pred,
+                torch.nan_to_num(batch["gt_future"].float()[batch_index, actor]),
+                future_valid[batch_index, actor],
+                batch["gt_inside"].float()[batch_index, actor],
+                batch["drivable"].float(),
+                batch_index,
+                self.grid,
+                self.loss_config,
+            )
         return {"detection": focal, "box": c.box_weight * box, **terms}
 
     @torch.no_grad()

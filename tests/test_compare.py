@@ -1,0 +1,61 @@
+"""``agents compare --quick``: the whole Table 1 / Table 2 harness end to end, tiny."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from agents_data import cached_tiny
+
+from agents.compare import main, summarize
+
+METRICS = {"l2_avg", "l2_3s", "ctr_orfp_avg", "ctr_orfp_3s", "box_orfp_avg", "box_orfp_3s", "ap"}
+
+
+@pytest.fixture(scope="module")
+def data_dir(request) -> Path:
+    return cached_tiny(request.config)
+
+
+def test_summarize_mean_and_sample_std():
+    runs = [{"l2_avg": 1.0, "ap": 0.5}, {"l2_avg": 3.0, "ap": 0.7}, {"l2_avg": None, "ap": 0.6}]
+    s = summarize(runs)
+    assert s["l2_avg"] == {"mean": 2.0, "std": pytest.approx(math.sqrt(2.0))}
+    assert s["ap"]["mean"] == pytest.approx(0.6) and s["ap"]["std"] == pytest.approx(0.1)
+    assert s["box_orfp_3s"] == {"mean": None, "std": None}
+
+
+def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
+    out, work = tmp_path / "docs", tmp_path / "work"
+    args = [
+        "--quick",
+        "--seeds",
+        "2",
+        "--data",
+        str(data_dir),
+        "--out",
+        str(out),
+        "--work",
+        str(work),
+    ]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results) == {"seeds", "command", "table1", "table2"}
+    assert results["seeds"] == 2 and results["command"].startswith("agents compare --quick")
+    assert set(results["table1"]) == {"vanilla", "offroad", "ellipse", "point_dtr"}
+    assert set(results["table2"]) == {"0.5", "1", "2", "none"}
+    for table in ("table1", "table2"):
+        for row in results[table].values():
+            assert set(row) == METRICS
+            assert all(set(v) == {"mean", "std"} for v in row.values())
+            assert row["ap"]["mean"] is not None
+    # Table 2's truncation 1 is Table 1's ellipse model
+    assert results["table2"]["1"] == results["table1"]["ellipse"]
+    md = (out / "results.md").read_text()
+    assert "## Table 1" in md and "## Table 2" in md and results["command"] in md
+    assert "Machine:" in md and "wall time" in md
+    # a second invocation reuses every run
+    assert main(args) == 0
+    assert "Runs trained in this invocation: 0" in (out / "results.md").read_text()

@@ -1,0 +1,108 @@
+"""``agents evaluate``: the paper's protocol wired to real metrics, on a tiny generated dataset."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from agents_data import TINY_ARGS, cached_tiny
+
+from agents.evaluate import evaluate_model, format_table, main
+from agents.train import main as train_main
+from agents.train import open_dataset
+from scenegym.presets import get_preset
+
+
+@pytest.fixture(scope="module")
+def data_dir(request) -> Path:
+    return cached_tiny(request.config)
+
+
+@pytest.fixture(scope="module")
+def ckpt(data_dir, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("agents_eval_run")
+    args = ["--data", str(data_dir), "--out", str(out), "--steps", "4", "--batch-size", "2"]
+    assert train_main(args + ["--loss", "vanilla"] + TINY_ARGS) == 0
+    return out / "checkpoint.pt"
+
+
+class Oracle(torch.nn.Module):
+    """Returns the ground truth as its detections and trajectories (optionally shifted)."""
+
+    def __init__(self, shift: float = 0.0, drop: int = 0) -> None:
+        super().__init__()
+        p = get_preset("cpu")
+        self.grid, self.t_future, self.shift, self.drop = p.grid, p.t_future, shift, drop
+
+    def forward(self, batch):
+        out = []
+        for i in range(batch["lidar"].shape[0]):
+            v = batch["gt_valid"][i].bool()
+            boxes = batch["gt_boxes"][i][v]
+            traj = torch.nan_to_num(batch["gt_future"][i][v]).clone()
+            traj[..., 1] += self.shift
+            keep = max(0, boxes.shape[0] - self.drop)
+            out.append(
+                {
+                    "scores": torch.linspace(1.0, 0.5, boxes.shape[0])[:keep],
+                    "boxes": boxes[:keep],
+                    "trajectories": traj[:keep],
+                }
+            )
+        return out
+
+
+def test_oracle_gets_perfect_scores(data_dir):
+    ds = open_dataset(data_dir, "all")
+    r = evaluate_model(Oracle(), ds, progress=False)
+    assert r["num_gt"] > 0 and r["reached_recall"]
+    assert r["ap"] == pytest.approx(1.0)
+    assert r["l2_avg"] == pytest.approx(0.0, abs=1e-5) and r["l2_3s"] == pytest.approx(
+        0.0, abs=1e-5
+    )
+    assert r["box_orfp_avg"] == 0.0 and r["ctr_orfp_3s"] == 0.0
+    shifted = evaluate_model(Oracle(shift=2.0), ds, progress=False)
+    assert shifted["l2_avg"] == pytest.approx(2.0, abs=1e-4)
+
+
+def test_evaluate_cli_writes_table_and_json(ckpt, data_dir, tmp_path, capsys):
+    out = tmp_path / "metrics.json"
+    rrd = tmp_path / "pred.rrd"
+    args = ["--ckpt", str(ckpt), "--data", str(data_dir), "--split", "val", "--out", str(out)]
+    assert main(args + ["--rrd", str(rrd), "--rrd-frames", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "AP@0.5" in text and "BoxORFP @3s" in text
+    result = json.loads(out.read_text())
+    for key in (
+        "ap",
+        "l2_avg",
+        "l2_3s",
+        "ctr_orfp_avg",
+        "ctr_orfp_3s",
+        "box_orfp_avg",
+        "box_orfp_3s",
+    ):
+        assert key in result
+    assert result["samples"] > 0 and result["step"] == 4
+    if not result["reached_recall"]:  # a 4-step model: reported as such
+        assert result["l2_avg"] is None
+        assert "never reaches" in text
+    assert rrd.exists() and rrd.stat().st_size > 0
+
+
+def test_table_reports_unreached_recall():
+    text = format_table(
+        {"reached_recall": False, "max_recall": 0.31, "target_recall": 0.8, "ap": 0.1}
+    )
+    assert "never reaches 80% recall" in text and "n/a" in text
+
+
+def test_evaluate_errors(tmp_path, data_dir, capsys):
+    assert main(["--ckpt", str(tmp_path / "none.pt"), "--data", str(data_dir)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["--ckpt", str(bad), "--data", str(data_dir)]) == 2
+    assert "corrupt" in capsys.readouterr().err

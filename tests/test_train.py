@@ -1,0 +1,181 @@
+"""``agents train``: the CLI, a smoke run on generated data, exact kill-and-resume, non-finite
+losses, DDP with two gloo processes, bf16 and clear errors on missing or corrupt datasets."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from agents_data import REPO, TINY, TINY_ARGS, cached_tiny
+
+from agents.config import TrainConfig
+from agents.train import NonFiniteLossError, StepSampler, main, train
+
+
+@pytest.fixture(scope="module")
+def data_dir(request) -> Path:
+    return cached_tiny(request.config)
+
+
+class SyntheticSamples(torch.utils.data.Dataset):
+    """Training samples with the documented shapes (no scene generation): fast loop tests."""
+
+    def __init__(self, n: int = 6) -> None:
+        from test_model import synthetic_batch
+
+        self.items = []
+        for i in range(n):
+            b = synthetic_batch(b=1, seed=i)
+            self.items.append({k: v[0] for k, v in b.items()})
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.items[i]
+
+
+def _cfg(out: Path, **kw) -> TrainConfig:
+    base = dict(
+        out=str(out), steps=6, batch_size=2, ckpt_every=3, log_every=1, warmup=2, model=TINY
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_help_lists_the_options(capsys):
+    assert main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for flag in ("--loss", "--truncation", "--lambda", "--seed", "--device", "--data", "--steps"):
+        assert flag in text
+    assert "--batch-size" in text and "--resume" in text and "--bf16" in text
+    assert "Weight lambda of the scene-compliance term" in text  # field docstrings
+
+
+def test_bad_arguments_are_rejected(capsys):
+    assert main(["--loss", "l2"]) == 2
+    with pytest.raises(ValueError, match="steps"):
+        TrainConfig(steps=0)
+    with pytest.raises(ValueError, match="lambda"):
+        TrainConfig(lam=-1.0)
+
+
+def test_missing_and_corrupt_dataset_give_clear_errors(tmp_path, data_dir, capsys):
+    assert main(["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["--data", str(empty), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "manifest" in err.lower()
+    bad = tmp_path / "corrupt"
+    shutil.copytree(data_dir, bad)
+    shard = sorted(p for p in bad.rglob("*.parquet"))[0]
+    shard.write_bytes(shard.read_bytes()[:-100] + b"x" * 100)
+    assert main(["--data", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert shard.name in err
+
+
+def test_smoke_training_on_generated_data(tmp_path, data_dir):
+    out = tmp_path / "run"
+    args = ["--data", str(data_dir), "--out", str(out), "--steps", "50", "--batch-size", "1"]
+    args += ["--loss", "ellipse", "--log-every", "5", "--ckpt-every", "25", "--warmup", "5"]
+    assert main(args + TINY_ARGS) == 0
+    lines = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in lines] == list(range(5, 51, 5))
+    assert {"total", "detection", "box", "trajectory", "ellipse", "lr"} <= set(lines[0])
+    assert lines[-1]["total"] < lines[0]["total"]
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert state["step"] == 50 and state["config"]["loss"] == "ellipse"
+    assert not list(out.glob(".*tmp*"))  # atomic writes leave no temporaries
+
+
+def test_kill_and_resume_is_identical(tmp_path):
+    data = SyntheticSamples()
+    straight = train(_cfg(tmp_path / "a"), dataset=data, progress=False)
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_5(step: int, terms: dict) -> None:
+        if step == 5:  # after the step-3 checkpoint: steps 4 and 5 are lost
+            raise Killed
+
+    with pytest.raises(Killed):
+        train(_cfg(tmp_path / "b"), dataset=data, progress=False, callback=kill_at_5)
+    resumed = train(_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
+    assert resumed["last"] == straight["last"]
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
+    assert a["step"] == b["step"] == 6
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert (tmp_path / "a" / "metrics.jsonl").read_text() == (
+        tmp_path / "b" / "metrics.jsonl"
+    ).read_text()
+    # a different seed gives different weights (the comparison above can fail)
+    other = train(_cfg(tmp_path / "c", seed=1), dataset=data, progress=False)
+    assert other["last"] != straight["last"]
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    data = SyntheticSamples(2)
+    train(_cfg(tmp_path / "a", steps=2), dataset=data, progress=False)
+    with pytest.raises(ValueError, match="loss"):
+        train(
+            _cfg(tmp_path / "a", steps=4, loss="vanilla", resume=True), dataset=data, progress=False
+        )
+
+
+def test_non_finite_loss_stops_naming_the_term(tmp_path, monkeypatch):
+    import agents.model.multixnet as mx
+
+    real = mx.trajectory_terms
+
+    def poisoned(*args, **kwargs):
+        terms = real(*args, **kwargs)
+        terms["ellipse"] = terms["ellipse"] + float("nan")
+        return terms
+
+    monkeypatch.setattr(mx, "trajectory_terms", poisoned)
+    with pytest.raises(NonFiniteLossError, match="'ellipse'"):
+        train(_cfg(tmp_path / "nan"), dataset=SyntheticSamples(2), progress=False)
+
+
+def test_bf16_autocast_runs(tmp_path):
+    r = train(
+        _cfg(tmp_path / "bf16", steps=2, bf16=True), dataset=SyntheticSamples(2), progress=False
+    )
+    assert all(torch.isfinite(torch.tensor(v)) for v in r["last"].values())
+
+
+def test_step_sampler_is_a_function_of_the_step():
+    s = StepSampler(10, 3, seed=0, start=0, steps=8)
+    batches = list(s)
+    assert [s.batch(i) for i in range(8)] == batches
+    assert sorted(sum(batches[:4], [])[:10]) == list(range(10))  # one epoch is a permutation
+    assert list(StepSampler(10, 3, seed=0, start=5, steps=8)) == batches[5:]
+    r0 = StepSampler(10, 2, 0, 0, 4, rank=0, world=2)
+    r1 = StepSampler(10, 2, 0, 0, 4, rank=1, world=2)
+    assert not set(r0.batch(0)) & set(r1.batch(0))
+
+
+def test_ddp_two_gloo_processes(tmp_path, data_dir):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+    cmd += ["-m", "agents.train", "--data", str(data_dir), "--out", str(out), "--steps", "3"]
+    cmd += ["--batch-size", "1", "--log-every", "1", "--threads", "1"] + TINY_ARGS
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert state["step"] == 3
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 3  # rank 0 alone writes
