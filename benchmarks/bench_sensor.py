@@ -156,8 +156,10 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
     # Embree: the same boxes as triangles, rays from the sensor (sensor-centred coordinates
     # keep float32 exact to well under a millimetre).
     verts, tris = _triangles(prims, origin)
-    rc = o3d.t.geometry.RaycastingScene()
+    rc = o3d.t.geometry.RaycastingScene()  # nthreads=0: all threads
     rc.add_triangles(o3c.Tensor(verts), o3c.Tensor(tris))
+    rc1 = o3d.t.geometry.RaycastingScene(nthreads=1)
+    rc1.add_triangles(o3c.Tensor(verts), o3c.Tensor(tris))
     el = src.beam_angles[:, None]
     phi = src.azimuths[None, :] + heading
     dirs = np.stack(
@@ -190,6 +192,7 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
         "embree": lambda: rc.cast_rays(rays),
         "full": lambda: src.sweep(frame),
         "ours_parallel": lambda: par.cast(frame),
+        "embree_1t": lambda: rc1.cast_rays(rays),
     }
     timings: dict[str, list[float]] = {key: [] for key in calls}
     rounds = 3
@@ -220,6 +223,9 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
         "embree_ms": ms["embree"],
         "full_sweep_ms": ms["full"],
         "ours_parallel_ms": ms["ours_parallel"],
+        "embree_1thread_ms": ms["embree_1t"],
+        "lidar_vs_embree_1thread": ms["embree_1t"] / ms["ours"],
+        "full_sweep_best_ms": best["full"],
         "lidar_parallel_vs_embree": ms["embree"] / ms["ours_parallel"],
         "lidar_vs_embree_best": best["embree"] / best["ours"],
         "numba_threads": threads,
@@ -267,7 +273,8 @@ def _table(r: dict[str, Any]) -> str:
         f"{'Open3D RaycastingScene':<28}{r['embree_ms']:>12.2f}{r['embree_best_ms']:>11.2f}"
         f"{r['embree_rays_per_s'] / 1e6:>10.1f}",
         f"{'ours, {} numba threads'.format(r['numba_threads']):<28}{r['ours_parallel_ms']:>12.2f}",
-        f"{'ours, full sweep (noise..)':<28}{r['full_sweep_ms']:>12.2f}",
+        f"{'Open3D, 1 thread':<28}{r['embree_1thread_ms']:>12.2f}",
+        f"{'ours, full sweep (noise..)':<28}{r['full_sweep_ms']:>12.2f}{r['full_sweep_best_ms']:>11.2f}",
         f"lidar_vs_embree = {r['lidar_vs_embree']:.2f}x (target 5x), full sweep vs Embree cast = "
         f"{r['full_sweep_vs_embree']:.2f}x, hits agree (1 cm) on {100 * r['hit_agreement']:.3f}% "
         "of rays",
