@@ -41,6 +41,7 @@ from scenegym.bev import (
     map_raster,
     prepared_layer,
     voxelize_history,
+    voxelize_history_indices,
 )
 from scenegym.presets import get_preset
 from scenegym.raster import RasterGeometry, cell_centres_world, rasterize
@@ -175,8 +176,9 @@ def bench_scene(preset: str) -> tuple[Scene, str]:
     try:
         import scenegym
 
-        scene = scenegym.generate_scene("urban", seed=0, preset=preset)
-        return scene, "generate_scene('urban', seed=0)"
+        # 1.5 s = 15 frames: enough for a full paper history (T_h = 10) at frame 11.
+        scene = scenegym.generate_scene("urban", seed=0, preset=preset, duration_s=1.5)
+        return scene, "generate_scene('urban', seed=0, duration_s=1.5)"
     except (ImportError, AttributeError, NotImplementedError, ModuleNotFoundError):
         return synthetic_city_scene(preset), "synthetic city (world generator unavailable)"
 
@@ -321,6 +323,7 @@ def _bench_featurize(name: str, repeat: int) -> dict:
             lambda: featurize(scene, frame, pr, sweeps=clouds, lidar_out=as_float), repeat
         ),
         "voxelize_ms": _time(lambda: voxelize_history(sweeps, poses, pr), repeat),
+        "voxelize_indices_ms": _time(lambda: voxelize_history_indices(sweeps, poses, pr), repeat),
         "map_raster_ms": _time(lambda: map_raster(scene.map, pose, pr.grid), repeat),
         "drivable_ms": _time(lambda: drivable_mask(scene.map, pose, pr.grid), repeat),
         "lidar_points_ms": lidar_ms,
@@ -339,6 +342,7 @@ def run_featurize_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int
         ``{"presets": {name: {...}}}`` with ``featurize_ms`` (point clouds given, fresh
         output arrays; ``featurize_best_ms`` the fastest run), ``featurize_reuse_ms`` (into a reused uint8 lidar buffer),
         ``featurize_float32_out_ms`` (into a float32 buffer), ``voxelize_ms``,
+        ``voxelize_indices_ms`` (the sparse form: no dense array),
         ``map_raster_ms``, ``drivable_ms``, ``lidar_points_ms`` (all ``scene.lidar`` calls of
         one sample, i.e. LiDAR casting + point conversion) and ``total_ms`` (the two added),
         the points per sweep, the target and whether ``featurize_ms`` met it.
@@ -374,14 +378,14 @@ def _table(raster: dict, feat: dict) -> str:
         )
     lines.append("\nfeaturize per sample (ms)")
     lines.append(
-        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}{'voxelize':>10}{'map':>8}{'drivable':>10}"
+        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}{'voxelize':>10}{'sparse':>8}{'map':>8}{'drivable':>10}"
         f"{'lidar pts':>11}{'total':>9}{'target':>8}  points/sweep"
     )
     for name, f in feat["presets"].items():
         lines.append(
             f"{name:<8}{f['featurize_ms']:>11.1f}{f['featurize_best_ms']:>7.1f}"
             f"{f['featurize_reuse_ms']:>8.1f}"
-            f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}{f['map_raster_ms']:>8.1f}"
+            f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}{f['voxelize_indices_ms']:>8.1f}{f['map_raster_ms']:>8.1f}"
             f"{f['drivable_ms']:>10.2f}{f['lidar_points_ms']:>11.1f}{f['total_ms']:>9.1f}"
             f"{f['target_ms']:>8.0f}  {f['points_per_sweep']}"
         )

@@ -8,7 +8,8 @@ the ground is flat, so moving a sweep between ego frames is a 2D rigid motion an
   ``preset.z_cell`` from ``preset.z_min``; a point at ``(x, y, z)`` sets
   ``[floor((z - z_min) / z_cell), floor((x - x_min) / cell), floor((y - y_min) / cell)]``.
 - ``voxelize_history``: the ``T_h`` most recent sweeps, each moved into the current ego frame,
-  stacked as ``uint8 [V * T_h, n_x, n_y]`` with channel ``t * V + v`` (t = 0 the current sweep).
+  stacked as ``uint8 [V * T_h, n_x, n_y]`` with channel ``t * V + v`` (t = 0 the current sweep);
+  ``voxelize_history_indices`` gives the same occupancy as flat indices (sparse).
 - ``drivable_mask`` and ``map_raster``: exact rasters (``scenegym.raster``): a cell is 1 exactly
   where ``shapely.contains_xy`` holds at its centre. Line layers (lane boundaries, markings,
   centerlines) are buffered by ``half_width`` (default ``0.5 * grid.cell``: a 1-cell-wide
@@ -43,6 +44,7 @@ __all__ = [
     "relative_pose",
     "voxelize",
     "voxelize_history",
+    "voxelize_history_indices",
     "voxelize_reference",
 ]
 
@@ -314,6 +316,67 @@ def voxelize_history(
         rel = None if t == 0 else relative_pose(ps[t], ps[0])
         voxelize(pts, pr, transform=rel, out=out[t * v : (t + 1) * v])
     return out
+
+
+@numba.njit(cache=True)
+def _voxel_index_kernel(
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, base, idx
+):  # pragma: no cover
+    n = 0
+    for p in range(points.shape[0]):
+        px = np.float64(points[p, 0])
+        py = np.float64(points[p, 1])
+        pz = np.float64(points[p, 2])
+        x = c * px - s * py + tx
+        y = s * px + c * py + ty
+        fi = math.floor((x - x_min) / cell)
+        fj = math.floor((y - y_min) / cell)
+        fk = math.floor((pz - z_min) / z_cell)
+        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y and fk >= 0 and fk < n_z:
+            idx[n] = base + (int(fk) * n_x + int(fi)) * n_y + int(fj)
+            n += 1
+    return n
+
+
+def voxelize_history_indices(
+    sweeps: Sequence[Any | None], poses: Any, preset: str | Preset
+) -> np.ndarray:
+    """Sparse form of ``voxelize_history``: the flat indices of its occupied voxels.
+
+    ``dense = np.zeros(V * T_h * n_x * n_y, np.uint8); dense[idx] = 1`` reshaped to
+    ``[V * T_h, n_x, n_y]`` equals ``voxelize_history(sweeps, poses, preset)``. Scattering these
+    (a few MB) on the consumer's side, e.g. into a GPU tensor, avoids materializing the dense
+    94 MB paper-preset array on the CPU.
+
+    Args:
+        sweeps, poses, preset: as ``voxelize_history``.
+
+    Returns:
+        int64 ``[K]`` indices into the flattened ``[V * T_h, n_x, n_y]`` array, one per point
+        that lands in the grid (duplicates where points share a voxel; not sorted).
+    """
+    pr = get_preset(preset)
+    th = pr.t_history
+    if len(sweeps) != th:
+        raise ValueError(f"sweeps must hold preset.t_history = {th} entries, got {len(sweeps)}")
+    ps = np.asarray(poses, dtype=np.float64)
+    if ps.shape != (th, 3):
+        raise ValueError(f"poses must have shape ({th}, 3), got {ps.shape}")
+    g = pr.grid
+    block = pr.n_z * g.n_x * g.n_y
+    parts = []
+    for t, pts in enumerate(sweeps):
+        if pts is None:
+            continue
+        arr = _check_points(pts)
+        c, s, tx, ty = _transform_args(None if t == 0 else relative_pose(ps[t], ps[0]))
+        idx = np.empty(arr.shape[0], dtype=np.int64)
+        n = _voxel_index_kernel(
+            arr, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
+            pr.n_z, t * block, idx,
+        )  # fmt: skip
+        parts.append(idx[:n])
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

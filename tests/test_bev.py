@@ -19,6 +19,7 @@ from scenegym.bev import (
     relative_pose,
     voxelize,
     voxelize_history,
+    voxelize_history_indices,
     voxelize_reference,
 )
 from scenegym.geometry import Grid, box_corners, frame_to_world, world_to_frame
@@ -321,6 +322,15 @@ def test_history_places_past_static_points_at_their_current_position():
             assert (block == expected).all(), t
     # Without the ego-motion transform the past sweep lands elsewhere.
     assert (voxelize(sweeps[2], CPU) != expected).sum() > 100
+    # The sparse form scatters to the same occupancy.
+    idx = voxelize_history_indices(sweeps, poses, CPU)
+    dense = np.zeros(hist.size, np.uint8)
+    dense[idx] = 1
+    assert idx.dtype == np.int64 and (dense.reshape(hist.shape) == hist).all()
+    noisy = [random_points(rng, 500) for _ in range(th)]
+    dense = np.zeros(hist.size, np.uint8)
+    dense[voxelize_history_indices(noisy, poses, CPU)] = 1
+    assert (dense.reshape(hist.shape) == voxelize_history(noisy, poses, CPU)).all()
 
 
 # --------------------------------------------------------------------------- featurize
