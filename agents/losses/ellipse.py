@@ -552,7 +552,7 @@ def ellipse_loss(
         >>> wp = torch.tensor([[[1.0, 0.0, 4.0, 2.0, 0.0]]], requires_grad=True)
         >>> loss = ellipse_loss(wp, drivable, grid)
         >>> loss.sum().backward()
-        >>> bool(wp.grad[0, 0, 0] < 0)  # pushed away from the off-road region
+        >>> bool(wp.grad[0, 0, 0] > 0)  # the loss grows toward the off-road side
         True
     """
     nondrivable, index, gt_inside, truncation = _prepare(
