@@ -340,7 +340,8 @@ def run_featurize_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int
 
     Returns:
         ``{"presets": {name: {...}}}`` with ``featurize_ms`` (point clouds given, fresh
-        output arrays; ``featurize_best_ms`` the fastest run), ``featurize_reuse_ms`` (into a reused uint8 lidar buffer),
+        output arrays; ``featurize_best_ms`` the fastest run), ``featurize_reuse_ms`` (into a
+        reused uint8 lidar buffer),
         ``featurize_float32_out_ms`` (into a float32 buffer), ``voxelize_ms``,
         ``voxelize_indices_ms`` (the sparse form: no dense array),
         ``map_raster_ms``, ``drivable_ms``, ``lidar_points_ms`` (all ``scene.lidar`` calls of
@@ -369,23 +370,27 @@ def _table(raster: dict, feat: dict) -> str:
         for layer, v in r["layers"].items():
             lines.append(
                 f"{layer:<16}{v['vertices']:>7}{v['ours_ms']:>9.2f}{v['fillpoly_ms']:>10.2f}"
-                f"{v['contains_xy_ms']:>10.1f}{v['ours_wrong_cells']:>13}{v['fillpoly_wrong_cells']:>13}"
+                f"{v['contains_xy_ms']:>10.1f}{v['ours_wrong_cells']:>13}"
+                f"{v['fillpoly_wrong_cells']:>13}"
             )
         lines.append(
-            f"{'sample (sum)':<16}{'':>7}{r['sample_ours_ms']:>9.2f}{r['sample_fillpoly_ms']:>10.2f}"
-            f"{r['sample_contains_xy_ms']:>10.1f}   contains_xy/ours = {r['contains_xy_over_ours']:.0f}x,"
+            f"{'sample (sum)':<16}{'':>7}{r['sample_ours_ms']:>9.2f}"
+            f"{r['sample_fillpoly_ms']:>10.2f}{r['sample_contains_xy_ms']:>10.1f}"
+            f"   contains_xy/ours = {r['contains_xy_over_ours']:.0f}x,"
             f" fillPoly/ours = {r['fillpoly_over_ours']:.2f}x"
         )
     lines.append("\nfeaturize per sample (ms)")
     lines.append(
-        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}{'voxelize':>10}{'sparse':>8}{'map':>8}{'drivable':>10}"
+        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}"
+        f"{'voxelize':>10}{'sparse':>8}{'map':>8}{'drivable':>10}"
         f"{'lidar pts':>11}{'total':>9}{'target':>8}  points/sweep"
     )
     for name, f in feat["presets"].items():
         lines.append(
             f"{name:<8}{f['featurize_ms']:>11.1f}{f['featurize_best_ms']:>7.1f}"
             f"{f['featurize_reuse_ms']:>8.1f}"
-            f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}{f['voxelize_indices_ms']:>8.1f}{f['map_raster_ms']:>8.1f}"
+            f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}"
+            f"{f['voxelize_indices_ms']:>8.1f}{f['map_raster_ms']:>8.1f}"
             f"{f['drivable_ms']:>10.2f}{f['lidar_points_ms']:>11.1f}{f['total_ms']:>9.1f}"
             f"{f['target_ms']:>8.0f}  {f['points_per_sweep']}"
         )

@@ -117,7 +117,8 @@ class RasterGeometry:
     Attributes:
         geometry: the valid (Multi)Polygon that rasters are exact for, world frame.
         coords: float64 ``[N, 2]`` vertices of all rings, each ring closed (last = first) [m].
-        ring_offsets: int64 ``[R + 1]``: ring ``r`` is ``coords[ring_offsets[r]:ring_offsets[r+1]]``.
+        ring_offsets: int64 ``[R + 1]``; ring ``r`` is
+            ``coords[ring_offsets[r] : ring_offsets[r + 1]]``.
         ring_bounds: float64 ``[R, 4]`` ``(x_min, y_min, x_max, y_max)`` per ring [m].
     """
 
