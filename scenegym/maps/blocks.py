@@ -1,0 +1,487 @@
+"""Procedural road blocks.
+
+Each block is a function ``block(builder, socket, params) -> socket``: it starts at the socket
+left by the previous block and returns the one the next block attaches to. ``BLOCKS`` maps block
+names to them (unknown names are rejected when a scenario is loaded).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+import shapely
+from highway_env.road.lane import CircularLane, StraightLane
+
+from scenegym.maps.builder import (
+    SHOULDER,
+    ArcPath,
+    MapBuilder,
+    Socket,
+    StraightPath,
+    l_connector,
+    shift_connector,
+)
+from scenegym.maps.lanes import LaneIndex
+
+__all__ = ["BlockParams", "BLOCKS", "TERMINAL_BLOCKS", "BLOCK_NAMES"]
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockParams:
+    """Map-wide knobs the blocks read.
+
+    Attributes:
+        straight_length: range of straight block lengths [m].
+        curve_radius: range of curve radii of the road axis [m].
+        curve_angle_deg: range of curve angles [deg].
+        parking_prob: probability that a straight side has a parking strip.
+        left_turn_lanes: 4-way intersections get left-turn pockets.
+        ramp_offset: lateral distance of an on-ramp from the main road [m].
+    """
+
+    straight_length: tuple[float, float] = (60.0, 120.0)
+    curve_radius: tuple[float, float] = (30.0, 80.0)
+    curve_angle_deg: tuple[float, float] = (30.0, 90.0)
+    parking_prob: float = 0.0
+    left_turn_lanes: bool = True
+    ramp_offset: float = 14.0
+
+
+Block = Callable[[MapBuilder, Socket, BlockParams], Socket]
+
+
+def _u(h: float) -> np.ndarray:
+    return np.array([math.cos(h), math.sin(h)])
+
+
+def straight(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A straight two-way road, optionally with roadside parking strips and driveways."""
+    length = float(b.rng.uniform(*p.straight_length))
+    parking = (bool(b.rng.random() < p.parking_prob), bool(b.rng.random() < p.parking_prob))
+    return b.road_segment(s, StraightPath(s.pos, s.heading, length), parking=parking)
+
+
+def parking_street(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A straight two-way road with parking strips and driveways on both sides."""
+    length = float(b.rng.uniform(*p.straight_length))
+    return b.road_segment(s, StraightPath(s.pos, s.heading, length), parking=(True, True))
+
+
+def curve(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A circular curve to the left or right."""
+    side = 1 if b.rng.random() < 0.5 else -1
+    radius = float(b.rng.uniform(*p.curve_radius))
+    half = b.section.median / 2 + max(s.n_fwd, s.n_bwd) * b.section.lane_width + 4.0
+    radius = max(radius, half + 8.0)
+    angle = math.radians(float(b.rng.uniform(*p.curve_angle_deg)))
+    return b.road_segment(s, ArcPath(s.pos, s.heading, radius, angle, side))
+
+
+def _stub(b: MapBuilder, sock: Socket) -> None:
+    """A short road leading off the map: its outgoing lanes exit, its incoming lanes enter."""
+    length = float(b.rng.uniform(35.0, 60.0))
+    end = b.road_segment(sock, StraightPath(sock.pos, sock.heading, length), main=False)
+    b.terminate(end)
+
+
+def _junction(b: MapBuilder, s: Socket, p: BlockParams, arms: tuple[bool, bool, bool]) -> Socket:
+    """A junction with the incoming arm and the (left, straight, right) arms flagged in ``arms``.
+
+    Approaches get left-turn pockets when the map has them (4-way only). Movements: right from
+    the curb lane, straight from the through lanes, left from the pocket (or the inner lane).
+    """
+    sec = b.section
+    w = sec.lane_width
+    n = min(s.n_fwd, s.n_bwd)
+    pockets = p.left_turn_lanes and all(arms) and sec.median >= w - 1e-6
+    rc = float(b.rng.uniform(4.0, 7.0))
+    half = sec.median / 2 + n * w + SHOULDER
+    H = half + rc
+    near = float(b.rng.uniform(30.0, 45.0))
+    # Incoming approach: forward lanes approach, backward lanes depart.
+    inc = b.road_segment(
+        s,
+        StraightPath(s.pos, s.heading, near),
+        n_fwd=n,
+        n_bwd=n,
+        pocket_fwd=pockets,
+        parking=(False, False),
+    )
+    center = inc.pos + H * _u(s.heading)
+    # Arms: (approach lanes, depart lanes, edge point, outward heading, is_main)
+    arm_list: list[tuple[list[LaneIndex], list[LaneIndex], float, bool, str]] = [
+        (inc.fwd_lanes, inc.bwd_lanes, s.heading + math.pi, True, "in")
+    ]
+    out_socket: Socket | None = None
+    stubs: list[Socket] = []
+    for k, (present, dh) in enumerate(zip(arms, (math.pi / 2, 0.0, -math.pi / 2))):
+        if not present:
+            continue
+        h = s.heading + dh
+        edge = center + H * _u(h)
+        sock = Socket(edge, h, n, n, b.node("jo"), b.node("ji"))
+        is_main = k == 1
+        seg = b.road_segment(
+            sock,
+            StraightPath(edge, h, near if is_main else near * 0.6),
+            n_fwd=n,
+            n_bwd=n,
+            pocket_bwd=pockets,
+            main=is_main,
+        )
+        arm_list.append(
+            (seg.bwd_lanes, seg.fwd_lanes, h, is_main, ("left", "straight", "right")[k])
+        )
+        if is_main:
+            out_socket = seg
+        else:
+            stubs.append(seg)
+    # Connectors. Arm outward headings: the approach heading is outward + pi.
+    for ai, (app, _, h_out_a, main_a, _) in enumerate(arm_list):
+        h_in = h_out_a + math.pi
+        for bi, (_, dep, h_out_b, main_b, _) in enumerate(arm_list):
+            if ai == bi:
+                continue
+            rel = (h_out_b - h_in + math.pi) % (2 * math.pi) - math.pi
+            if abs(rel) < 0.1:
+                kind = "straight"
+            elif rel > 0:
+                kind = "left"
+            else:
+                kind = "right"
+            base = 2 if main_a else 0
+            prio = base + (1 if kind != "left" else 0)
+            if kind == "straight":
+                pairs = [(app[j], dep[j]) for j in range(n)]
+            elif kind == "right":
+                pairs = [(app[0], dep[0])]
+            else:
+                src = app[n] if pockets else app[n - 1]
+                pairs = [(src, dep[n - 1])]
+            for a_idx, d_idx in pairs:
+                la, ld = b.lanes[a_idx].lane, b.lanes[d_idx].lane
+                pa = la.position(la.length, 0.0)
+                pd = ld.position(0.0, 0.0)
+                if kind == "straight":
+                    lanes = [shift_connector(pa, h_in, pd, w, sec.speed_limit)]
+                else:
+                    lanes = l_connector(
+                        pa, h_in, pd, 1 if kind == "left" else -1, w, sec.speed_limit * 0.6
+                    )
+                first, last = b.add_chain(
+                    a_idx[1],
+                    d_idx[0],
+                    lanes,
+                    movement=kind,
+                    priority=prio,
+                    main=main_a and main_b,
+                )
+                b.link(a_idx, first)
+                b.link(last, d_idx)
+    # Junction surface: the square minus curb discs at its corners, clipped to the carriageway
+    # where an arm is missing.
+    u, nrm = _u(s.heading), _u(s.heading + math.pi / 2)
+    square = shapely.Polygon(
+        [center + H * (a * u + c * nrm) for a, c in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    )
+    discs = [
+        shapely.Point(*(center + H * (a * u + c * nrm))).buffer(rc, quad_segs=6)
+        for a, c in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    ]
+    poly = square.difference(shapely.union_all(discs))
+    for present, dh in zip(arms, (math.pi / 2, 0.0, -math.pi / 2)):
+        if not present:
+            # Keep only the half-plane up to the carriageway edge on that side.
+            hu = _u(s.heading + dh)
+            far = center + half * hu
+            keep = shapely.Polygon(
+                [far + 3 * H * v for v in (_u(s.heading + dh + math.pi / 2),)]
+                + [far - 3 * H * hu + 3 * H * _u(s.heading + dh + math.pi / 2)]
+                + [far - 3 * H * hu - 3 * H * _u(s.heading + dh + math.pi / 2)]
+                + [far - 3 * H * _u(s.heading + dh + math.pi / 2)]
+            )
+            poly = poly.intersection(keep)
+    b.junction_polygons.append(poly)
+    for stub in stubs:
+        _stub(b, stub)
+    assert out_socket is not None
+    out_socket.main_length = inc.main_length + 2 * H + out_socket.main_length
+    return out_socket
+
+
+def intersection(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A 4-way intersection with left-turn pockets."""
+    return _junction(b, s, p, (True, True, True))
+
+
+def t_junction(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A T-junction: the road continues straight, a side road leaves to the left or right."""
+    left = b.rng.random() < 0.5
+    return _junction(b, s, p, (left, True, not left))
+
+
+def _lane_count_segment(b: MapBuilder, s: Socket, n_new: int, length: float) -> Socket:
+    """Change the lane count to ``n_new`` per direction: extra forward lanes end (merge toward
+    the curb), extra backward lanes begin here."""
+    nf, nb = s.n_fwd, s.n_bwd
+    if nf == n_new and nb == n_new:
+        return s
+    ending = tuple(range(n_new, nf))
+    seg = b.road_segment(s, StraightPath(s.pos, s.heading, length), ending_fwd=ending)
+    seg.n_fwd = n_new
+    seg.fwd_in = {j: v for j, v in seg.fwd_in.items() if j < n_new}
+    nxt = b.road_segment(
+        seg,
+        StraightPath(seg.pos, seg.heading, 10.0),
+        n_fwd=n_new,
+        n_bwd=n_new,
+        bwd_map={j: j for j in range(n_new)},
+    )
+    return nxt
+
+
+def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A single-lane roundabout with four arms (counter-clockwise ring, right-hand traffic)."""
+    sec = b.section
+    w = sec.lane_width
+    s = _lane_count_segment(b, s, 1, 70.0)
+    radius = float(b.rng.uniform(14.0, 20.0))
+    r_e = float(b.rng.uniform(9.0, 12.0))
+    w_ring = w + 1.0
+    o = sec.median / 2 + w / 2
+    t_e = math.sqrt((radius + r_e) ** 2 - (o + r_e) ** 2)
+    delta = math.atan2(o + r_e, t_e)
+    center = s.pos + t_e * _u(s.heading)
+    speed = min(sec.speed_limit, 9.0)
+    # Arms at outward angles; arm 0 is the incoming one.
+    alphas = [s.heading + math.pi, s.heading - math.pi / 2, s.heading, s.heading + math.pi / 2]
+    ring_pts: list[tuple[float, str, int, str]] = []  # (angle, node, arm, "exit"/"entry")
+    for k, a in enumerate(alphas):
+        ring_pts.append((a - delta, b.node("rx"), k, "exit"))
+        ring_pts.append((a + delta, b.node("re"), k, "entry"))
+    a0 = ring_pts[0][0]
+    ring_pts.sort(key=lambda t: (t[0] - a0) % (2 * math.pi))
+    ring_lanes: dict[str, LaneIndex] = {}
+    m = len(ring_pts)
+    for i in range(m):
+        a1, n1, k1, kind1 = ring_pts[i]
+        a2, n2, _, _ = ring_pts[(i + 1) % m]
+        span = (a2 - a1) % (2 * math.pi)
+        lane = CircularLane(
+            center, radius, a1, a1 + span, clockwise=True, width=w_ring, speed_limit=speed
+        )
+        # The ego's main chain runs from the incoming arm's entry to the opposite arm's exit.
+        start_rel = (a1 - alphas[0]) % (2 * math.pi)
+        on_main = start_rel >= delta - 1e-6 and start_rel + span <= math.pi - delta + 1e-6
+        ring_lanes[n1] = b.add_lane(
+            n1, n2, lane, movement="ring", junction=True, priority=3, main=on_main
+        )
+    for i in range(m):
+        n1 = ring_pts[i][1]
+        n2 = ring_pts[(i + 1) % m][1]
+        b.link(ring_lanes[n1], ring_lanes[n2])
+    # Arms.
+    out_socket: Socket | None = None
+    arm_sockets: list[tuple[int, Socket]] = []
+    for k, a in enumerate(alphas):
+        ua, na = _u(a), _u(a + math.pi / 2)
+        edge = center + t_e * ua
+        if k == 0:
+            app_lanes, dep_lanes, seg = s.fwd_in.get(0, []), None, None
+            in_node, out_node = s.fwd_node, s.bwd_node
+        else:
+            sock = Socket(edge, a, 1, 1, b.node("ro"), b.node("ri"))
+            seg = b.road_segment(
+                sock, StraightPath(edge, a, 25.0 if k != 2 else 30.0), n_fwd=1, n_bwd=1, main=k == 2
+            )
+            in_node, out_node = sock.bwd_node, sock.fwd_node
+            app_lanes, dep_lanes = seg.bwd_lanes, seg.fwd_lanes
+            arm_sockets.append((k, seg))
+        # Entry arc (turning right onto the ring).
+        e_c = center + t_e * ua + (o + r_e) * na
+        ph_start = a - math.pi / 2
+        ph_end_raw = math.atan2(*(center - e_c)[::-1])
+        d = (ph_start - ph_end_raw) % (2 * math.pi)
+        entry = CircularLane(
+            e_c, r_e, ph_start, ph_start - d, clockwise=False, width=w, speed_limit=speed
+        )
+        entry_node = next(t[1] for t in ring_pts if t[2] == k and t[3] == "entry")
+        exit_node = next(t[1] for t in ring_pts if t[2] == k and t[3] == "exit")
+        e_idx = b.add_lane(
+            in_node, entry_node, entry, movement="entry", junction=True, priority=0, main=k == 0
+        )
+        b.link(e_idx, ring_lanes[entry_node])
+        x_c = center + t_e * ua - (o + r_e) * na
+        ph2_end = a + math.pi / 2
+        ph2_start_raw = math.atan2(*(center - x_c)[::-1])
+        d2 = (ph2_start_raw - ph2_end) % (2 * math.pi)
+        ext = CircularLane(
+            x_c, r_e, ph2_end + d2, ph2_end, clockwise=False, width=w, speed_limit=speed
+        )
+        x_idx = b.add_lane(
+            exit_node, out_node, ext, movement="exit", junction=True, priority=3, main=k == 2
+        )
+        # The ring lane ending at the exit node continues on the exit arc.
+        for idx in ring_lanes.values():
+            if idx[1] == exit_node:
+                b.link(idx, x_idx)
+        if k == 0:
+            for pre in s.fwd_in.get(0, []):
+                b.link(pre, e_idx)
+            for succ in s.bwd_out.get(0, []):
+                b.link(x_idx, succ)
+        else:
+            assert seg is not None and dep_lanes is not None
+            b.link(x_idx, dep_lanes[0])
+            b.link(app_lanes[0], e_idx)
+            if k == 2:
+                out_socket = seg
+        for lane in (entry, ext):
+            b.junction_surfaces.append(b.lane_ring(lane, SHOULDER))
+    ring_outer = shapely.Point(*center).buffer(radius + w_ring / 2 + SHOULDER, quad_segs=16)
+    ring_inner = shapely.Point(*center).buffer(radius - w_ring / 2 - 0.3, quad_segs=16)
+    b.junction_polygons.append(ring_outer.difference(ring_inner))
+    for k, seg in arm_sockets:
+        if k != 2:
+            _stub(b, seg)
+    assert out_socket is not None
+    out_socket.main_length = s.main_length + 2 * t_e + out_socket.main_length
+    return out_socket
+
+
+def on_ramp(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """An on-ramp joining from the right through an acceleration lane that ends."""
+    sec = b.section
+    w = sec.lane_width
+    n = s.n_fwd
+    l_sine = float(b.rng.uniform(60.0, 90.0))
+    l_ramp = float(b.rng.uniform(50.0, 80.0))
+    l_acc = float(b.rng.uniform(80.0, 140.0))
+    seg_a = b.road_segment(
+        s, StraightPath(s.pos, s.heading, l_ramp + l_sine), sidewalks=(False, True)
+    )
+    seg_b = b.road_segment(
+        seg_a,
+        StraightPath(seg_a.pos, seg_a.heading, l_acc),
+        n_fwd=n + 1,
+        fwd_map={j: j + 1 for j in range(n)},
+        ending_fwd=(0,),
+        sidewalks=(False, True),
+    )
+    acc_lane = seg_b.fwd_lanes[0]
+    b.lanes[acc_lane].priority = 0
+    seg_c = b.road_segment(
+        seg_b,
+        StraightPath(seg_b.pos, seg_b.heading, float(b.rng.uniform(40.0, 70.0))),
+        n_fwd=n,
+        fwd_map={j: j - 1 for j in range(1, n + 1)},
+    )
+    # The ramp: a straight lane parallel to the road, then an S-curve into the acceleration lane.
+    u, nrm = _u(s.heading), _u(s.heading + math.pi / 2)
+    y_acc = sec.fwd_offset(n + 1, 0)
+    start = s.pos + (y_acc - p.ramp_offset) * nrm
+    mid = start + l_ramp * u
+    acc = b.lanes[acc_lane].lane
+    end = acc.position(0.0, 0.0)
+    ramp_speed = min(sec.speed_limit, 16.0)
+    r0 = StraightLane(start, mid, width=w, speed_limit=ramp_speed)
+    r1 = shift_connector(mid, s.heading, end, w, ramp_speed)
+    first, last = b.add_chain(
+        b.node("ramp"), seg_b.fwd_lanes[0][0], [r0, r1], movement="road", priority=0, junction=False
+    )
+    b.link(last, acc_lane)
+    b.lanes[first].entry = True
+    b.entries.append(first)
+    for lane in (r0, r1):
+        b.road_surfaces.append(b.lane_ring(lane, SHOULDER))
+    return seg_c
+
+
+def u_turn(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """The end of the road: a teardrop turnaround from the inner forward lane to the inner
+    backward lane; the other forward lanes end before it."""
+    sec = b.section
+    w = sec.lane_width
+    n = s.n_fwd
+    length = 50.0 + 40.0 * (n - 1)
+    seg = b.road_segment(s, StraightPath(s.pos, s.heading, length), ending_fwd=tuple(range(n - 1)))
+    o = sec.median / 2 + w / 2
+    r1 = float(b.rng.uniform(7.0, 10.0))
+    radius = float(b.rng.uniform(9.0, 13.0))
+    alpha = math.acos((o + r1) / (r1 + radius))
+    h = seg.heading
+    u, nrm = _u(h), _u(h + math.pi / 2)
+    p0 = seg.pos
+
+    def world(x: float, y: float) -> np.ndarray:
+        return p0 + x * u + y * nrm
+
+    speed = min(sec.speed_limit, 8.0)
+    c1 = world(0.0, -o - r1)
+    arc1 = CircularLane(
+        c1,
+        r1,
+        h + math.pi / 2,
+        h + math.pi / 2 - alpha,
+        clockwise=False,
+        width=w,
+        speed_limit=speed,
+    )
+    c2 = world((r1 + radius) * math.sin(alpha), 0.0)
+    arc2 = CircularLane(
+        c2,
+        radius,
+        h - math.pi / 2 - alpha,
+        h + math.pi / 2 + alpha,
+        clockwise=True,
+        width=w,
+        speed_limit=speed,
+    )
+    c3 = world(0.0, o + r1)
+    arc3 = CircularLane(
+        c3,
+        r1,
+        h + alpha - math.pi / 2,
+        h - math.pi / 2,
+        clockwise=False,
+        width=w,
+        speed_limit=speed,
+    )
+    inner_f = seg.fwd_lanes[n - 1]
+    inner_b = seg.bwd_lanes[n - 1]
+    first, last = b.add_chain(
+        inner_f[1], inner_b[0], [arc1, arc2, arc3], movement="uturn", priority=1, main=True
+    )
+    b.link(inner_f, first)
+    b.link(last, inner_b)
+    for lane in (arc1, arc2, arc3):
+        b.junction_surfaces.append(b.lane_ring(lane, SHOULDER))
+    # Pave the neck between the teardrop's mouths, up to its island.
+    x_far = (r1 + radius) * math.sin(alpha) - radius + w / 2
+    y = o + w / 2
+    b.junction_polygons.append(
+        shapely.Polygon([world(0, -y), world(x_far, -y), world(x_far, y), world(0, y)])
+    )
+    seg.fwd_in = {}
+    seg.n_fwd = 0
+    return seg
+
+
+BLOCKS: dict[str, Block] = {
+    "straight": straight,
+    "parking_street": parking_street,
+    "curve": curve,
+    "intersection": intersection,
+    "t_junction": t_junction,
+    "roundabout": roundabout,
+    "on_ramp": on_ramp,
+    "u_turn": u_turn,
+}
+
+#: Blocks after which the road ends (they must come last).
+TERMINAL_BLOCKS: frozenset[str] = frozenset({"u_turn"})
+
+BLOCK_NAMES: tuple[str, ...] = tuple(BLOCKS)

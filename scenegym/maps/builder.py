@@ -1,0 +1,571 @@
+"""The map builder: road cross-sections, sockets between blocks, and the finished ``RoadMap``.
+
+A map is a chain of blocks (in the spirit of MetaDrive's procedural blocks). Each block starts at
+a :class:`Socket` (a point on the road axis, a heading and the lane counts of both directions)
+and returns the socket where the next block attaches. Blocks add highway-env lanes to one
+``RoadNetwork`` and register the surfaces, markings, parking places and roadside lines that
+:mod:`scenegym.maps.layers` turns into shapely layers.
+
+Cross-section of a two-way road (offsets along the left normal of the socket heading, right-hand
+traffic): forward lanes on the right, backward lanes on the left, a painted median of width
+``median`` between them. Lane id 0 is the curb (outermost) lane of its direction, so that a
+left-turn pocket or an acceleration lane is the adjacent id of the lane it is entered from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
+from highway_env.road.road import RoadNetwork
+
+from scenegym.maps.lanes import LaneIndex, LaneInfo
+
+__all__ = [
+    "CrossSection",
+    "Socket",
+    "StraightPath",
+    "ArcPath",
+    "ParkingSpot",
+    "RoadsideLine",
+    "MapBuilder",
+    "l_connector",
+]
+
+SHOULDER = 0.5  # [m] paved strip beyond the outer lane edge, part of the drivable region
+PARKING_WIDTH = 2.5  # [m] roadside parking strip (off the drivable region)
+PARKING_SLOT = 6.5  # [m] length of a parallel-parking slot
+
+
+@dataclasses.dataclass(frozen=True)
+class CrossSection:
+    """Per-map road cross-section.
+
+    Attributes:
+        lane_width: lane width [m].
+        median: width of the painted median between the two directions [m].
+        sidewalk: sidewalk width [m] (0: none).
+        speed_limit: speed limit of ordinary lanes [m/s].
+    """
+
+    lane_width: float
+    median: float
+    sidewalk: float
+    speed_limit: float
+
+    def fwd_offset(self, n: int, j: int) -> float:
+        """Lateral offset of forward lane id ``j`` of ``n`` (id 0 = curb lane) [m]."""
+        return -(self.median / 2 + (n - 1 - j + 0.5) * self.lane_width)
+
+    def bwd_offset(self, n: int, j: int) -> float:
+        """Lateral offset of backward lane id ``j`` of ``n``, in the forward frame [m]."""
+        return self.median / 2 + (n - 1 - j + 0.5) * self.lane_width
+
+    def right_edge(self, n_fwd: int) -> float:
+        """Offset of the outer edge of the forward lanes (negative) [m]."""
+        return -(self.median / 2 + n_fwd * self.lane_width)
+
+    def left_edge(self, n_bwd: int) -> float:
+        return self.median / 2 + n_bwd * self.lane_width
+
+
+@dataclasses.dataclass
+class Socket:
+    """Where a block attaches: a point on the road axis with a heading.
+
+    Attributes:
+        pos: float64 ``[2]`` road axis point [m].
+        heading: forward heading [rad].
+        n_fwd: forward lanes arriving here.
+        n_bwd: backward lanes leaving here.
+        fwd_node: node where the next block's forward lanes start.
+        bwd_node: node where the next block's backward lanes end.
+        fwd_in: forward lane id -> lanes ending at ``fwd_node`` that continue on that id.
+        bwd_out: backward lane id -> lanes starting at ``bwd_node`` that lane continues on.
+        main_length: length of the main forward chain up to here [m].
+    """
+
+    pos: np.ndarray
+    heading: float
+    n_fwd: int
+    n_bwd: int
+    fwd_node: str
+    bwd_node: str
+    fwd_in: dict[int, list[LaneIndex]] = dataclasses.field(default_factory=dict)
+    bwd_out: dict[int, list[LaneIndex]] = dataclasses.field(default_factory=dict)
+    main_length: float = 0.0
+    fwd_lanes: list[LaneIndex] = dataclasses.field(default_factory=list)
+    bwd_lanes: list[LaneIndex] = dataclasses.field(default_factory=list)
+
+    @property
+    def direction(self) -> np.ndarray:
+        return np.array([math.cos(self.heading), math.sin(self.heading)])
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.array([-math.sin(self.heading), math.cos(self.heading)])
+
+
+class StraightPath:
+    """A straight road axis from ``start`` along ``heading`` for ``length`` metres."""
+
+    def __init__(self, start: np.ndarray, heading: float, length: float) -> None:
+        self.start = np.asarray(start, dtype=np.float64)
+        self.heading = float(heading)
+        self.length = float(length)
+        self.u = np.array([math.cos(heading), math.sin(heading)])
+        self.n = np.array([-math.sin(heading), math.cos(heading)])
+
+    def points(self, s: np.ndarray, offset: float) -> np.ndarray:
+        """Axis points shifted by ``offset`` along the left normal, float64 ``[N, 2]``."""
+        s = np.asarray(s, dtype=np.float64)
+        return self.start + s[:, None] * self.u + offset * self.n
+
+    def stations(self, step: float = 2.0) -> np.ndarray:
+        return np.array([0.0, self.length])
+
+    def lane(self, offset: float, forward: bool, width: float, speed: float, **kw) -> AbstractLane:
+        a = self.start + offset * self.n
+        b = a + self.length * self.u
+        return StraightLane(
+            a if forward else b, b if forward else a, width=width, speed_limit=speed, **kw
+        )
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.start + self.length * self.u
+
+    @property
+    def end_heading(self) -> float:
+        return self.heading
+
+
+class ArcPath:
+    """A circular road axis of radius ``radius`` turning ``angle`` rad left (+1) or right (-1)."""
+
+    def __init__(
+        self, start: np.ndarray, heading: float, radius: float, angle: float, side: int
+    ) -> None:
+        self.start = np.asarray(start, dtype=np.float64)
+        self.heading = float(heading)
+        self.radius = float(radius)
+        self.angle = float(angle)
+        self.side = 1 if side > 0 else -1
+        n = np.array([-math.sin(heading), math.cos(heading)])
+        self.center = self.start + self.side * self.radius * n
+        self.phase0 = heading - self.side * math.pi / 2
+        self.length = self.radius * self.angle
+
+    def _phase(self, s: np.ndarray) -> np.ndarray:
+        return self.phase0 + self.side * np.asarray(s, dtype=np.float64) / self.radius
+
+    def points(self, s: np.ndarray, offset: float) -> np.ndarray:
+        phi = self._phase(s)
+        rad = self.radius - self.side * offset
+        return self.center + rad * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+
+    def stations(self, step: float = 2.0) -> np.ndarray:
+        n = max(4, int(math.ceil(self.length / step)) + 1)
+        return np.linspace(0.0, self.length, n)
+
+    def lane(self, offset: float, forward: bool, width: float, speed: float, **kw) -> AbstractLane:
+        rad = self.radius - self.side * offset
+        p0, p1 = self.phase0, self.phase0 + self.side * self.angle
+        ccw = self.side > 0
+        if forward:
+            return CircularLane(
+                self.center, rad, p0, p1, clockwise=ccw, width=width, speed_limit=speed, **kw
+            )
+        return CircularLane(
+            self.center, rad, p1, p0, clockwise=not ccw, width=width, speed_limit=speed, **kw
+        )
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.points(np.array([self.length]), 0.0)[0]
+
+    @property
+    def end_heading(self) -> float:
+        return self.heading + self.side * self.angle
+
+
+def l_connector(
+    p: np.ndarray, heading: float, q: np.ndarray, turn: int, width: float, speed: float
+) -> list[AbstractLane]:
+    """Lanes of a 90-degree turn from ``p`` (heading ``heading``) to ``q`` (heading + turn*pi/2).
+
+    In the frame of ``p`` the target lies at ``(qx, turn*qy)`` with ``qx, qy > 0``. The turn is a
+    quarter circle of radius ``min(qx, qy)``, preceded or followed by a straight piece for the rest.
+
+    Returns:
+        1 to 2 highway-env lanes, in driving order.
+    """
+    u = np.array([math.cos(heading), math.sin(heading)])
+    n = np.array([-math.sin(heading), math.cos(heading)])
+    d = np.asarray(q, dtype=np.float64) - p
+    qx, qy = float(d @ u), float(d @ n) * turn
+    if qx <= 0.5 or qy <= 0.5:
+        raise ValueError(f"l_connector: target not ahead and to the side (qx={qx}, qy={qy})")
+    r = min(qx, qy)
+    lanes: list[AbstractLane] = []
+    a = qx - r  # straight before the arc
+    b = qy - r  # straight after the arc
+    start = p
+    if a > 1e-6:
+        lanes.append(StraightLane(p, p + a * u, width=width, speed_limit=speed))
+        start = p + a * u
+    center = start + turn * r * n
+    phase0 = heading - turn * math.pi / 2
+    lanes.append(
+        CircularLane(
+            center,
+            r,
+            phase0,
+            phase0 + turn * math.pi / 2,
+            clockwise=turn > 0,
+            width=width,
+            speed_limit=speed,
+        )
+    )
+    if b > 1e-6:
+        h2 = heading + turn * math.pi / 2
+        u2 = np.array([math.cos(h2), math.sin(h2)])
+        e = center + r * np.array(
+            [math.cos(phase0 + turn * math.pi / 2), math.sin(phase0 + turn * math.pi / 2)]
+        )
+        lanes.append(StraightLane(e, e + b * u2, width=width, speed_limit=speed))
+    return lanes
+
+
+def shift_connector(
+    p: np.ndarray, heading: float, q: np.ndarray, width: float, speed: float
+) -> AbstractLane:
+    """A straight (or S-shaped SineLane) connector from ``p`` to ``q`` keeping ``heading``."""
+    u = np.array([math.cos(heading), math.sin(heading)])
+    n = np.array([-math.sin(heading), math.cos(heading)])
+    d = np.asarray(q, dtype=np.float64) - p
+    length, shift = float(d @ u), float(d @ n)
+    if abs(shift) < 1e-6:
+        return StraightLane(p, q, width=width, speed_limit=speed)
+    # lateral(s) = shift/2 * sin(pi s / L - pi/2) + shift/2 goes from 0 to shift smoothly.
+    base = p + shift / 2 * n
+    return SineLane(
+        base,
+        base + length * u,
+        amplitude=shift / 2,
+        pulsation=math.pi / length,
+        phase=-math.pi / 2,
+        width=width,
+        speed_limit=speed,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ParkingSpot:
+    """A place to park: pose, size, and the lane a pull-out joins.
+
+    Attributes:
+        x, y, heading: centre pose [m, rad].
+        length, width: the slot [m].
+        lane: index of the adjacent curb lane (for pull-outs), or None.
+        s: station of the slot centre on that lane [m].
+        kind: ``"strip"`` (parallel parking beside the road) or ``"driveway"``.
+    """
+
+    x: float
+    y: float
+    heading: float
+    length: float
+    width: float
+    lane: LaneIndex | None
+    s: float
+    kind: str
+
+
+@dataclasses.dataclass(frozen=True)
+class RoadsideLine:
+    """A line beside a road where structures may stand: ``points`` [N, 2] and outward normals."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    urban: bool
+
+
+class MapBuilder:
+    """Accumulates lanes, surfaces and roadside features while blocks are composed."""
+
+    def __init__(self, section: CrossSection, rng: np.random.Generator, urban: bool) -> None:
+        self.section = section
+        self.rng = rng
+        self.urban = urban
+        self.network = RoadNetwork()
+        self.lanes: dict[LaneIndex, LaneInfo] = {}
+        self.road_surfaces: list[np.ndarray] = []  # rings [N, 2] (drivable)
+        self.junction_surfaces: list[np.ndarray] = []  # rings [N, 2] (drivable, junctions)
+        self.junction_polygons: list = []  # shapely polygons (drivable, junctions)
+        self.parking_surfaces: list[np.ndarray] = []
+        self.sidewalk_surfaces: list[np.ndarray] = []
+        self.markings: list[np.ndarray] = []  # polylines [N, 2]
+        self.parking_spots: list[ParkingSpot] = []
+        self.roadside: list[RoadsideLine] = []
+        self.main_lanes: set[LaneIndex] = set()  # forward main chain, for the ego's route
+        self.entries: list[LaneIndex] = []
+        self.exits: list[LaneIndex] = []
+        self._nodes = 0
+
+    # -- nodes and lanes ---------------------------------------------------------------------
+    def node(self, tag: str = "n") -> str:
+        self._nodes += 1
+        return f"{tag}{self._nodes}"
+
+    def add_lane(
+        self,
+        frm: str,
+        to: str,
+        lane: AbstractLane,
+        *,
+        movement: str = "road",
+        junction: bool = False,
+        priority: int = 1,
+        main: bool = False,
+    ) -> LaneIndex:
+        if lane.line_types is None:
+            lane.line_types = [LineType.NONE, LineType.NONE]
+        self.network.add_lane(frm, to, lane)
+        idx = (frm, to, len(self.network.graph[frm][to]) - 1)
+        lane.priority = priority
+        self.lanes[idx] = LaneInfo(idx, lane, movement, junction, priority)
+        if main:
+            self.main_lanes.add(idx)
+        return idx
+
+    def link(self, a: LaneIndex, b: LaneIndex) -> None:
+        succ = self.lanes[a].successors
+        if b not in succ:
+            succ.append(b)
+
+    def add_chain(
+        self,
+        frm: str,
+        to: str,
+        lanes: list[AbstractLane],
+        *,
+        movement: str,
+        priority: int,
+        junction: bool = True,
+        main: bool = False,
+    ) -> tuple[LaneIndex, LaneIndex]:
+        """Add consecutive lanes from node ``frm`` to ``to``; returns (first, last) index."""
+        nodes = [frm] + [self.node("k") for _ in lanes[:-1]] + [to]
+        idx = [
+            self.add_lane(
+                a, b, lane, movement=movement, junction=junction, priority=priority, main=main
+            )
+            for a, b, lane in zip(nodes[:-1], nodes[1:], lanes)
+        ]
+        for a, b in zip(idx[:-1], idx[1:]):
+            self.link(a, b)
+        return idx[0], idx[-1]
+
+    # -- surfaces ------------------------------------------------------------------------------
+    def add_strip(self, target: list, path, lo: float, hi: float) -> None:
+        """Register the surface between offsets ``lo < hi`` of a path in ``target``."""
+        s = path.stations()
+        left = path.points(s, hi)
+        right = path.points(s, lo)
+        target.append(np.concatenate([left, right[::-1]], axis=0))
+
+    def add_line(self, path, offset: float) -> None:
+        self.markings.append(path.points(path.stations(), offset))
+
+    def lane_ring(self, lane: AbstractLane, extra: float = 0.0) -> np.ndarray:
+        from scenegym.maps.lanes import lane_polygon_ring
+
+        return lane_polygon_ring(lane, float(lane.width_at(0.0)) + 2 * extra)
+
+    # -- road segments -------------------------------------------------------------------------
+    def road_segment(
+        self,
+        sock: Socket,
+        path,
+        *,
+        n_fwd: int | None = None,
+        n_bwd: int | None = None,
+        fwd_map: dict[int, int] | None = None,
+        bwd_map: dict[int, int] | None = None,
+        ending_fwd: tuple[int, ...] = (),
+        pocket_fwd: bool = False,
+        pocket_bwd: bool = False,
+        parking: tuple[bool, bool] = (False, False),
+        sidewalks: tuple[bool, bool] = (True, True),
+        main: bool = True,
+        priority: int = 1,
+    ) -> Socket:
+        """A two-way road along ``path`` starting at ``sock``; returns the socket at its end.
+
+        Args:
+            sock: the start.
+            path: a StraightPath or ArcPath starting at ``sock.pos``.
+            n_fwd, n_bwd: lane counts of this segment (default: the socket's).
+            fwd_map: socket forward id -> this segment's forward id (default: same id, clamped).
+            bwd_map: this segment's backward id -> socket backward id (default: same id, clamped).
+            ending_fwd: forward ids that end at this segment's end (merges / lane drops).
+            parking: roadside parking strips on the (right, left) side.
+            sidewalks: sidewalks on the (right, left) side.
+            pocket_fwd, pocket_bwd: add a left-turn pocket (the last id) in the median, for
+                the forward or backward direction (needs ``median >= lane_width``).
+            main: the forward lanes belong to the ego's main chain.
+        """
+        sec = self.section
+        w = sec.lane_width
+        nf = sock.n_fwd if n_fwd is None else n_fwd
+        nb = sock.n_bwd if n_bwd is None else n_bwd
+        new_f, new_b = self.node("f"), self.node("b")
+        fwd_ids, bwd_ids = [], []
+        for j in range(nf):
+            lane = path.lane(sec.fwd_offset(nf, j), True, w, sec.speed_limit)
+            fwd_ids.append(self.add_lane(sock.fwd_node, new_f, lane, priority=priority, main=main))
+        if pocket_fwd:
+            lane = path.lane(-sec.median / 2 + w / 2, True, w, sec.speed_limit)
+            fwd_ids.append(self.add_lane(sock.fwd_node, new_f, lane, priority=priority))
+        for j in range(nb):
+            lane = path.lane(sec.bwd_offset(nb, j), False, w, sec.speed_limit)
+            bwd_ids.append(self.add_lane(new_b, sock.bwd_node, lane, priority=priority))
+        if pocket_bwd:
+            lane = path.lane(sec.median / 2 - w / 2, False, w, sec.speed_limit)
+            bwd_ids.append(self.add_lane(new_b, sock.bwd_node, lane, priority=priority))
+        # Links with the previous block.
+        for j, preds in sock.fwd_in.items():
+            k = fwd_map[j] if fwd_map is not None else min(j, nf - 1)
+            if k is None:
+                continue
+            for p in preds:
+                self.link(p, fwd_ids[k])
+        for j in range(nb):
+            k = bwd_map.get(j) if bwd_map is not None else min(j, sock.n_bwd - 1)
+            if k is None:
+                continue
+            for succ in sock.bwd_out.get(k, []):
+                self.link(bwd_ids[j], succ)
+        for j in ending_fwd:
+            self.lanes[fwd_ids[j]].ending = True
+        # Surfaces and lines.
+        r_edge, l_edge = sec.right_edge(nf), sec.left_edge(nb)
+        self.add_strip(self.road_surfaces, path, r_edge - SHOULDER, l_edge + SHOULDER)
+        self.add_line(path, r_edge)
+        self.add_line(path, l_edge)
+        if pocket_fwd:
+            self.add_line(path, -sec.median / 2)
+            self.add_line(path, -sec.median / 2 + w)
+        elif pocket_bwd:
+            self.add_line(path, sec.median / 2)
+            self.add_line(path, sec.median / 2 - w)
+        elif sec.median > 0.6:
+            self.add_line(path, -sec.median / 2)
+            self.add_line(path, sec.median / 2)
+        else:
+            self.add_line(path, 0.0)
+        for j in range(1, nf):
+            self.add_line(path, sec.fwd_offset(nf, j) + w / 2)
+        for j in range(1, nb):
+            self.add_line(path, sec.bwd_offset(nb, j) - w / 2)
+        self._roadside(path, r_edge - SHOULDER, -1, parking[0], sidewalks[0], fwd_ids[0], True)
+        self._roadside(path, l_edge + SHOULDER, +1, parking[1], sidewalks[1], bwd_ids[0], False)
+        out = Socket(
+            pos=path.end,
+            heading=path.end_heading,
+            n_fwd=nf,
+            n_bwd=nb,
+            fwd_node=new_f,
+            bwd_node=new_b,
+            fwd_in={j: [fwd_ids[j]] for j in range(nf) if j not in ending_fwd},
+            bwd_out={j: [bwd_ids[j]] for j in range(nb)},
+            main_length=sock.main_length + path.length,
+            fwd_lanes=fwd_ids,
+            bwd_lanes=bwd_ids,
+        )
+        return out
+
+    def _roadside(
+        self,
+        path,
+        edge: float,
+        side: int,
+        parking: bool,
+        sidewalk: bool,
+        curb_lane: LaneIndex,
+        forward: bool,
+    ) -> None:
+        """Parking strip, driveways, sidewalk and the structure line on one side of a road."""
+        off = edge
+        if parking and isinstance(path, StraightPath) and path.length > 2 * PARKING_SLOT:
+            lo, hi = sorted((off, off + side * PARKING_WIDTH))
+            self.add_strip(self.parking_surfaces, path, lo, hi)
+            lane = self.lanes[curb_lane].lane
+            n_slots = int(path.length // PARKING_SLOT)
+            margin = (path.length - n_slots * PARKING_SLOT) / 2
+            heading = path.heading if forward else path.heading + math.pi
+            for k in range(n_slots):
+                s = margin + (k + 0.5) * PARKING_SLOT
+                c = path.points(np.array([s]), off + side * PARKING_WIDTH / 2)[0]
+                s_lane, _ = lane.local_coordinates(c)
+                self.parking_spots.append(
+                    ParkingSpot(
+                        float(c[0]),
+                        float(c[1]),
+                        float(heading),
+                        PARKING_SLOT,
+                        PARKING_WIDTH,
+                        curb_lane,
+                        float(s_lane),
+                        "strip",
+                    )
+                )
+            off += side * PARKING_WIDTH
+        if sidewalk and self.section.sidewalk > 0:
+            lo, hi = sorted((off, off + side * self.section.sidewalk))
+            self.add_strip(self.sidewalk_surfaces, path, lo, hi)
+            # Driveways cross the sidewalk to the plots behind it.
+            if self.urban and isinstance(path, StraightPath) and path.length > 30:
+                heading = path.heading + side * math.pi / 2
+                for s in np.arange(12.0, path.length - 8.0, float(self.rng.uniform(28, 45))):
+                    c = path.points(np.array([s]), off + side * (self.section.sidewalk + 3.0))[0]
+                    u = np.array([math.cos(heading), math.sin(heading)])
+                    n = np.array([-u[1], u[0]])
+                    a = c - u * (3.0 + self.section.sidewalk)
+                    b = c + u * 3.0
+                    ring = np.array([a + 1.6 * n, b + 1.6 * n, b - 1.6 * n, a - 1.6 * n])
+                    self.parking_surfaces.append(ring)
+                    self.parking_spots.append(
+                        ParkingSpot(
+                            float(c[0]),
+                            float(c[1]),
+                            float(heading),
+                            6.0,
+                            3.2,
+                            None,
+                            0.0,
+                            "driveway",
+                        )
+                    )
+            off += side * self.section.sidewalk
+        s = path.stations(4.0)
+        if isinstance(path, StraightPath):
+            s = np.linspace(0.0, path.length, max(2, int(path.length // 4) + 1))
+        pts = path.points(s, off)
+        nrm = path.points(s, off + side) - pts
+        self.roadside.append(RoadsideLine(pts, nrm, self.urban))
+
+    def terminate(self, sock: Socket) -> None:
+        """Close the map at ``sock``: forward lanes arriving there exit, backward lanes enter."""
+        for preds in sock.fwd_in.values():
+            for p in preds:
+                self.lanes[p].exit = True
+                self.exits.append(p)
+        for j in range(sock.n_bwd):
+            for succ in sock.bwd_out.get(j, []):
+                if not self.lanes[succ].entry:
+                    self.lanes[succ].entry = True
+                    self.entries.append(succ)

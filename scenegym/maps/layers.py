@@ -1,0 +1,174 @@
+"""Shapely layers of a built map (``scenegym.scene.MAP_LAYERS``) and its static structures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+
+from scenegym.maps.builder import MapBuilder
+from scenegym.maps.lanes import lane_stations, sample_lane
+from scenegym.scene import MAP_LAYERS, MATERIALS, Structures
+
+__all__ = ["build_layers", "build_structures", "fill_small_holes"]
+
+#: Interior rings of the drivable region smaller than this are slivers, not islands [m^2].
+SLIVER_AREA = 2.0
+
+
+def fill_small_holes(geom, max_area: float = SLIVER_AREA):
+    """Drop interior rings smaller than ``max_area`` from a (Multi)Polygon."""
+    parts = getattr(geom, "geoms", [geom])
+    out = []
+    for poly in parts:
+        if poly.is_empty or poly.geom_type != "Polygon":
+            continue
+        holes = [r for r in poly.interiors if shapely.Polygon(r).area >= max_area]
+        out.append(shapely.Polygon(poly.exterior, holes))
+    if len(out) == 1:
+        return out[0]
+    return shapely.MultiPolygon(out)
+
+
+def _polys(rings: list[np.ndarray]) -> list:
+    polys = [shapely.Polygon(r) for r in rings]
+    return [shapely.make_valid(p) if not p.is_valid else p for p in polys]
+
+
+def build_layers(b: MapBuilder) -> dict:
+    """All map layers of ``MAP_LAYERS`` as shapely geometries (world frame)."""
+    road = _polys(b.road_surfaces)
+    junction = _polys(b.junction_surfaces) + list(b.junction_polygons)
+    drivable = fill_small_holes(shapely.union_all(road + junction, grid_size=1e-3))
+    lane_polys, centers, edges = [], [], []
+    for info in b.lanes.values():
+        lane = info.lane
+        w = info.width
+        s = lane_stations(lane)
+        c = sample_lane(lane, s, 0.0)
+        left = sample_lane(lane, s, w / 2)
+        right = sample_lane(lane, s, -w / 2)
+        lane_polys.append(np.concatenate([left, right[::-1]]))
+        centers.append(c)
+        edges.append(left)
+        edges.append(right)
+    parking = shapely.union_all(_polys(b.parking_surfaces), grid_size=1e-3)
+    parking = parking.difference(drivable) if not parking.is_empty else parking
+    sidewalks = shapely.union_all(_polys(b.sidewalk_surfaces), grid_size=1e-3)
+    if not sidewalks.is_empty:
+        sidewalks = sidewalks.difference(shapely.union_all([drivable, parking]))
+    layers = {
+        "drivable": drivable,
+        "lane_surfaces": shapely.MultiPolygon([shapely.Polygon(r) for r in lane_polys]),
+        "lane_boundaries": shapely.MultiLineString(edges),
+        "markings": shapely.MultiLineString(b.markings)
+        if b.markings
+        else shapely.MultiLineString(),
+        "centerlines": shapely.MultiLineString(centers),
+        "junctions": shapely.union_all(junction, grid_size=1e-3)
+        if junction
+        else shapely.MultiPolygon(),
+        "parking": parking,
+        "sidewalks": sidewalks,
+    }
+    assert set(layers) == set(MAP_LAYERS)
+    return layers
+
+
+def _box_polys(boxes: np.ndarray) -> np.ndarray:
+    from scenegym.geometry import box_corners
+
+    return shapely.polygons(box_corners(boxes))
+
+
+class _Along:
+    """Points at a station along a polyline, offset along its (outward) normals."""
+
+    def __init__(self, pts: np.ndarray, nrm: np.ndarray) -> None:
+        self.pts, self.nrm = pts, nrm
+        self.seg = np.diff(pts, axis=0)
+        self.seg_len = np.linalg.norm(self.seg, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+
+    def __call__(self, s: float, off: float) -> tuple[np.ndarray, float]:
+        i = int(np.clip(np.searchsorted(self.cum, s) - 1, 0, len(self.seg) - 1))
+        t = (s - self.cum[i]) / max(self.seg_len[i], 1e-9)
+        p = self.pts[i] + t * self.seg[i]
+        n = self.nrm[i] / max(np.linalg.norm(self.nrm[i]), 1e-9)
+        return p + off * n, math.atan2(self.seg[i][1], self.seg[i][0])
+
+
+def build_structures(b: MapBuilder, layers: dict, density: float) -> Structures:
+    """Buildings, poles and trees beside the roads, clear of every paved surface.
+
+    Args:
+        b: the builder (its roadside lines).
+        layers: the map layers (used to keep structures off the road, parking and sidewalks).
+        density: multiplier on the number of structures (0 = none).
+
+    Returns:
+        ``Structures`` with world-frame footprints, ``(z_bottom, h)`` and material indices.
+    """
+    if density <= 0 or not b.roadside:
+        return Structures.empty()
+    rng = b.rng
+    m_building = MATERIALS.index("building")
+    m_pole = MATERIALS.index("pole")
+    m_tree = MATERIALS.index("vegetation")
+    boxes, zs, mats = [], [], []
+    for line in b.roadside:
+        pts, nrm = line.points, line.normals
+        total = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        if total < 5:
+            continue
+
+        at = _Along(pts, nrm)
+
+        # Poles (street lights) just behind the sidewalk / shoulder.
+        step = float(rng.uniform(25.0, 35.0)) / density
+        for s in np.arange(rng.uniform(2, 10), total, step):
+            p, h = at(float(s), 0.4 if line.urban else 1.5)
+            boxes.append([p[0], p[1], 0.3, 0.3, h])
+            zs.append([0.0, float(rng.uniform(6.0, 9.0))])
+            mats.append(m_pole)
+        # Trees.
+        step = float(rng.uniform(10.0, 18.0)) / density
+        for s in np.arange(rng.uniform(3, 12), total, step):
+            size = float(rng.uniform(1.5, 3.5))
+            p, h = at(float(s), (1.8 if line.urban else float(rng.uniform(4.0, 12.0))) + size / 2)
+            boxes.append([p[0], p[1], size, size, h + float(rng.uniform(-0.3, 0.3))])
+            zs.append([0.0, float(rng.uniform(4.0, 10.0))])
+            mats.append(m_tree)
+        if not line.urban:
+            continue
+        # Buildings along the street.
+        s = float(rng.uniform(0.0, 6.0))
+        while s < total:
+            front = float(rng.uniform(8.0, 22.0))
+            depth = float(rng.uniform(8.0, 18.0))
+            setback = float(rng.uniform(4.0, 8.0))
+            p, h = at(s + front / 2, setback + depth / 2)
+            boxes.append([p[0], p[1], front, depth, h])
+            zs.append([0.0, float(rng.uniform(4.0, 24.0))])
+            mats.append(m_building)
+            s += front + float(rng.uniform(2.0, 8.0)) / density
+    if not boxes:
+        return Structures.empty()
+    boxes_a = np.asarray(boxes, dtype=np.float64)
+    z_a = np.asarray(zs, dtype=np.float64)
+    mat_a = np.asarray(mats, dtype=np.int64)
+    polys = _box_polys(boxes_a)
+    paved = shapely.union_all(
+        [layers["drivable"].buffer(0.5, quad_segs=2), layers["parking"], layers["sidewalks"]]
+    )
+    shapely.prepare(paved)
+    ok = ~shapely.intersects(paved, polys)
+    # Greedy: keep each structure unless it overlaps an already kept one.
+    tree = shapely.STRtree(polys)
+    keep = np.zeros(len(polys), dtype=bool)
+    for i in np.flatnonzero(ok):
+        hits = tree.query(polys[i], predicate="intersects")
+        if not keep[hits].any():
+            keep[i] = True
+    return Structures(boxes_a[keep], z_a[keep], mat_a[keep])

@@ -1,0 +1,329 @@
+"""Scenario files: TOML in ``scenarios/`` loaded into frozen, validated dataclasses.
+
+A scenario has three tables::
+
+    name = "urban"
+    description = "..."
+
+    [map]
+    blocks = ["straight", "intersection", "curve", "u_turn"]
+    lanes_per_direction = [1, 2]
+    ...
+
+    [traffic]
+    density = 2.0
+    ...
+
+Unknown keys, out-of-range values and unknown block names raise ``ValueError`` naming the field
+and the allowed values. ``load_scenario(name_or_path)`` finds a scenario by name in the
+``scenarios/`` directory (next to the package, or ``$SCENEGYM_SCENARIOS``) or reads a TOML file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+try:  # Python >= 3.11
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from scenegym.maps.blocks import BLOCK_NAMES, TERMINAL_BLOCKS
+from scenegym.scene import ACTOR_CLASSES
+
+__all__ = [
+    "MapConfig",
+    "TrafficConfig",
+    "Scenario",
+    "load_scenario",
+    "scenario_names",
+    "scenario_dirs",
+    "scenario_from_dict",
+]
+
+MOVEMENT_KEYS: tuple[str, ...] = ("straight", "left", "right")
+
+
+def _range(name: str, value: Any, lo: float, hi: float, integer: bool = False) -> tuple:
+    """Validate a ``[min, max]`` pair inside ``[lo, hi]``."""
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ValueError(f"{name} must be a pair [min, max] within [{lo}, {hi}], got {value!r}")
+    out = []
+    for v in value:
+        _number(name, v, lo, hi, integer)
+        out.append(int(v) if integer else float(v))
+    if out[0] > out[1]:
+        raise ValueError(f"{name} must be [min, max] with min <= max, got {value!r}")
+    return tuple(out)
+
+
+def _number(name: str, value: Any, lo: float, hi: float, integer: bool = False) -> None:
+    ok_type = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, ok_type):
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"{name} must be {kind} in [{lo}, {hi}], got {value!r}")
+    if not (math.isfinite(float(value)) and lo <= value <= hi):
+        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+
+
+def _bool(name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class MapConfig:
+    """How maps of a scenario are built.
+
+    Attributes:
+        blocks: block names in order (see ``scenegym.maps.blocks.BLOCK_NAMES``); a terminal
+            block (``u_turn``) may only come last.
+        lanes_per_direction: ``[min, max]`` lanes per direction, sampled per map, in [1, 4].
+        lane_width: ``[min, max]`` lane width [m], sampled per map, in [3.0, 3.8].
+        left_turn_lanes: 4-way intersections get left-turn pockets (the median is then one
+            lane wide).
+        median: painted median width when there are no pockets [m], in [0, 6].
+        sidewalk: sidewalk width [m], in [0, 5] (0: none).
+        speed_limit: speed limit [m/s], in (0, 40].
+        straight_length: ``[min, max]`` length of straight blocks [m], in [20, 400].
+        curve_radius: ``[min, max]`` radius of curves [m], in [15, 600].
+        curve_angle_deg: ``[min, max]`` angle of curves [deg], in [10, 120].
+        parking_prob: probability that a side of a straight block has a parking strip, [0, 1].
+        urban: urban roadside (buildings, street lights) rather than highway roadside.
+        structure_density: multiplier on the number of roadside structures, in [0, 4].
+    """
+
+    blocks: tuple[str, ...] = ("straight", "intersection", "straight")
+    lanes_per_direction: tuple[int, int] = (1, 2)
+    lane_width: tuple[float, float] = (3.0, 3.8)
+    left_turn_lanes: bool = True
+    median: float = 0.3
+    sidewalk: float = 2.5
+    speed_limit: float = 13.9
+    straight_length: tuple[float, float] = (60.0, 120.0)
+    curve_radius: tuple[float, float] = (30.0, 80.0)
+    curve_angle_deg: tuple[float, float] = (30.0, 90.0)
+    parking_prob: float = 0.5
+    urban: bool = True
+    structure_density: float = 1.0
+
+    def __post_init__(self) -> None:
+        blocks = self.blocks
+        if isinstance(blocks, str) or not isinstance(blocks, (list, tuple)) or not blocks:
+            raise ValueError(
+                f"map.blocks must be a non-empty list of block names from {list(BLOCK_NAMES)}, "
+                f"got {blocks!r}"
+            )
+        for i, name in enumerate(blocks):
+            if name not in BLOCK_NAMES:
+                raise ValueError(
+                    f"map.blocks[{i}]: unknown block name {name!r}; allowed: {list(BLOCK_NAMES)}"
+                )
+            if name in TERMINAL_BLOCKS and i != len(blocks) - 1:
+                raise ValueError(
+                    f"map.blocks[{i}]: block {name!r} ends the road and must come last; "
+                    f"terminal blocks: {sorted(TERMINAL_BLOCKS)}"
+                )
+        object.__setattr__(self, "blocks", tuple(blocks))
+        set_ = object.__setattr__
+        set_(
+            self,
+            "lanes_per_direction",
+            _range("map.lanes_per_direction", self.lanes_per_direction, 1, 4, True),
+        )
+        set_(self, "lane_width", _range("map.lane_width", self.lane_width, 3.0, 3.8))
+        _bool("map.left_turn_lanes", self.left_turn_lanes)
+        _number("map.median", self.median, 0.0, 6.0)
+        _number("map.sidewalk", self.sidewalk, 0.0, 5.0)
+        _number("map.speed_limit", self.speed_limit, 1e-3, 40.0)
+        set_(
+            self,
+            "straight_length",
+            _range("map.straight_length", self.straight_length, 20.0, 400.0),
+        )
+        set_(self, "curve_radius", _range("map.curve_radius", self.curve_radius, 15.0, 600.0))
+        set_(
+            self,
+            "curve_angle_deg",
+            _range("map.curve_angle_deg", self.curve_angle_deg, 10.0, 120.0),
+        )
+        _number("map.parking_prob", self.parking_prob, 0.0, 1.0)
+        _bool("map.urban", self.urban)
+        _number("map.structure_density", self.structure_density, 0.0, 4.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrafficConfig:
+    """Traffic of a scenario.
+
+    Attributes:
+        density: vehicles per 100 m of lane at the start, in [0, 10].
+        spawn_rate: vehicles per minute per entry lane, in [0, 60].
+        class_mix: relative frequency of each actor class (keys from ``ACTOR_CLASSES``).
+        turns: relative frequency of the movements at junctions (``straight``, ``left``,
+            ``right``).
+        speed_factor: ``[min, max]`` desired speed as a fraction of the speed limit, in [0.3, 1.5].
+        ego_speed_factor: the SDV's desired speed as a fraction of the speed limit, in [0.3, 1.5].
+        parked_fraction: fraction of parking slots that hold a parked vehicle, in [0, 1].
+        pullouts: number of parked vehicles that pull out into traffic per scene, in [0, 10].
+        lane_changes: vehicles change lanes (MOBIL).
+    """
+
+    density: float = 2.0
+    spawn_rate: float = 8.0
+    class_mix: dict[str, float] = dataclasses.field(
+        default_factory=lambda: {"car": 0.7, "suv": 0.2, "truck": 0.06, "bus": 0.04}
+    )
+    turns: dict[str, float] = dataclasses.field(
+        default_factory=lambda: {"straight": 0.5, "left": 0.25, "right": 0.25}
+    )
+    speed_factor: tuple[float, float] = (0.8, 1.05)
+    ego_speed_factor: float = 0.9
+    parked_fraction: float = 0.5
+    pullouts: int = 1
+    lane_changes: bool = True
+
+    def __post_init__(self) -> None:
+        _number("traffic.density", self.density, 0.0, 10.0)
+        _number("traffic.spawn_rate", self.spawn_rate, 0.0, 60.0)
+        for field, allowed in (("class_mix", ACTOR_CLASSES), ("turns", MOVEMENT_KEYS)):
+            value = getattr(self, field)
+            if not isinstance(value, dict):
+                raise ValueError(f"traffic.{field} must be a table with keys from {list(allowed)}")
+            for k, v in value.items():
+                if k not in allowed:
+                    raise ValueError(
+                        f"traffic.{field}: unknown key {k!r}; allowed keys: {list(allowed)}"
+                    )
+                _number(f"traffic.{field}.{k}", v, 0.0, 1e6)
+            if sum(value.values()) <= 0:
+                raise ValueError(f"traffic.{field} must have a positive total weight, got {value}")
+            object.__setattr__(self, field, {k: float(value.get(k, 0.0)) for k in allowed})
+        object.__setattr__(
+            self, "speed_factor", _range("traffic.speed_factor", self.speed_factor, 0.3, 1.5)
+        )
+        _number("traffic.ego_speed_factor", self.ego_speed_factor, 0.3, 1.5)
+        _number("traffic.parked_fraction", self.parked_fraction, 0.0, 1.0)
+        _number("traffic.pullouts", self.pullouts, 0, 10, integer=True)
+        _bool("traffic.lane_changes", self.lane_changes)
+
+    def __hash__(self) -> int:  # dict fields: hash their items
+        return hash((self.density, self.spawn_rate, tuple(self.class_mix.items())))
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A scenario: a family of maps and traffic.
+
+    Attributes:
+        name: scenario name (the file stem for files in ``scenarios/``).
+        description: one line for humans.
+        map: map configuration.
+        traffic: traffic configuration.
+    """
+
+    name: str
+    description: str = ""
+    map: MapConfig = dataclasses.field(default_factory=MapConfig)
+    traffic: TrafficConfig = dataclasses.field(default_factory=TrafficConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.description, str):
+            raise ValueError(f"description must be a string, got {self.description!r}")
+        if not isinstance(self.map, MapConfig):
+            raise ValueError(f"map must be a MapConfig, got {type(self.map).__name__}")
+        if not isinstance(self.traffic, TrafficConfig):
+            raise ValueError(f"traffic must be a TrafficConfig, got {type(self.traffic).__name__}")
+
+
+def _fields(cls) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+def _check_keys(table: dict, cls, where: str) -> None:
+    allowed = _fields(cls)
+    for key in table:
+        if key not in allowed:
+            raise ValueError(f"unknown key {key!r} in {where}; allowed keys: {allowed}")
+
+
+def scenario_from_dict(data: dict, name: str | None = None) -> Scenario:
+    """Build a ``Scenario`` from a parsed TOML document (validating every key)."""
+    if not isinstance(data, dict):
+        raise ValueError(f"a scenario must be a table, got {type(data).__name__}")
+    _check_keys(data, Scenario, "the scenario's top level")
+    data = dict(data)
+    for key, cls in (("map", MapConfig), ("traffic", TrafficConfig)):
+        table = data.get(key, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"[{key}] must be a table with keys {_fields(cls)}, got {table!r}")
+        _check_keys(table, cls, f"[{key}]")
+        data[key] = cls(**table)
+    if name is not None and "name" not in data:
+        data["name"] = name
+    if "name" not in data:
+        raise ValueError("name is missing from the scenario")
+    return Scenario(**data)
+
+
+def scenario_dirs() -> list[Path]:
+    """Directories searched for scenario files, in order."""
+    dirs: list[Path] = []
+    env = os.environ.get("SCENEGYM_SCENARIOS")
+    if env:
+        dirs.extend(Path(p) for p in env.split(os.pathsep) if p)
+    here = Path(__file__).resolve().parent
+    dirs.append(here / "scenarios")  # packaged next to the modules (installed wheels)
+    dirs.append(here.parent / "scenarios")  # the repository's scenarios/ (source checkouts)
+    return [d for d in dirs if d.is_dir()]
+
+
+def scenario_names() -> list[str]:
+    """Names of the known scenarios (the stems of ``*.toml`` in the scenario directories)."""
+    names: list[str] = []
+    for d in scenario_dirs():
+        for f in sorted(d.glob("*.toml")):
+            if f.stem not in names:
+                names.append(f.stem)
+    return names
+
+
+def load_scenario(name_or_path: str | os.PathLike | Scenario) -> Scenario:
+    """Load a scenario by name, from a TOML file, or pass a ``Scenario`` through.
+
+    Raises:
+        ValueError: unknown name (listing the known ones), unreadable TOML, or invalid content.
+    """
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise ValueError(
+            f"scenario must be a name from {scenario_names()}, a path to a .toml file or a "
+            f"Scenario, got {type(name_or_path).__name__}"
+        )
+    text = os.fspath(name_or_path)
+    path = Path(text)
+    if text.endswith(".toml") or path.is_file():
+        if not path.is_file():
+            raise ValueError(f"scenario file {text!r} does not exist")
+    else:
+        for d in scenario_dirs():
+            if (d / f"{text}.toml").is_file():
+                path = d / f"{text}.toml"
+                break
+        else:
+            raise ValueError(f"unknown scenario {text!r}; known scenarios: {scenario_names()}")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+    try:
+        return scenario_from_dict(data, name=path.stem)
+    except ValueError as exc:
+        raise ValueError(f"{path.name}: {exc}") from None

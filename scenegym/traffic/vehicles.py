@@ -1,0 +1,437 @@
+"""highway-env vehicles and road with the behaviour a scene needs.
+
+- :class:`SceneRoad` is a highway-env ``Road`` (``neighbour_vehicles_connected_lanes=True``)
+  whose ``neighbour_vehicles`` tests only the vehicles inside the searched lanes' bounding boxes
+  (same answer as highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
+  and whose ``step`` leaves collision handling to the traffic simulation (which prevents them).
+- :class:`SceneVehicle` is an ``IDMVehicle`` (IDM + MOBIL) with a per-instance size, a lane-level
+  route (junction movements chosen from the map's lane graph), yielding to conflicting traffic,
+  forced merges at ending lanes, and anticipation of slower lanes ahead (turns).
+- :class:`PullOutVehicle` leaves a roadside parking slot along a smooth path into the curb lane,
+  then hands over to a ``SceneVehicle``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import CircularLane, SineLane, StraightLane
+from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.objects import Landmark
+
+from scenegym.maps.lanes import LaneIndex
+
+if TYPE_CHECKING:
+    from scenegym.traffic.simulation import TrafficSimulation
+
+__all__ = ["SceneRoad", "SceneVehicle", "PullOutVehicle", "lane_aabb", "idm_stop_acceleration"]
+
+MIN_GAP = 2.0  # [m] bumper-to-bumper jam distance
+
+
+def lane_aabb(lane, margin: float) -> np.ndarray:
+    """Axis-aligned box ``(x0, y0, x1, y1)`` containing every point ``lane.on_lane`` accepts
+    with lateral ``margin``."""
+    ext = lane.VEHICLE_LENGTH
+    if type(lane) is CircularLane:
+        r = lane.radius + lane.width / 2 + margin
+        return np.array(
+            [lane.center[0] - r, lane.center[1] - r, lane.center[0] + r, lane.center[1] + r]
+        )
+    lat = lane.width_at(0) / 2 + margin
+    if type(lane) is SineLane:
+        lat += abs(lane.amplitude)
+    if isinstance(lane, StraightLane):
+        pts = [
+            lane.start + s * lane.direction + r * lane.direction_lateral
+            for s in (-ext, lane.length + ext)
+            for r in (-lat, lat)
+        ]
+        pts = np.array(pts)
+        return np.array([pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()])
+    # Other lanes: a generous box around sampled points.
+    s = np.linspace(-ext, lane.length + ext, 50)
+    pts = np.array([lane.position(a, 0.0) for a in s])
+    pad = lat + 1.0
+    return np.array(
+        [pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad]
+    )
+
+
+def on_lane_mask(lane, pos: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """bool ``[N]``: may ``lane.on_lane(p, margin=1)`` hold for each position ``pos [N, 2]``?
+
+    Exact for straight and circular lanes (the same test, vectorized); a bounding-box test (a
+    superset) for other lanes.
+    """
+    if len(pos) == 0:
+        return np.zeros(0, dtype=bool)
+    ext = lane.VEHICLE_LENGTH
+    if type(lane) is StraightLane:
+        delta = pos - lane.start
+        lon = delta @ lane.direction
+        lat = delta @ lane.direction_lateral
+        return (
+            (np.abs(lat) <= lane.width / 2 + 1.0 + 1e-9)
+            & (lon >= -ext - 1e-9)
+            & (lon < lane.length + ext + 1e-9)
+        )
+    if type(lane) is CircularLane:
+        delta = pos - lane.center
+        phi = np.arctan2(delta[:, 1], delta[:, 0])
+        phi = lane.start_phase + (np.remainder(phi - lane.start_phase + np.pi, 2 * np.pi) - np.pi)
+        r = np.hypot(delta[:, 0], delta[:, 1])
+        lon = lane.direction * (phi - lane.start_phase) * lane.radius
+        lat = lane.direction * (lane.radius - r)
+        return (
+            (np.abs(lat) <= lane.width / 2 + 1.0 + 1e-6)
+            & (lon >= -ext - 1e-6)
+            & (lon < lane.length + ext + 1e-6)
+        )
+    return (
+        (pos[:, 0] >= box[0])
+        & (pos[:, 0] <= box[2])
+        & (pos[:, 1] >= box[1])
+        & (pos[:, 1] <= box[3])
+    )
+
+
+class SceneRoad(Road):
+    """A highway-env road with a spatially pruned ``neighbour_vehicles``."""
+
+    def __init__(self, network, np_random, **kw) -> None:
+        super().__init__(
+            network=network,
+            vehicles=[],
+            np_random=np_random,
+            neighbour_vehicles_connected_lanes=True,
+            **kw,
+        )
+        self._aabb: dict = {}
+        self._prev: dict[str, list] = {}
+        for to_dict in network.graph.values():
+            for to, lanes in to_dict.items():
+                self._prev.setdefault(to, []).append(lanes)
+        self._positions = np.zeros((0, 2))
+
+    def refresh(self) -> None:
+        """Cache the vehicles' positions; call after the vehicles moved."""
+        self._positions = (
+            np.array([v.position for v in self.vehicles]) if self.vehicles else np.zeros((0, 2))
+        )
+
+    def _box(self, lane) -> np.ndarray:
+        key = id(lane)
+        box = self._aabb.get(key)
+        if box is None:
+            box = self._aabb[key] = lane_aabb(lane, 1.0)
+        return box
+
+    def _lanes_offsets(self, lane_index):
+        lane = self.network.get_lane(lane_index)
+        lanes_offsets = [(lane, 0)]
+        _from, _to, _id = lane_index
+        for next_lanes in self.network.graph.get(_to, {}).values():
+            if _id < len(next_lanes):
+                lanes_offsets.append((next_lanes[_id], lane.length))
+            elif next_lanes:
+                lanes_offsets.append((next_lanes[0], lane.length))
+        for prev_lanes in self._prev.get(_from, []):
+            if _id < len(prev_lanes):
+                prev_lane = prev_lanes[_id]
+            elif prev_lanes:
+                prev_lane = prev_lanes[0]
+            else:
+                continue
+            lanes_offsets.append((prev_lane, -prev_lane.length))
+        return lane, lanes_offsets
+
+    def neighbour_vehicles(self, vehicle, lane_index: LaneIndex = None):
+        """Preceding and following vehicles of ``vehicle`` on ``lane_index`` (or its lane).
+
+        Same result as highway-env's ``Road.neighbour_vehicles`` with connected lanes, but the
+        per-vehicle test runs only on the vehicles a vectorized pre-test keeps (tolerances make
+        the pre-test a superset of highway-env's).
+        """
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane, lanes_offsets = self._lanes_offsets(lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
+        s_front = s_rear = None
+        v_front = v_rear = None
+        pos = self._positions
+        if len(pos) != len(self.vehicles):
+            self.refresh()
+            pos = self._positions
+        inside = np.zeros(len(pos), dtype=bool)
+        for search_lane, _ in lanes_offsets:
+            inside |= on_lane_mask(search_lane, pos, self._box(search_lane))
+        candidates = [self.vehicles[i] for i in np.flatnonzero(inside)] + self.objects
+        for v in candidates:
+            if v is vehicle or isinstance(v, Landmark):
+                continue
+            for search_lane, offset in lanes_offsets:
+                s_v, lat_v = search_lane.local_coordinates(v.position)
+                if not search_lane.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                s_v += offset
+                if s <= s_v and (s_front is None or s_v <= s_front):
+                    s_front = s_v
+                    v_front = v
+                if s_v < s and (s_rear is None or s_v > s_rear):
+                    s_rear = s_v
+                    v_rear = v
+                break
+        return v_front, v_rear
+
+    def neighbour_vehicles_reference(self, vehicle, lane_index: LaneIndex = None):
+        """highway-env's own implementation (the reference for the pruned one)."""
+        return Road.neighbour_vehicles(self, vehicle, lane_index)
+
+    def step(self, dt: float) -> None:
+        """Step the vehicles' dynamics (collisions are prevented by the simulation)."""
+        for vehicle in self.vehicles:
+            vehicle.step(dt)
+        self.refresh()
+
+
+def idm_stop_acceleration(vehicle: IDMVehicle, distance: float) -> float:
+    """IDM acceleration of ``vehicle`` toward a standing obstacle ``distance`` metres ahead of
+    its front bumper [m/s^2]."""
+    v = max(vehicle.speed, 0.0)
+    v0 = max(getattr(vehicle, "target_speed", v), 0.1)
+    ab = -vehicle.COMFORT_ACC_MAX * vehicle.COMFORT_ACC_MIN
+    d_star = MIN_GAP * 0.5 + v * vehicle.TIME_WANTED * 0.5 + v * v / (2 * math.sqrt(ab))
+    d = max(distance, 0.05)
+    return float(vehicle.COMFORT_ACC_MAX * (1 - (v / v0) ** vehicle.DELTA - (d_star / d) ** 2))
+
+
+class SceneVehicle(IDMVehicle):
+    """An IDM/MOBIL vehicle of a scene (see the module docstring)."""
+
+    MAX_BRAKE = 8.0  # [m/s^2] emergency braking used when yielding
+    LANE_CHANGE_DELAY = 1.0
+
+    def __init__(self, road, position, heading=0.0, speed=0.0, target_lane_index=None, **kw):
+        self.sim: TrafficSimulation | None = None
+        self.next_lane: LaneIndex | None = None
+        super().__init__(road, position, heading, speed, target_lane_index=target_lane_index, **kw)
+        self.actor_id = -1
+        self.actor_class = "car"
+        self.height = 1.5
+        self.is_ego = False
+        self.movement: str | None = None  # planned movement at the next junction
+        self.yield_acc: float | None = None
+        self.stuck_time = 0.0
+
+    # -- size ----------------------------------------------------------------------------------
+    def set_size(self, length: float, width: float) -> None:
+        """Per-instance ``LENGTH``/``WIDTH`` [m] and the derived ``diagonal``."""
+        self.LENGTH = float(length)
+        self.WIDTH = float(width)
+        self.diagonal = math.hypot(self.LENGTH, self.WIDTH)
+
+    # -- lane tracking -----------------------------------------------------------------------
+    def candidate_lanes(self) -> list[LaneIndex]:
+        """Lanes the vehicle can be on after one step: its target and current lanes, their
+        neighbours on the same road, and the planned next lane."""
+        net = self.road.network
+        out: list[LaneIndex] = []
+        for idx in (self.target_lane_index, self.lane_index):
+            if idx is None:
+                continue
+            for c in [idx, *net.side_lanes(idx)]:
+                if c not in out:
+                    out.append(c)
+        if self.next_lane is not None and self.next_lane not in out:
+            out.append(self.next_lane)
+        return out
+
+    def on_state_update(self) -> None:
+        if self.road is None:
+            return
+        if self.sim is None or self.lane_index is None:
+            super().on_state_update()
+            return
+        net = self.road.network
+        best, best_d = None, math.inf
+        for idx in self.candidate_lanes():
+            d = net.get_lane(idx).distance_with_heading(self.position, self.heading)
+            if d < best_d:
+                best, best_d = idx, d
+        self.lane_index = best
+        self.lane = net.get_lane(best)
+
+    # -- route ---------------------------------------------------------------------------------
+    def set_target(self, idx: LaneIndex) -> None:
+        self.target_lane_index = idx
+        self.next_lane = self.sim.choose_next(self, idx) if self.sim else None
+
+    def follow_road(self) -> None:
+        lane = self.road.network.get_lane(self.target_lane_index)
+        if lane.after_end(self.position) and self.next_lane is not None:
+            self.set_target(self.next_lane)
+
+    # -- lane changes --------------------------------------------------------------------------
+    def change_lane_policy(self) -> None:
+        if self.lane_index != self.target_lane_index:
+            super().change_lane_policy()
+            if self.lane_index == self.target_lane_index or self.next_lane is None:
+                self.set_target(self.target_lane_index)
+            return
+        if not utils.do_every(self.LANE_CHANGE_DELAY, self.timer):
+            return
+        self.timer = 0
+        sim = self.sim
+        if sim is None:
+            return
+        info = sim.map.lanes[self.lane_index]
+        if info.junction:
+            return
+        lane = info.lane
+        s, _ = lane.local_coordinates(self.position)
+        remaining = lane.length - s
+        wanted = sim.wanted_lanes(self)
+        for side in self.road.network.side_lanes(self.lane_index):
+            if not self.road.network.get_lane(side).is_reachable_from(self.position):
+                continue
+            if wanted is not None:
+                # Mandatory: move toward the lanes that lead where the vehicle goes.
+                if self.lane_index[2] in wanted:
+                    continue
+                target = min(wanted, key=lambda j: abs(j - self.lane_index[2]))
+                if np.sign(side[2] - self.lane_index[2]) != np.sign(target - self.lane_index[2]):
+                    continue
+                if self.safe_lane_change(side):
+                    self.set_target(side)
+                    return
+                continue
+            if remaining < 25.0 or np.abs(self.speed) < 1 or not sim.config.lane_changes:
+                continue
+            if sim.keeps_route(self, side) and self.mobil(side) and self.safe_lane_change(side):
+                self.set_target(side)
+                return
+
+    def safe_lane_change(self, lane_index: LaneIndex) -> bool:
+        """MOBIL's safety criterion plus clearance alongside on the target lane."""
+        front, rear = self.road.neighbour_vehicles(self, lane_index)
+        lane = self.road.network.get_lane(lane_index)
+        s_self = lane.local_coordinates(self.position)[0]
+        for other, sign in ((front, 1), (rear, -1)):
+            if other is None:
+                continue
+            gap = sign * (lane.local_coordinates(other.position)[0] - s_self)
+            need = (self.LENGTH + other.LENGTH) / 2 + MIN_GAP
+            if gap < need:
+                return False
+        if rear is not None and isinstance(rear, IDMVehicle):
+            pred = rear.acceleration(ego_vehicle=rear, front_vehicle=self)
+            if pred < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+                return False
+        if front is not None:
+            if (
+                self.acceleration(ego_vehicle=self, front_vehicle=front)
+                < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED
+            ):
+                return False
+        return True
+
+    # -- longitudinal ---------------------------------------------------------------------------
+    def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
+        """IDM desired centre distance: jam gap plus both half lengths (per-instance sizes)."""
+        d0 = MIN_GAP + (ego_vehicle.LENGTH + front_vehicle.LENGTH) / 2
+        tau = self.TIME_WANTED
+        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        dv = (
+            np.dot(ego_vehicle.velocity - front_vehicle.velocity, ego_vehicle.direction)
+            if projected
+            else ego_vehicle.speed - front_vehicle.speed
+        )
+        return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * np.sqrt(ab))
+
+    def act(self, action=None) -> None:
+        if self.crashed:
+            return
+        super().act()
+        acc = float(self.action["acceleration"])
+        sim = self.sim
+        if sim is not None:
+            acc = min(acc, sim.lane_end_acceleration(self))
+        if self.yield_acc is not None:
+            acc = min(acc, self.yield_acc)
+        dt = sim.dt if sim is not None else 0.1
+        if self.speed + acc * dt < 0:
+            acc = -self.speed / dt  # brake to a stop, never reverse
+        self.action["acceleration"] = float(np.clip(acc, -self.MAX_BRAKE, self.ACC_MAX))
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.speed < 0:
+            self.speed = 0.0
+
+
+class PullOutVehicle(SceneVehicle):
+    """A parked vehicle leaving its slot along a cubic Bezier path into the curb lane.
+
+    The path runs from the slot pose to a point ``ahead`` metres down the curb lane; the speed
+    ramps up to ``speed`` [m/s]. When the path is done the simulation replaces it by a
+    ``SceneVehicle`` on the lane.
+    """
+
+    def setup_path(
+        self, p0: np.ndarray, h0: float, p3: np.ndarray, h3: float, speed: float
+    ) -> None:
+        d = float(np.linalg.norm(p3 - p0))
+        c = 0.4 * d
+        p1 = p0 + c * np.array([math.cos(h0), math.sin(h0)])
+        p2 = p3 - c * np.array([math.cos(h3), math.sin(h3)])
+        t = np.linspace(0.0, 1.0, 101)[:, None]
+        pts = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        self.path_pts = pts
+        self.path_s = np.concatenate([[0.0], np.cumsum(seg)])
+        d_pts = np.gradient(pts, axis=0)
+        self.path_h = np.unwrap(np.arctan2(d_pts[:, 1], d_pts[:, 0]))
+        self.path_len = float(self.path_s[-1])
+        self.path_pos = 0.0
+        self.path_speed = float(speed)
+        self.done = False
+
+    def pose_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = np.clip(s, 0.0, self.path_len)
+        x = np.interp(s, self.path_s, self.path_pts[:, 0])
+        y = np.interp(s, self.path_s, self.path_pts[:, 1])
+        h = np.interp(s, self.path_s, self.path_h)
+        return np.stack([x, y], axis=-1), h
+
+    def act(self, action=None) -> None:
+        acc = 1.5 if self.speed < self.path_speed else 0.0
+        if self.yield_acc is not None:
+            acc = min(acc, self.yield_acc)
+        self.action = {"steering": 0.0, "acceleration": acc}
+
+    def step(self, dt: float) -> None:
+        self.speed = float(
+            np.clip(self.speed + self.action["acceleration"] * dt, 0.0, self.path_speed)
+        )
+        self.path_pos = min(self.path_pos + self.speed * dt, self.path_len)
+        pos, h = self.pose_at(np.array([self.path_pos]))
+        self.position = pos[0].copy()
+        self.heading = float(h[0])
+        self.done = self.path_pos >= self.path_len - 1e-6
+        self.on_state_update()
+
+    def on_state_update(self) -> None:
+        # Stays "on" its target curb lane for the neighbour search of the others.
+        self.lane_index = self.target_lane_index
+        self.lane = self.road.network.get_lane(self.target_lane_index)
+
+
+# ControlledVehicle.create_from etc. are unused; keep the import for type users.
+_ = ControlledVehicle
