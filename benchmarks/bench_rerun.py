@@ -133,8 +133,8 @@ def load_scene(scenario: str, seconds: float, seed: int) -> tuple[Scene, str]:
     try:
         import scenegym
 
-        scene = scenegym.generate_scene(scenario, seed=seed, preset="cpu")
-        source = f"generate_scene({scenario!r}, seed={seed}, preset='cpu')"
+        scene = scenegym.generate_scene(scenario, seed=seed, preset="cpu", duration_s=seconds)
+        source = f"generate_scene({scenario!r}, seed={seed}, preset='cpu', duration_s={seconds})"
     except (ImportError, NotImplementedError) as exc:
         print(f"[bench_rerun] world unavailable ({exc}); using a synthetic scene", file=sys.stderr)
         return synthetic_scene(seconds, seed), "synthetic grid + sensors.make_lidar_source"

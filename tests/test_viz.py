@@ -607,3 +607,20 @@ def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: 
     assert rows["/bev/map"]["rows"] == steps
     labels = _column(tmp_path / "env.rrd", "/world/predictions/agent/boxes", "Boxes3D:labels")
     assert labels[0] == ["0.90", "0.80"]  # below the env's score threshold: not drawn
+
+
+def test_future_strips_match_reference() -> None:
+    from scenegym.viz.log import _future_strips, _future_strips_reference
+
+    rng = np.random.default_rng(5)
+    centres = rng.normal(size=(31, 40, 2))
+    valid = rng.random((31, 40)) > 0.03
+    valid[:, :3] = True
+    valid[1, 3] = False  # a one-point strip is dropped
+    valid[0, 4] = False  # invalid now: no strip
+    got = _future_strips(centres, valid, 0.1).to_pylist()
+    want = _future_strips_reference(centres, valid, 0.1)
+    assert len(got) == len(want) < 40
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(np.array(g), w, atol=1e-6)
+    assert _future_strips(centres, np.zeros_like(valid), 0.1).to_pylist() == []

@@ -29,6 +29,7 @@ from typing import Any
 
 import numba
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import shapely
 
@@ -324,19 +325,36 @@ def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = Tr
 
 
 @numba.njit(cache=True)
-def _first_per_key(key: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Indices (increasing) of the first occurrence of each value of ``key``; open addressing."""
-    n = key.shape[0]
-    size = 1
-    while size < 2 * n:
-        size *= 2
-    mask = size - 1
-    table = np.full(size, -1, dtype=np.int64)
+def _voxel_first(points: np.ndarray, voxel: float) -> np.ndarray:  # pragma: no cover - compiled
+    """Indices (increasing) of the first point of each voxel; open-addressing hash of voxel keys."""
+    n = points.shape[0]
+    lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
+    cells = np.empty((n, 3), dtype=np.int64)
+    for i in range(n):
+        for c in range(3):
+            v = np.int64(np.floor(np.float64(points[i, c]) / voxel))
+            cells[i, c] = v
+            lo[c] = min(lo[c], v)
+            hi[c] = max(hi[c], v)
+    span_y = hi[1] - lo[1] + 1
+    span_z = hi[2] - lo[2] + 1
+    bits = 1
+    while (1 << bits) < 2 * n:
+        bits += 1
+    mask = (1 << bits) - 1
+    shift = np.uint64(64 - bits)
+    table = np.full(1 << bits, -1, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
     keep = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
-        k = key[i]
-        h = (k * np.int64(-7046029254386353131)) & mask  # multiplicative hash, wraps
+        k = ((cells[i, 0] - lo[0]) * span_y + (cells[i, 1] - lo[1])) * span_z + (
+            cells[i, 2] - lo[2]
+        )
+        keys[i] = k
+        # Fibonacci hashing: the high bits of k * 2^64 / phi spread neighbouring voxels apart.
+        h = np.int64((np.uint64(k) * np.uint64(11400714819323198485)) >> shift)
         while True:
             j = table[h]
             if j < 0:
@@ -344,7 +362,7 @@ def _first_per_key(key: np.ndarray) -> np.ndarray:  # pragma: no cover - compile
                 keep[m] = i
                 m += 1
                 break
-            if key[j] == k:
+            if keys[j] == k:
                 break
             h = (h + 1) & mask
     return keep[:m]
@@ -354,7 +372,7 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """Indices of the first point (in input order) of each occupied voxel.
 
     Args:
-        points: float ``[P, >=3]`` (only x, y, z are used) [m].
+        points: float ``[P, >=3]`` (only x, y, z are used) [m], finite.
         voxel: voxel edge [m], positive.
 
     Returns:
@@ -367,13 +385,11 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
         raise ValueError(f"points must have shape [P, >=3], got {p.shape}")
     if p.shape[0] == 0:
         return np.zeros((0,), dtype=np.int64)
-    k = np.floor(p[:, :3].astype(np.float64) / voxel).astype(np.int64)
-    k -= k.min(axis=0)
-    span = k.max(axis=0) + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0**62:
-        raise ValueError(f"voxel {voxel} is too small for points spanning {span} voxels")
-    key = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
-    return _first_per_key(key)
+    xyz = np.ascontiguousarray(p[:, :3], dtype=np.float64)
+    ext = (xyz.max(axis=0) - xyz.min(axis=0)) / voxel + 2
+    if not np.all(np.isfinite(ext)) or float(np.prod(ext)) >= 2.0**62:
+        raise ValueError(f"points must be finite and span < 2^62 voxels of {voxel} m")
+    return _voxel_first(xyz, float(voxel))
 
 
 def voxel_downsample_reference(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -515,15 +531,46 @@ def _actor_labels(scene: Scene, idx: np.ndarray) -> list[str]:
     ]
 
 
-def _future_strips(centres: np.ndarray, valid: np.ndarray, z: float) -> list[np.ndarray]:
-    """Strips from ``centres [T+1, N, 2]``; each actor's strip stops at its first invalid step."""
+def _strip_batch(points: np.ndarray, lengths: np.ndarray) -> pa.Array:
+    """A Rerun ``LineStrip3D`` arrow batch from concatenated ``points [M, 3]`` and ``lengths [N]``.
+
+    Building the arrow array directly skips Rerun's per-strip Python conversion (the batch of a
+    frame holds one strip per actor).
+    """
+    dtype = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    assert dtype is not None
+    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
+    values = pa.FixedSizeListArray.from_arrays(flat, type=dtype.value_type)
+    offsets = np.zeros(lengths.shape[0] + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    return pa.ListArray.from_arrays(pa.array(offsets), values, type=dtype)
+
+
+def _future_strips(centres: np.ndarray, valid: np.ndarray, z: float) -> pa.Array:
+    """Strips from ``centres [T+1, N, 2]``; each actor's strip stops at its first invalid step.
+
+    Actors with fewer than two valid steps (from step 0) get no strip.
+    """
     run = np.cumprod(valid, axis=0).sum(axis=0)  # [N] valid prefix length
+    keep = run >= 2
+    c = np.swapaxes(centres, 0, 1)[keep]  # [n, T+1, 2]
+    lengths = run[keep]
+    take = np.arange(c.shape[1])[None, :] < lengths[:, None]  # [n, T+1]
+    pts = np.empty((int(lengths.sum()), 3), dtype=np.float32)
+    pts[:, :2] = c[take]
+    pts[:, 2] = z
+    return _strip_batch(pts, lengths)
+
+
+def _future_strips_reference(centres: np.ndarray, valid: np.ndarray, z: float) -> list[np.ndarray]:
+    """Plain-loop reference of ``_future_strips`` (for tests): a list of ``[n_i, 3]`` strips."""
     strips = []
-    for i in np.flatnonzero(run >= 2):
-        s = np.empty((int(run[i]), 3), dtype=np.float32)
-        s[:, :2] = centres[: run[i], i]
-        s[:, 2] = z
-        strips.append(s)
+    for i in range(centres.shape[1]):
+        n = 0
+        while n < centres.shape[0] and valid[n, i]:
+            n += 1
+        if n >= 2:
+            strips.append(np.c_[centres[:n, i], np.full(n, z)].astype(np.float32))
     return strips
 
 
