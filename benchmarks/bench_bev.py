@@ -186,15 +186,19 @@ def bench_scene(preset: str) -> tuple[Scene, str]:
 # --------------------------------------------------------------------------- timing
 
 
-def _time(fn: Callable[[], Any], repeat: int, best: bool = False) -> float:
-    """Median (or with ``best``, minimum) wall time of ``fn()`` [ms] over ``repeat`` runs
-    after one warm-up run. The minimum is the better estimate on a shared, loaded machine."""
+def _time(
+    fn: Callable[[], Any], repeat: int, best: bool = False, clock: Callable[[], float] | None = None
+) -> float:
+    """Median (or with ``best``, minimum) time of ``fn()`` [ms] over ``repeat`` runs after one
+    warm-up run; wall clock unless ``clock`` is given (``time.process_time``: this process's
+    CPU time, the steadier estimate on a shared, loaded machine)."""
+    clock = clock or time.perf_counter
     fn()
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return 1e3 * (min(times) if best else statistics.median(times))
 
 
@@ -309,6 +313,9 @@ def _bench_featurize(name: str, repeat: int) -> dict:
     as_float = np.zeros(s.lidar.shape, dtype=np.float32)
     feat_ms = _time(lambda: featurize(scene, frame, pr, sweeps=clouds), repeat)
     feat_best_ms = _time(lambda: featurize(scene, frame, pr, sweeps=clouds), repeat, best=True)
+    feat_cpu_ms = _time(
+        lambda: featurize(scene, frame, pr, sweeps=clouds), repeat, clock=time.process_time
+    )
     return {
         "scene": source,
         "lidar_shape": list(s.lidar.shape),
@@ -316,6 +323,7 @@ def _bench_featurize(name: str, repeat: int) -> dict:
         "points_per_sweep": int(np.mean([c.shape[0] for c in clouds.values()])),
         "featurize_ms": feat_ms,
         "featurize_best_ms": feat_best_ms,
+        "featurize_cpu_ms": feat_cpu_ms,
         "featurize_reuse_ms": _time(
             lambda: featurize(scene, frame, pr, sweeps=clouds, lidar_out=reuse), repeat
         ),
@@ -340,7 +348,8 @@ def run_featurize_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int
 
     Returns:
         ``{"presets": {name: {...}}}`` with ``featurize_ms`` (point clouds given, fresh
-        output arrays; ``featurize_best_ms`` the fastest run), ``featurize_reuse_ms`` (into a
+        output arrays; ``featurize_best_ms`` the fastest run, ``featurize_cpu_ms`` the median
+        process CPU time), ``featurize_reuse_ms`` (into a
         reused uint8 lidar buffer),
         ``featurize_float32_out_ms`` (into a float32 buffer), ``voxelize_ms``,
         ``voxelize_indices_ms`` (the sparse form: no dense array),
@@ -381,13 +390,14 @@ def _table(raster: dict, feat: dict) -> str:
         )
     lines.append("\nfeaturize per sample (ms)")
     lines.append(
-        f"{'preset':<8}{'featurize':>11}{'best':>7}{'reuse':>8}{'f32 out':>9}"
+        f"{'preset':<8}{'featurize':>11}{'best':>7}{'cpu':>7}{'reuse':>8}{'f32 out':>9}"
         f"{'voxelize':>10}{'sparse':>8}{'map':>8}{'drivable':>10}"
         f"{'lidar pts':>11}{'total':>9}{'target':>8}  points/sweep"
     )
     for name, f in feat["presets"].items():
         lines.append(
             f"{name:<8}{f['featurize_ms']:>11.1f}{f['featurize_best_ms']:>7.1f}"
+            f"{f['featurize_cpu_ms']:>7.1f}"
             f"{f['featurize_reuse_ms']:>8.1f}"
             f"{f['featurize_float32_out_ms']:>9.1f}{f['voxelize_ms']:>10.1f}"
             f"{f['voxelize_indices_ms']:>8.1f}{f['map_raster_ms']:>8.1f}"
