@@ -551,3 +551,17 @@ def test_generated_scene_points(urban_scene):
     road = np.isin(mat, [M["asphalt"], M["lane_paint"]])
     assert road[on_road].mean() > 0.97
     assert (mat == M["lane_paint"]).any() and (mat[~on_road] != M["asphalt"]).mean() > 0.5
+
+
+def test_counter_based_noise_words_match_and_look_random():
+    from scenegym.sensors.lidar import _ray_noise, _ray_word, _ray_words
+
+    key = np.uint64(0x1234_5678_9ABC_DEF0)
+    words = _ray_words(key, 200_000)
+    assert all(_ray_word(key, i) == words[i] for i in (0, 1, 77, 199_999))
+    z_r, z_i, u = _ray_noise(words)
+    assert abs(z_r.mean()) < 0.01 and abs(z_r.std() - 1) < 0.01
+    assert (
+        abs(np.corrcoef(z_r, z_i)[0, 1]) < 0.01 and abs(np.corrcoef(z_r[1:], z_r[:-1])[0, 1]) < 0.01
+    )
+    assert abs(u.mean() - 0.5) < 0.005 and u.min() >= 0 and u.max() < 1

@@ -325,23 +325,17 @@ class LidarSource:
         hits, prims = self.cast(frame, method=method)
         return self._finish(frame, hits, prims, noise=noise, fast=method != "reference")
 
-    def _noise_bits(self, frame: int, shape: tuple[int, int], noise: bool) -> np.ndarray:
-        """uint64 ``[B, Az]`` random words of ``(seed, frame)`` (``[0, 0]`` when noise is off).
-
-        Each ray's word gives its range noise, intensity noise and dropout uniform, see
-        :func:`_ray_noise`.
-        """
-        if not noise:
-            return np.zeros((0, 0), dtype=np.uint64)
+    def _noise_key(self, frame: int) -> int:
+        """The 64-bit noise key of ``(seed, frame)`` (PCG64 seeded with the pair)."""
         gen = np.random.Generator(np.random.PCG64([self.seed, int(frame)]))
-        return gen.bit_generator.random_raw(shape[0] * shape[1]).reshape(shape)
+        return int(gen.bit_generator.random_raw())
 
     def _finish(
         self, frame: int, hits: RayHits, prims: Boxes3D, *, noise: bool, fast: bool = True
     ) -> Sweep:
         """Labels, materials, noise, dropout and intensity from the nearest hits."""
         cfg = self.lidar
-        bits = self._noise_bits(frame, hits.t.shape, noise)
+        key = self._noise_key(frame) if noise else 0
         origin, heading = self.sensor_pose(frame)
         raster = self.materials
         finish = _finish_kernel if fast else _finish_reference
@@ -363,7 +357,8 @@ class LidarSource:
             self.reflectivity,
             float(cfg.min_range),
             float(cfg.max_range),
-            bits,
+            np.uint64(key),
+            bool(noise),
             float(cfg.range_noise_std),
             float(cfg.dropout),
             float(cfg.intensity_noise_std),
@@ -383,16 +378,42 @@ _NORMAL_TABLE = scipy.special.ndtri((np.arange(1 << 16, dtype=np.float64) + 0.5)
 )
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
+_S16, _S48, _LOW16 = np.uint64(16), np.uint64(48), np.uint64(0xFFFF)
+
+
+@numba.njit(cache=True)
+def _ray_word(key: np.uint64, ray: int) -> np.uint64:
+    """SplitMix64 output number ``ray + 1`` of the stream starting at ``key``: one word per ray.
+
+    Counter-based: any ray's noise is computed on its own, in any order, with no buffers.
+    """
+    z = key + np.uint64(ray + 1) * _GOLDEN
+    z = (z ^ (z >> _S30)) * _MIX1
+    z = (z ^ (z >> _S27)) * _MIX2
+    return z ^ (z >> _S31)
+
+
+def _ray_words(key: np.uint64, n: int) -> np.ndarray:
+    """``_ray_word(key, i)`` for ``i`` in ``range(n)``, plain numpy (uint64 wraps around)."""
+    z = np.uint64(key) + (np.arange(n, dtype=np.uint64) + np.uint64(1)) * _GOLDEN
+    z = (z ^ (z >> _S30)) * _MIX1
+    z = (z ^ (z >> _S27)) * _MIX2
+    return z ^ (z >> _S31)
+
+
 def _ray_noise(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(range normal, intensity normal, dropout uniform in [0, 1))`` from uint64 words.
 
     Bits 0-15 and 16-31 index ``_NORMAL_TABLE``; bits 48-63 are the dropout uniform.
     Plain numpy; ``_finish_kernel`` repeats it per ray.
     """
-    mask = np.uint64(0xFFFF)
-    z_r = _NORMAL_TABLE[(bits & mask).astype(np.int64)].astype(np.float64)
-    z_i = _NORMAL_TABLE[((bits >> np.uint64(16)) & mask).astype(np.int64)].astype(np.float64)
-    ud = (bits >> np.uint64(48)).astype(np.float64) / _U16
+    z_r = _NORMAL_TABLE[(bits & _LOW16).astype(np.int64)].astype(np.float64)
+    z_i = _NORMAL_TABLE[((bits >> _S16) & _LOW16).astype(np.int64)].astype(np.float64)
+    ud = (bits >> _S48).astype(np.float64) / _U16
     return z_r, z_i, ud
 
 
@@ -414,7 +435,8 @@ def _finish_reference(
     reflectivity: np.ndarray,
     min_range: float,
     max_range: float,
-    bits: np.ndarray,
+    key: np.uint64,
+    noise: bool,
     std_r: float,
     dropout: float,
     std_i: float,
@@ -428,7 +450,8 @@ def _finish_reference(
         codes, x0, y0, cell, default: the ground ``MaterialRaster``.
         reflectivity: float32 ``[len(MATERIALS)]``.
         min_range, max_range: returns outside are dropped [m].
-        bits: uint64 ``[B, Az]`` noise words, or ``[0, 0]`` for no noise.
+        key: noise key; ray ``b * Az + a`` draws from ``_ray_word(key, b * Az + a)``.
+        noise: False: no range noise, dropout or intensity noise.
         std_r, dropout, std_i: range noise [m], dropout probability, intensity noise.
 
     Returns:
@@ -455,8 +478,8 @@ def _finish_reference(
     inten = reflectivity[np.where(ret, material, 0)].astype(np.float64) * (
         0.25 + 0.75 * cos_inc.astype(np.float64)
     )
-    if bits.size:
-        z_r, z_i, u_d = _ray_noise(bits)
+    if noise:
+        z_r, z_i, u_d = _ray_noise(_ray_words(key, t.size).reshape(shape))
         rng_m = rng_m + std_r * z_r
         inten = inten + std_i * z_i
         ret &= u_d >= dropout
@@ -490,7 +513,8 @@ def _finish_kernel(
     reflectivity: np.ndarray,
     min_range: float,
     max_range: float,
-    bits: np.ndarray,
+    key: np.uint64,
+    noise: bool,
     std_r: float,
     dropout: float,
     std_i: float,
@@ -505,7 +529,6 @@ def _finish_kernel(
     mat_out = np.full((n_b, n_az), -1, dtype=np.int8)
     own_out = np.full((n_b, n_az), NO_RETURN_OWNER, dtype=np.int32)
     n_y, n_x = codes.shape
-    use_noise = bits.size > 0
     table = _NORMAL_TABLE
     cphi = np.cos(azimuths + heading)
     sphi = np.sin(azimuths + heading)
@@ -518,13 +541,13 @@ def _finish_kernel(
                 continue
             z_r = 0.0
             z_i = 0.0
-            if use_noise:
-                w = bits[b, a]
-                ud = np.float64(w >> np.uint64(48)) / _U16
+            if noise:
+                w = _ray_word(key, b * n_az + a)
+                ud = np.float64(w >> _S48) / _U16
                 if ud < dropout:
                     continue
-                z_r = np.float64(table[np.int64(w & np.uint64(0xFFFF))])
-                z_i = np.float64(table[np.int64((w >> np.uint64(16)) & np.uint64(0xFFFF))])
+                z_r = np.float64(table[np.int64(w & _LOW16)])
+                z_i = np.float64(table[np.int64((w >> _S16) & _LOW16)])
             if p >= 0:
                 m = prim_material[p]
                 own = prim_owner[p]
