@@ -2,11 +2,11 @@
 
 Two implementations with the same inputs and outputs:
 
-- :func:`cast_rays`: numba, parallel over azimuth bins. Each box gets an azimuth window (the
-  columns its footprint subtends from the sensor) and an elevation window (the beams that can
-  reach its height span at its distance); only the rays inside both windows are tested. The
-  slab test runs in the box frame and is factored into a horizontal part (one per column) and a
-  vertical part (one per beam).
+- :func:`cast_rays`: numba, bin by bin of azimuth columns (optionally on numba's threads: bins
+  are independent). Each box gets an azimuth window (the columns its footprint subtends from
+  the sensor) and an elevation window (the beams that can reach its height span at its
+  distance); only the rays inside both windows are tested. The slab test runs in the box frame
+  and is factored into a horizontal part (one per column) and a vertical part (one per beam).
 - :func:`cast_rays_reference`: plain numpy, every ray against every box with a full 3D slab
   test. The reference for tests.
 
