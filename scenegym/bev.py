@@ -364,19 +364,16 @@ def voxelize_history_indices(
         raise ValueError(f"poses must have shape ({th}, 3), got {ps.shape}")
     g = pr.grid
     block = pr.n_z * g.n_x * g.n_y
-    parts = []
-    for t, pts in enumerate(sweeps):
-        if pts is None:
-            continue
-        arr = _check_points(pts)
+    clouds = [(t, _check_points(p)) for t, p in enumerate(sweeps) if p is not None]
+    idx = np.empty(sum(p.shape[0] for _, p in clouds), dtype=np.int64)
+    n = 0
+    for t, arr in clouds:
         c, s, tx, ty = _transform_args(None if t == 0 else relative_pose(ps[t], ps[0]))
-        idx = np.empty(arr.shape[0], dtype=np.int64)
-        n = _voxel_index_kernel(
+        n += _voxel_index_kernel(
             arr, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
-            pr.n_z, t * block, idx,
+            pr.n_z, t * block, idx[n:],
         )  # fmt: skip
-        parts.append(idx[:n])
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    return idx[:n]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
