@@ -9,6 +9,8 @@ import pickle
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, box
 
 from scenegym.geometry import boxes_world_to_frame, world_to_frame
@@ -565,3 +567,30 @@ def test_counter_based_noise_words_match_and_look_random():
         abs(np.corrcoef(z_r, z_i)[0, 1]) < 0.01 and abs(np.corrcoef(z_r[1:], z_r[:-1])[0, 1]) < 0.01
     )
     assert abs(u.mean() - 0.5) < 0.005 and u.min() >= 0 and u.max() < 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-40, 40),
+    y=st.floats(-40, 40),
+    length=st.floats(0.2, 30),
+    width=st.floats(0.2, 30),
+    theta=st.floats(-math.pi, math.pi),
+    z0=st.floats(0, 6),
+    h=st.floats(0.1, 10),
+    heading=st.floats(-math.pi, math.pi),
+)
+def test_single_box_matches_reference(x, y, length, width, theta, z0, h, heading):
+    """Any box, near or far, above or below the sensor, around the azimuth seam, over it."""
+    prims = Boxes3D(
+        np.array([[x, y, length, width, theta]]),
+        np.array([[z0, h]]),
+        np.array([M["building"]]),
+        np.array([-1]),
+    )
+    args = (np.array([0.5, -0.2, 1.8]), heading, SMALL.beam_angles(), SMALL.azimuths(), 120.0)
+    fast, ref = cast_rays(prims, *args), cast_rays_reference(prims, *args)
+    np.testing.assert_array_equal(np.isfinite(fast.t), np.isfinite(ref.t))
+    both = np.isfinite(ref.t)
+    assert np.abs(fast.t[both] - ref.t[both]).max() < 1e-3
+    assert (fast.prim == ref.prim).mean() > 0.998
