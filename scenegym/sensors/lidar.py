@@ -562,7 +562,7 @@ def _finish_kernel(
                 own = GROUND_OWNER
             r = tt + std_r * z_r
             rng_out[b, a] = np.float32(min(max(r, 1e-3), max_range))
-            val = np.float64(reflectivity[m]) * (0.25 + 0.75 * np.float64(cos_inc[b, a]))
+            val = float(reflectivity[m]) * (0.25 + 0.75 * float(cos_inc[b, a]))
             val = min(max(val + std_i * z_i, 0.0), 1.0)
             inten_out[b, a] = np.uint8(math.floor(val * 255.0 + 0.5))
             mat_out[b, a] = m
