@@ -624,3 +624,37 @@ def test_future_strips_match_reference() -> None:
     for g, w in zip(got, want):
         np.testing.assert_allclose(np.array(g), w, atol=1e-6)
     assert _future_strips(centres, np.zeros_like(valid), 0.1).to_pylist() == []
+
+
+def test_replay_of_generated_scene(tmp_path: Path) -> None:
+    world = pytest.importorskip("scenegym.world")
+    scene = world.generate_scene("urban", seed=0, preset="cpu", duration_s=0.5)
+    out = replay_scene_to_rrd(scene, tmp_path / "urban.rrd")
+    verify(out)
+    rows = read_rows(out)
+    for entity in ("/world/ego", "/world/lidar", "/world/actors/gt", "/world/actors/gt_future"):
+        assert rows[entity]["rows"] == scene.n_frames, entity
+    verts = _static(out, "/world/map/drivable/mesh", "Mesh3D:vertex_positions")
+    assert len(verts) >= 3 * 10
+    # The triangulation covers the drivable region: same area.
+    tri = np.array(verts)[:, :2].reshape(-1, 3, 2)
+    area = 0.5 * np.abs(
+        (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+        - (tri[:, 2, 0] - tri[:, 0, 0]) * (tri[:, 1, 1] - tri[:, 0, 1])
+    )
+    assert area.sum() == pytest.approx(scene.drivable.area, rel=1e-3)
+    # LiDAR returns sit around the SDV, in the world frame.
+    pts = np.array(_column(out, "/world/lidar", "Points3D:positions")[2])
+    ego = scene.ego_pose(2)
+    dist = np.hypot(pts[:, 0] - ego[0], pts[:, 1] - ego[1])
+    assert len(pts) > 1000 and np.median(dist) < 40 and dist.max() <= 121
+
+
+def _static(path: Path, entity: str, component: str) -> list:
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            names = [n for n in batch.schema.names if n.endswith(component)]
+            if names:
+                return batch.column(batch.schema.names.index(names[0])).to_pylist()[-1]
+    raise AssertionError(f"{entity} {component} not found")
