@@ -108,11 +108,11 @@ def _scene_count(dataset: object) -> int | None:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="scenegym-replay",
+        prog="scenegym replay",
         description="Write a Rerun recording (.rrd) of a stored scene: map, SDV, LiDAR, "
         "ground-truth boxes and futures on the 'frame' and 'time' timelines.",
     )
-    p.add_argument("directory", metavar="DIR", help="dataset directory (with manifest.json)")
+    p.add_argument("directory", metavar="DIR", help="dataset directory (scenegym generate --out)")
     p.add_argument("--scene", type=int, required=True, metavar="I", help="scene index in DIR")
     p.add_argument("--out", required=True, metavar="FILE.rrd", help="recording to write")
     p.add_argument("--no-lidar", action="store_true", help="leave the LiDAR sweeps out")
