@@ -112,7 +112,8 @@ def test_killed_run_resumes_to_same_bytes(clean: Path, tmp_path: Path) -> None:
 
 def test_refusals(clean: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # other arguments on a complete directory
-    assert generate_main([*ARGS[:-2], "--duration", "5.0", "--out", str(clean)]) == 2
+    other = [a if a != "4.0" else "5.0" for a in ARGS]
+    assert generate_main([*other, "--out", str(clean)]) == 2
     assert "already holds a dataset generated with" in capsys.readouterr().err
     # a foreign non-empty directory
     (tmp_path / "foreign").mkdir()
@@ -145,7 +146,7 @@ def test_ray_backend_same_bytes(clean: Path, tmp_path: Path) -> None:
         result = generate_dataset(out, CONFIG, workers=2, backend="ray", progress=False)
         assert result.status == "generated" and result.shards_written == (0, 1, 2)
         assert files_of(out) == files_of(clean)
-        frames = ray.data.read_parquet(str(out / "frames"), columns=["scene_id", "frame"])
+        frames = ray.data.read_parquet(str(out / "frames")).select_columns(["scene_id", "frame"])
         rows = frames.take_all()
         assert len(rows) == 120 and sorted({r["scene_id"] for r in rows}) == [0, 1, 2]
     finally:

@@ -14,6 +14,7 @@ from test_dataset import hand_scene, write_hand_dataset
 
 import scenegym  # noqa: F401  (registers the env)
 from scenegym.envs import ScenePredictionEnv
+from scenegym.envs.prediction import clear_scene_cache
 from scenegym.envs.reward import RewardConfig
 
 ENV_ID = "scenegym/ScenePrediction-v0"
@@ -192,6 +193,7 @@ def test_check_env_procedural(scenario: str) -> None:
 def test_two_envs_same_50_step_rollout() -> None:
     rollouts = []
     for _ in range(2):
+        clear_scene_cache()  # each env generates its own scenes
         env = gymnasium.make(ENV_ID, scenario="urban", duration_s=6.0, max_detections=4)
         env.action_space.seed(3)
         obs, info = env.reset(seed=42)

@@ -8,6 +8,7 @@ reward scores the action against the frame's ground truth (``RewardConfig`` docu
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 from typing import Any
@@ -21,14 +22,41 @@ from scenegym.envs.reward import RewardConfig, check_action, score_action
 from scenegym.presets import Preset, get_preset
 from scenegym.scene import Scene
 
-__all__ = ["ScenePredictionEnv"]
+__all__ = ["ScenePredictionEnv", "clear_scene_cache"]
 
-ObsType = dict[str, np.ndarray]
-ActType = dict[str, np.ndarray]
+ObsType = dict[str, Any]  # "lidar", "map", "drivable": uint8 arrays
+ActType = dict[str, Any]  # "scores", "boxes", "trajectories": float32 arrays
 
 MAX_LENGTH = 30.0  # [m] bound of a detection's length in the action space
 MAX_WIDTH = 6.0  # [m]
 TRAJ_MARGIN = 150.0  # [m] how far beyond the grid a waypoint may lie (3 s at 50 m/s)
+
+
+#: Generated scenes by ``(scenario, seed, preset, duration_s)``, shared by the envs of a process.
+#: Generation is deterministic in that key, so reusing a scene changes nothing but the time:
+#: ``check_env`` and ``reset(seed=s)`` loops regenerate the same scene many times otherwise.
+_SCENE_CACHE: collections.OrderedDict[tuple[Any, ...], Scene] = collections.OrderedDict()
+SCENE_CACHE_SIZE = 8
+
+
+def clear_scene_cache() -> None:
+    """Forget the generated scenes kept for reuse (e.g. to time or test generation itself)."""
+    _SCENE_CACHE.clear()
+
+
+def _generated_scene(scenario: str, seed: int, preset: str, duration_s: float) -> Scene:
+    key = (scenario, seed, preset, duration_s)
+    scene = _SCENE_CACHE.get(key)
+    if scene is None:
+        from scenegym.world import generate_scene
+
+        scene = generate_scene(scenario, seed=seed, preset=preset, duration_s=duration_s)
+        _SCENE_CACHE[key] = scene
+        while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
+            _SCENE_CACHE.popitem(last=False)
+    else:
+        _SCENE_CACHE.move_to_end(key)
+    return scene
 
 
 class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
@@ -165,12 +193,8 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
     def _load_scene(self, key: tuple[Any, ...]) -> Scene:
         if key[0] == "stored":
             return self._store.scene(key[1])
-        from scenegym.world import generate_scene
-
         _, scenario, seed = key
-        return generate_scene(
-            scenario, seed=seed, preset=self.preset.name, duration_s=self.duration_s
-        )
+        return _generated_scene(scenario, seed, self.preset.name, self.duration_s)
 
     @property
     def frame(self) -> int:
