@@ -703,11 +703,29 @@ def log_scene(
         from tqdm import tqdm
 
         it = tqdm(frame_list, desc=f"rerun {scene.scenario}/{scene.seed}", unit="frame")
+    sweeps: dict[int, np.ndarray] = {}  # ego-frame sweeps of the BEV history, reused
     for f in it:
-        log_frame(rec, scene, f, with_lidar=with_lidar, color_by=color_by, lidar_voxel=lidar_voxel)
+        points = None
+        if with_lidar or featurize is not None:
+            points = SweepProjector.for_scene(scene)(*scene.range_image(f))
+        log_frame(
+            rec,
+            scene,
+            f,
+            with_lidar=with_lidar,
+            color_by=color_by,
+            lidar_voxel=lidar_voxel,
+            lidar_points=points,
+        )
         if featurize is not None:
-            assert pre is not None
-            sample = featurize(scene, f, pre)
+            assert pre is not None and points is not None
+            history = range(f - pre.t_history + 1, f + 1)
+            sweeps = {k: v for k, v in sweeps.items() if k in history}
+            sweeps[f] = points
+            for k in history:
+                if k >= 0 and k not in sweeps:
+                    sweeps[k] = scene.lidar(k)
+            sample = featurize(scene, f, pre, sweeps=sweeps)
             pose = scene.ego_pose(f)
             sel = scene.valid[f].copy()
             sel[scene.ego_index] = False
