@@ -151,3 +151,54 @@ def test_ray_backend_same_bytes(clean: Path, tmp_path: Path) -> None:
         assert len(rows) == 120 and sorted({r["scene_id"] for r in rows}) == [0, 1, 2]
     finally:
         ray.shutdown()
+
+
+def test_training_samples_from_generated(clean: Path) -> None:
+    import torch
+
+    from scenegym.dataset import SceneDataset
+
+    train = SceneDataset(clean, split="train", stride=2, val_fraction=0.34)
+    val = SceneDataset(clean, split="val", stride=2, val_fraction=0.34)
+    assert train.scenes == [0, 1] and val.scenes == [2]
+    assert [f for s, f in train.index if s == 0] == [4, 6, 8]  # frames T_h-1 .. F-1-T_f
+    batch = next(iter(torch.utils.data.DataLoader(train, batch_size=3)))
+    assert batch["lidar"].shape == (3, 40, 200, 200) and batch["lidar"].sum() > 0
+    assert batch["gt_valid"].any() and batch["drivable"].sum() > 0
+    valid = batch["gt_future_valid"]
+    parked = batch["gt_parked"][:, :, None].expand_as(valid)
+    # moving traffic mostly stays on the road (I* = 1); parked cars are off-road by design
+    assert float(batch["gt_inside"][valid & ~parked].mean()) > 0.5
+    if (valid & parked).any():
+        assert float(batch["gt_inside"][valid & parked].mean()) < 0.5
+
+
+def test_corrupted_generated_shard(clean: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from scenegym.dataset import ChecksumError, SceneDataset
+
+    root = tmp_path / "ds"
+    shutil.copytree(clean, root)
+    path = root / "frames" / "shard-00002.parquet"
+    data = bytearray(path.read_bytes())
+    data[100] ^= 1
+    path.write_bytes(bytes(data))
+    assert info_main([str(root)]) == 1
+    with pytest.raises(ChecksumError, match="frames/shard-00002.parquet"):
+        SceneDataset(root)
+
+
+def test_env_on_generated_dataset(clean: Path) -> None:
+    import warnings
+
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("scenegym/ScenePrediction-v0", dataset=str(clean), max_detections=8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    _, info = env.reset(seed=0, options={"scene": 2})
+    assert info["scene_index"] == 2 and info["scene_seed"] == scene_seed(5, 2)
+    env.close()
