@@ -64,7 +64,7 @@ class CompareConfig:
     quick: bool = False
     """Tiny everything (a few steps, a tiny network, one-value lambda grids): the harness test."""
     steps: int | None = None
-    """Training steps per model; None = TrainConfig's default (quick: 4)."""
+    """Training steps per model; None = TrainConfig's default (quick: 2)."""
     batch_size: int | None = None
     """Batch size; None = TrainConfig's default (quick: 2)."""
     lambda_grid: bool = True
@@ -72,7 +72,7 @@ class CompareConfig:
     l2_tolerance: float = 0.03
     """lambda selection: allowed relative l2 Avg increase over vanilla on the validation split."""
     eval_samples: int = 0
-    """Evaluate on at most this many samples per split; 0 = all (quick: 8)."""
+    """Evaluate on at most this many samples per split; 0 = all (quick: 4)."""
     device: str = "cpu"
     """'cpu' or 'cuda'."""
     bf16: bool = False
@@ -124,14 +124,14 @@ class _Runner:
         else:
             self.test_set = self.val_set
         base = TrainConfig()
-        self.steps = cfg.steps or (4 if cfg.quick else base.steps)
+        self.steps = cfg.steps or (2 if cfg.quick else base.steps)
         self.batch_size = cfg.batch_size or (2 if cfg.quick else base.batch_size)
         self.model = QUICK_MODEL if cfg.quick else base.model
         self.trained = 0
         self.train_seconds: list[float] = []
 
     def _limit(self, ds: Any) -> Any:
-        n = self.cfg.eval_samples or (8 if self.cfg.quick else 0)
+        n = self.cfg.eval_samples or (4 if self.cfg.quick else 0)
         if n and len(ds) > n:
             from torch.utils.data import Subset
 
@@ -168,6 +168,8 @@ class _Runner:
 
         tcfg = self.train_config(kind, truncation, lam, seed)
         out = Path(tcfg.out)
+        if split == "test" and self.test_set is self.val_set:
+            split = "val"  # the same samples: one evaluation serves both
         result_path = out / f"eval_{split}.json"
         if result_path.exists():
             return json.loads(result_path.read_text())

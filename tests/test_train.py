@@ -98,31 +98,33 @@ def test_smoke_training_on_generated_data(tmp_path, data_dir):
 
 
 def test_kill_and_resume_is_identical(tmp_path):
-    data = SyntheticSamples()
+    data = SyntheticSamples(4)
     straight = train(_cfg(tmp_path / "a"), dataset=data, progress=False)
 
     class Killed(Exception):
         pass
 
-    def kill_at_5(step: int, terms: dict) -> None:
-        if step == 5:  # after the step-3 checkpoint: steps 4 and 5 are lost
+    def kill_at_3(step: int, terms: dict) -> None:
+        if step == 3:  # after the step-2 checkpoint: step 3 is lost
             raise Killed
 
     with pytest.raises(Killed):
-        train(_cfg(tmp_path / "b"), dataset=data, progress=False, callback=kill_at_5)
+        train(_cfg(tmp_path / "b"), dataset=data, progress=False, callback=kill_at_3)
+    assert len((tmp_path / "b" / "metrics.jsonl").read_text().splitlines()) == 3
     resumed = train(_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
     assert resumed["last"] == straight["last"]
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
-    assert a["step"] == b["step"] == 6
+    assert a["step"] == b["step"] == 4
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
     assert (tmp_path / "a" / "metrics.jsonl").read_text() == (
         tmp_path / "b" / "metrics.jsonl"
     ).read_text()
     # a different seed gives different weights (the comparison above can fail)
-    other = train(_cfg(tmp_path / "c", seed=1), dataset=data, progress=False)
-    assert other["last"] != straight["last"]
+    other = train(_cfg(tmp_path / "c", seed=1, steps=2), dataset=data, progress=False)
+    first = json.loads((tmp_path / "a" / "metrics.jsonl").read_text().splitlines()[1])
+    assert {k: v for k, v in other["last"].items()} != {k: first[k] for k in other["last"]}
 
 
 def test_resume_refuses_a_different_config(tmp_path):
