@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+import agents.losses.ellipse as ellipse_module
 from agents.losses import (
     K_SIGMA,
     SIGMA_MIN_CELLS,
@@ -20,6 +21,13 @@ from agents.losses import (
 from scenegym.geometry import Grid
 
 GRID = Grid(-6.0, 6.0, -4.0, 5.0, 0.25)  # 48 x 36 cells
+
+
+@pytest.fixture(params=["numba", "torch"])
+def path(request, monkeypatch):
+    """Run a test with the fused CPU kernel and with the torch path (used on other devices)."""
+    monkeypatch.setattr(ellipse_module, "USE_NUMBA", request.param == "numba")
+    return request.param
 
 
 def _random_waypoints(n, t, seed, grid=GRID, dtype=torch.float64, spread=1.2):
@@ -88,7 +96,7 @@ def _grads(fn, wp, *args, **kwargs):
 
 
 @pytest.mark.parametrize("truncation", [1.0, 0.5, 2.0, None])
-def test_fast_dense_loop_agree(truncation):
+def test_fast_dense_loop_agree(truncation, path):
     wp = _random_waypoints(3, 4, seed=1)
     mask = _random_mask(GRID.shape, seed=2)
     fast, g_fast = _grads(ellipse_loss, wp, mask, GRID, truncation=truncation)
@@ -135,7 +143,7 @@ def _min_boundary_gap(wp, grid, truncation):
 
 @pytest.mark.parametrize("fn", [ellipse_loss, ellipse_loss_dense])
 @pytest.mark.parametrize("truncation", [1.0, None])
-def test_gradcheck(fn, truncation):
+def test_gradcheck(fn, truncation, path):
     grid = Grid(-3.0, 3.0, -2.0, 2.0, 0.25)
     wp = _random_waypoints(2, 2, seed=5, grid=grid, spread=0.6)
     mask = _random_mask(grid.shape, seed=6)
@@ -161,7 +169,7 @@ def test_no_gradient_to_length_and_width(fn):
     assert wp.grad[..., :2].abs().max() > 0
 
 
-def test_batch_index_and_gt_inside():
+def test_batch_index_and_gt_inside(path):
     wp = _random_waypoints(4, 3, seed=9)
     masks = _random_mask((3, *GRID.shape), seed=10)
     index = torch.tensor([2, 0, 2, 1])
@@ -182,7 +190,7 @@ def test_batch_index_and_gt_inside():
     torch.testing.assert_close(ellipse_loss(wp, masks[:1], GRID), ellipse_loss(wp, masks[0], GRID))
 
 
-def test_degenerate_inputs_finite_and_equal():
+def test_degenerate_inputs_finite_and_equal(path):
     mask = _random_mask(GRID.shape, seed=11)
     wp = torch.tensor(
         [
@@ -218,7 +226,7 @@ def test_degenerate_inputs_finite_and_equal():
 
 
 @pytest.mark.parametrize("fn", [ellipse_loss, ellipse_loss_dense, point_dtr])
-def test_empty(fn):
+def test_empty(fn, path):
     wp = torch.zeros(0, 30, 5, requires_grad=True)
     out = fn(wp, torch.zeros(GRID.shape), GRID)
     assert out.shape == (0, 30)
@@ -226,7 +234,7 @@ def test_empty(fn):
     assert wp.grad.shape == (0, 30, 5)
 
 
-def test_low_precision_dtypes():
+def test_low_precision_dtypes(path):
     wp64 = _random_waypoints(3, 5, seed=12)
     mask = _random_mask(GRID.shape, seed=13)
     ref = ellipse_loss(wp64, mask, GRID)
@@ -341,7 +349,7 @@ def test_offroad_upweights_xy_of_offroad_false_positives():
 
 
 @pytest.mark.parametrize("truncation", [1.0, 3.0, None])
-def test_elongated_tilted_boxes(truncation):
+def test_elongated_tilted_boxes(truncation, path):
     """Thin long boxes at many headings: the sheared windows must still cover each ellipse."""
     grid = Grid(-8.0, 8.0, -7.0, 7.0, 0.2)
     theta = torch.linspace(-math.pi, math.pi, 13, dtype=torch.float64)
@@ -374,3 +382,15 @@ def test_window_is_local():
     assert window_cells(wp, grid) < grid.n_x * grid.n_y / 300
     assert window_cells(wp, grid, truncation=None) < grid.n_x * grid.n_y / 10
     assert window_cells(wp[:0], grid) == 0.0
+
+
+def test_numba_and_torch_paths_agree(monkeypatch):
+    wp = _random_waypoints(5, 6, seed=23)
+    masks = _random_mask((2, *GRID.shape), seed=24)
+    index = torch.tensor([0, 1, 1, 0, 1])
+    out = {}
+    for flag in (True, False):
+        monkeypatch.setattr(ellipse_module, "USE_NUMBA", flag)
+        out[flag] = _grads(ellipse_loss, wp, masks, GRID, batch_index=index, truncation=1.5)
+    torch.testing.assert_close(out[True][0], out[False][0], atol=1e-12, rtol=1e-10)
+    torch.testing.assert_close(out[True][1], out[False][1], atol=1e-12, rtol=1e-10)

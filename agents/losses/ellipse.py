@@ -46,6 +46,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba
+import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 from torch.utils.checkpoint import checkpoint
@@ -75,6 +77,10 @@ UNTRUNCATED_RADIUS = 5.0
 POINT_DTR_SIGMA = 1.0
 """Default standard deviation [m] of the isotropic Gaussian of :func:`point_dtr`."""
 
+USE_NUMBA = True
+"""On CPU, evaluate the windows with a fused numba kernel (same arithmetic as the torch path,
+which serves other devices; tests compare the two)."""
+
 _CHUNK_ELEMENTS = 1 << 22  # window cells per chunk in the fast version (~16 MiB per float32 tensor)
 _DENSE_CHUNK_ELEMENTS = 1 << 23  # grid cells per chunk in the dense version
 
@@ -100,7 +106,7 @@ def _prepare(
     """Validate the inputs; return (flat non-drivable mask [B*n_x*n_y], sample index [N], ...).
 
     Returns:
-        ``(nondrivable [B, n_x, n_y] in the compute dtype, batch_index [N] int64, gt_inside
+        ``(drivable [B, n_x, n_y] on the waypoints' device, batch_index [N] int64, gt_inside
         [N, T] or an empty tensor, truncation as float or None)``.
     """
     if not isinstance(grid, Grid):
@@ -188,8 +194,11 @@ def _prepare(
             )
     cdt = _compute_dtype(waypoints.dtype)
     mask = drivable if drivable.dim() == 3 else drivable[None]
-    nondrivable = 1.0 - mask.to(device=device, dtype=cdt)
-    return nondrivable, index, gt_inside, truncation
+    if mask.dtype in (torch.float16, torch.bfloat16):
+        mask = mask.to(cdt)
+    elif mask.dtype == torch.bool:
+        mask = mask.view(torch.uint8)  # zero-copy; numba reads numbers
+    return mask.to(device), index, gt_inside, truncation
 
 
 def _sigmas(length: torch.Tensor, width: torch.Tensor, cell: float) -> tuple[torch.Tensor, ...]:
@@ -268,11 +277,11 @@ def ellipse_loss_dense(
         ValueError: on wrong shapes, a mask of another grid's shape, a negative truncation or a
             bad ``batch_index``; the message names the argument.
     """
-    nondrivable, index, gt_inside, truncation = _prepare(
+    mask, index, gt_inside, truncation = _prepare(
         waypoints, drivable, grid, truncation, gt_inside, batch_index, "ellipse_loss_dense"
     )
     n_actors, horizon = waypoints.shape[:2]
-    cdt = nondrivable.dtype
+    cdt = _compute_dtype(waypoints.dtype)
     wp = waypoints.to(cdt).reshape(-1, 5)
     x, y, length, width, theta = wp.unbind(-1)
     sigma_l, sigma_w = _sigmas(length, width, grid.cell)
@@ -285,7 +294,8 @@ def ellipse_loss_dense(
     outputs = []
     for start in range(0, wp.shape[0], per_chunk):
         sl = slice(start, start + per_chunk)
-        args = (x[sl], y[sl], theta[sl], sigma_l[sl], sigma_w[sl], nondrivable[sample[sl]])
+        nondrivable = 1.0 - mask[sample[sl]].to(cdt)
+        args = (x[sl], y[sl], theta[sl], sigma_l[sl], sigma_w[sl], nondrivable)
         if torch.is_grad_enabled() and wp.requires_grad:
             out = checkpoint(_dense_chunk, *args, xs, ys, r2, grid.cell, use_reentrant=False)
         else:
@@ -394,26 +404,93 @@ def _sheared_moments(
     return r0.sum(1), moments
 
 
-def _group(
-    p, s, q_pp, q_ps, q_ss, sigma_pp, nondrivable_ps, sample, ax_p, ax_s, r, need
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Masses ``[P]`` and moments ``[P, 5]`` (in axes ``(p, s)``) of one group, chunked."""
-    n = p.shape[0]
-    cell = ax_p.cell
-    # Extent of the truncation ellipse: r sqrt(Sigma_pp) along p; its chord along s is at
-    # most 2 r / sqrt(q_ss).
-    ext_p = float((r * torch.sqrt(sigma_pp) / cell).max())
-    ext_s = float((r / torch.sqrt(q_ss) / cell).max())
+@numba.njit(cache=True)
+def _window_kernel(
+    p, s, q_pp, q_ps, q_ss, sample, drivable, p_origin, s_origin, cell, ext_p, ext_s, s_p,
+    s_s, r2, out,
+):  # fmt: skip
+    """Fused CPU version of :func:`_sheared_moments` on the drivable mask ``[B, n_p, n_s]``
+    itself: one pass over each window, skipping drivable and truncated cells; ``out [P, 6]``
+    gets ``(mass, moments)`` in float64."""
+    n_p = drivable.shape[1]
+    n_s = drivable.shape[2]
+    for k in range(p.shape[0]):
+        u = (p[k] - p_origin) / cell - 0.5
+        u = min(max(u, -ext_p - 4.0), n_p + ext_p + 4.0)
+        start_p = min(max(int(math.floor(u - ext_p)) - 1, 0), n_p - s_p)
+        slope = -q_ps[k] / q_ss[k]
+        root = math.sqrt(0.5 * q_ss[k])
+        kappa = q_pp[k] - q_ps[k] * q_ps[k] / q_ss[k]
+        b_idx = sample[k]
+        acc0 = acc1 = acc2 = acc3 = acc4 = acc5 = 0.0
+        for a in range(s_p):
+            ip = start_p + a
+            dp = (p_origin + (ip + 0.5) * cell) - p[k]
+            us = (s[k] + slope * dp - s_origin) / cell - 0.5
+            us = min(max(us, -ext_s - 4.0), n_s + ext_s + 4.0)
+            start_s = min(max(int(math.floor(us - ext_s)) - 1, 0), n_s - s_s)
+            ds0 = (s_origin + (start_s + 0.5) * cell) - s[k]
+            row = -0.5 * kappa * dp * dp
+            e0 = (ds0 - slope * dp) * root
+            for b in range(s_s):
+                w = 1.0 - float(drivable[b_idx, ip, start_s + b])
+                if w == 0.0:
+                    continue
+                e = e0 + root * (b * cell)
+                h = row - e * e
+                if h < -0.5 * r2:
+                    continue
+                g = math.exp(h) * w
+                ds = ds0 + b * cell
+                acc0 += g
+                acc1 += g * dp
+                acc2 += g * ds
+                acc3 += g * dp * dp
+                acc4 += g * dp * ds
+                acc5 += g * ds * ds
+        out[k, 0] = acc0
+        out[k, 1] = acc1
+        out[k, 2] = acc2
+        out[k, 3] = acc3
+        out[k, 4] = acc4
+        out[k, 5] = acc5
+
+
+def _extents(sigma_pp, q_ss, r: float, ax_p: _Axis, ax_s: _Axis, xp) -> tuple[float, float]:
+    """Window half-extents [cells] of a group: ``r sqrt(Sigma_pp)`` along p; the ellipse's
+    chord along s is at most ``2 r / sqrt(Q_ss)``. Non-finite sizes cover the whole grid."""
+    ext_p = float((r * xp.sqrt(sigma_pp) / ax_p.cell).max())
+    ext_s = float((r / xp.sqrt(q_ss) / ax_p.cell).max())
     if not math.isfinite(ext_p):
         ext_p = float(ax_p.n)
     if not math.isfinite(ext_s):
         ext_s = float(ax_s.n)
-    # Far outside the grid the truncated ellipse cannot reach a cell: clamping the centre
-    # there changes no value (all zero) and keeps every squared distance finite.
+    return ext_p, ext_s
+
+
+def _clamp_bounds(ext_p: float, ext_s: float, ax_p: _Axis, ax_s: _Axis) -> tuple[float, ...]:
+    """Bounds of the centre: beyond them the truncated ellipse cannot reach a cell, so
+    clamping there changes no value (all zero) and keeps every squared distance finite."""
+    cell = ax_p.cell
     pad_p = (ext_p + 4.0) * cell + ax_p.n * cell
     pad_s = (ext_s + 4.0) * cell + ax_s.n * cell + (ext_p + 4.0) * cell
-    p = p.clamp(ax_p.origin - pad_p, ax_p.origin + ax_p.n * cell + pad_p)
-    s = s.clamp(ax_s.origin - pad_s, ax_s.origin + ax_s.n * cell + pad_s)
+    return (
+        ax_p.origin - pad_p,
+        ax_p.origin + ax_p.n * cell + pad_p,
+        ax_s.origin - pad_s,
+        ax_s.origin + ax_s.n * cell + pad_s,
+    )
+
+
+def _group_torch(
+    p, s, q_pp, q_ps, q_ss, sigma_pp, nondrivable_ps, sample, ax_p, ax_s, r, need
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masses ``[P]`` and moments ``[P, 5]`` (in axes ``(p, s)``) of one group, chunked."""
+    n = p.shape[0]
+    ext_p, ext_s = _extents(sigma_pp, q_ss, r, ax_p, ax_s, torch)
+    lo_p, hi_p, lo_s, hi_s = _clamp_bounds(ext_p, ext_s, ax_p, ax_s)
+    p = p.clamp(lo_p, hi_p)
+    s = s.clamp(lo_s, hi_s)
     s_p = min(ax_p.n, int(math.ceil(2.0 * ext_p)) + 3)
     s_s = min(ax_s.n, int(math.ceil(2.0 * ext_s)) + 3)
     windows = nondrivable_ps.unfold(2, s_s, 1)  # [B, n_p, n_s - S_s + 1, S_s], a view
@@ -430,70 +507,144 @@ def _group(
     return torch.cat(masses), torch.cat(moments)
 
 
+def _group_numba(p, s, q_pp, q_ps, q_ss, sigma_pp, drivable_ps, sample, ax_p, ax_s, r):
+    """As :func:`_group_torch` with numpy float64 inputs and the fused kernel."""
+    ext_p, ext_s = _extents(sigma_pp, q_ss, r, ax_p, ax_s, np)
+    lo_p, hi_p, lo_s, hi_s = _clamp_bounds(ext_p, ext_s, ax_p, ax_s)
+    s_p = min(ax_p.n, int(math.ceil(2.0 * ext_p)) + 3)
+    s_s = min(ax_s.n, int(math.ceil(2.0 * ext_s)) + 3)
+    out = np.empty((p.shape[0], 6))
+    _window_kernel(
+        np.clip(p, lo_p, hi_p), np.clip(s, lo_s, hi_s), q_pp, q_ps, q_ss, sample, drivable_ps,
+        ax_p.origin, ax_s.origin, ax_p.cell, ext_p, ext_s, s_p, s_s, r * r, out,
+    )  # fmt: skip
+    return out[:, 0], out[:, 1:]
+
+
+def _precision(theta, sigma_l, sigma_w, xp):
+    """Per-waypoint coefficients: precision ``(qa, qb, qc)``, ``Sigma_xx``, ``Sigma_yy``, and
+    ``(alpha - beta, sin 2 theta, cos 2 theta)`` for the backward pass."""
+    alpha = 1.0 / (sigma_l * sigma_l)  # [1/m^2] along the heading
+    beta = 1.0 / (sigma_w * sigma_w)  # across it
+    c, s = xp.cos(theta), xp.sin(theta)
+    qa = c * c * alpha + s * s * beta
+    qb = c * s * (alpha - beta)
+    qc = s * s * alpha + c * c * beta
+    sxx = (sigma_l * c) ** 2 + (sigma_w * s) ** 2
+    syy = (sigma_l * s) ** 2 + (sigma_w * c) ** 2
+    back = (alpha - beta, 2.0 * s * c, c * c - s * s)
+    return qa, qb, qc, sxx, syy, back
+
+
+def _forward_numba(x, y, theta, sigma_l, sigma_w, mask, sample, grid, r):
+    """CPU forward in numpy + numba (no torch ops on waypoint-sized tensors: on a busy machine
+    each small multi-threaded torch op can cost a scheduler time slice)."""
+
+    def arr(t):
+        return np.ascontiguousarray(t.detach().numpy(), dtype=np.float64)
+
+    xn, yn, tn, sl, sw = arr(x), arr(y), arr(theta), arr(sigma_l), arr(sigma_w)
+    qa, qb, qc, sxx, syy, back = _precision(tn, sl, sw, np)
+    norm = (grid.cell * grid.cell) / (2.0 * math.pi * sl * sw)
+    d = mask.detach().numpy()
+    smp = np.ascontiguousarray(sample.numpy())
+    ax_x = _Axis(grid.n_x, grid.x_min, grid.cell)
+    ax_y = _Axis(grid.n_y, grid.y_min, grid.cell)
+    n = xn.shape[0]
+    mass = np.zeros(n)
+    mom = np.zeros((n, 5))
+    along_y = syy > sxx
+    for flip in (False, True):
+        idx = np.flatnonzero(along_y == flip)
+        if idx.size == 0:
+            continue
+        if not flip:
+            m, mo = _group_numba(
+                xn[idx], yn[idx], qa[idx], qb[idx], qc[idx], sxx[idx], d, smp[idx], ax_x, ax_y, r
+            )
+        else:
+            m, mo = _group_numba(
+                yn[idx], xn[idx], qc[idx], qb[idx], qa[idx], syy[idx], d.transpose(0, 2, 1),
+                smp[idx], ax_y, ax_x, r,
+            )  # fmt: skip
+            mo = mo[:, [1, 0, 4, 3, 2]]  # (dy, dx, dy^2, dx dy, dx^2) -> x, y order
+        mass[idx] = m
+        mom[idx] = mo
+    coeffs = np.stack([qa, qb, qc, *back], axis=1)
+    return mass * norm, mom * norm[:, None], coeffs
+
+
+def _forward_torch(x, y, theta, sigma_l, sigma_w, mask, sample, grid, r, need):
+    """Forward in torch ops (any device)."""
+    qa, qb, qc, sxx, syy, back = _precision(theta, sigma_l, sigma_w, torch)
+    norm = (grid.cell * grid.cell) / (2.0 * math.pi * sigma_l * sigma_w)
+    nondrivable = 1.0 - mask.to(x.dtype)
+    ax_x = _Axis(grid.n_x, grid.x_min, grid.cell)
+    ax_y = _Axis(grid.n_y, grid.y_min, grid.cell)
+    mass = x.new_zeros(x.shape[0])
+    mom = x.new_zeros(x.shape[0], 5)
+    along_y = syy > sxx  # ellipses longer along y scan rows of y
+    for flip in (False, True):
+        idx = torch.nonzero(along_y == flip).squeeze(1)
+        if idx.numel() == 0:
+            continue
+        if not flip:
+            m, mo = _group_torch(
+                x[idx], y[idx], qa[idx], qb[idx], qc[idx], sxx[idx], nondrivable,
+                sample[idx], ax_x, ax_y, r, need,
+            )  # fmt: skip
+        else:
+            m, mo = _group_torch(
+                y[idx], x[idx], qc[idx], qb[idx], qa[idx], syy[idx],
+                nondrivable.transpose(1, 2), sample[idx], ax_y, ax_x, r, need,
+            )  # fmt: skip
+            mo = mo[:, [1, 0, 4, 3, 2]]  # (dy, dx, dy^2, dx dy, dx^2) -> x, y order
+        mass[idx] = m
+        mom[idx] = mo
+    coeffs = torch.stack([qa, qb, qc, *back], dim=1)
+    return mass * norm, mom * norm[:, None], coeffs
+
+
 class _WindowEllipse(torch.autograd.Function):
     """Window-evaluated ellipse loss with an analytic backward pass (see module docstring)."""
 
     @staticmethod
-    def forward(ctx, x, y, theta, sigma_l, sigma_w, nondrivable, sample, grid, r):
-        alpha = 1.0 / (sigma_l * sigma_l)  # [1/m^2] along the heading
-        beta = 1.0 / (sigma_w * sigma_w)  # across it
-        c, s = torch.cos(theta), torch.sin(theta)
-        qa = c * c * alpha + s * s * beta
-        qb = c * s * (alpha - beta)
-        qc = s * s * alpha + c * c * beta
-        sxx = (sigma_l * c) ** 2 + (sigma_w * s) ** 2
-        syy = (sigma_l * s) ** 2 + (sigma_w * c) ** 2
-        norm = (grid.cell * grid.cell) / (2.0 * math.pi * sigma_l * sigma_w)
-        need = any(ctx.needs_input_grad[:3])
-        ax_x = _Axis(grid.n_x, grid.x_min, grid.cell)
-        ax_y = _Axis(grid.n_y, grid.y_min, grid.cell)
-        mass = x.new_zeros(x.shape[0])
-        mom = x.new_zeros(x.shape[0], 5)
-        along_y = syy > sxx  # ellipses longer along y scan rows of y
-        for flip in (False, True):
-            idx = torch.nonzero(along_y == flip).squeeze(1)
-            if idx.numel() == 0:
-                continue
-            if not flip:
-                m, mo = _group(
-                    x[idx], y[idx], qa[idx], qb[idx], qc[idx], sxx[idx], nondrivable,
-                    sample[idx], ax_x, ax_y, r, need,
-                )  # fmt: skip
-            else:
-                m, mo = _group(
-                    y[idx], x[idx], qc[idx], qb[idx], qa[idx], syy[idx],
-                    nondrivable.transpose(1, 2), sample[idx], ax_y, ax_x, r, need,
-                )  # fmt: skip
-                mo = mo[:, [1, 0, 4, 3, 2]]  # (dy, dx, dy^2, dx dy, dx^2) -> x, y order
-            mass[idx] = m
-            mom[idx] = mo
-        ctx.save_for_backward(mom * norm[:, None], qa, qb, qc, alpha - beta, theta)
-        return mass * norm
+    def forward(ctx, x, y, theta, sigma_l, sigma_w, mask, sample, grid, r):
+        if USE_NUMBA and x.device.type == "cpu":
+            mass, mom, coeffs = _forward_numba(x, y, theta, sigma_l, sigma_w, mask, sample, grid, r)
+            mass, mom, coeffs = (torch.from_numpy(a).to(x.dtype) for a in (mass, mom, coeffs))
+        else:
+            need = any(ctx.needs_input_grad[:3])
+            mass, mom, coeffs = _forward_torch(
+                x, y, theta, sigma_l, sigma_w, mask, sample, grid, r, need
+            )
+        ctx.save_for_backward(mom, coeffs)
+        return mass
 
     @staticmethod
     @once_differentiable  # the moments are saved without a graph: first order only
     def backward(ctx, grad_out):
-        mom, qa, qb, qc, diff, theta = ctx.saved_tensors
+        mom, coeffs = ctx.saved_tensors
         sx, sy, sxx, sxy, syy = mom.unbind(-1)
+        qa, qb, qc, diff, s2, c2 = coeffs.unbind(-1)
         # value = sum G with G ~ exp(-m^2/2), m^2 = d^T Q d, d = c - mu:
         # dvalue/dmu = sum G Q d ; dvalue/dtheta = -1/2 sum G d^T (dQ/dtheta) d.
         gx = qa * sx + qb * sy
         gy = qb * sx + qc * sy
-        s2, c2 = torch.sin(2.0 * theta), torch.cos(2.0 * theta)
         gt = -0.5 * diff * (-s2 * sxx + 2.0 * c2 * sxy + s2 * syy)
         return grad_out * gx, grad_out * gy, grad_out * gt, None, None, None, None, None, None
 
 
 def _fast(
     waypoints: torch.Tensor,
-    nondrivable: torch.Tensor,
+    mask: torch.Tensor,
     index: torch.Tensor,
     grid: Grid,
     radius: float,
     sigma_override: float | None = None,
 ) -> torch.Tensor:
     n_actors, horizon = waypoints.shape[:2]
-    cdt = nondrivable.dtype
+    cdt = _compute_dtype(waypoints.dtype)
     wp = waypoints.to(cdt).reshape(-1, 5)
     x, y, length, width, theta = wp.unbind(-1)
     if sigma_override is None:
@@ -503,9 +654,7 @@ def _fast(
         sigma_l = sigma_w = torch.full_like(x, sigma).detach()
         theta = theta.detach() * 0.0
     sample = index.repeat_interleave(horizon)
-    values = _WindowEllipse.apply(
-        x, y, theta, sigma_l, sigma_w, nondrivable, sample, grid, float(radius)
-    )
+    values = _WindowEllipse.apply(x, y, theta, sigma_l, sigma_w, mask, sample, grid, float(radius))
     return values.reshape(n_actors, horizon)
 
 
@@ -555,11 +704,11 @@ def ellipse_loss(
         >>> bool(wp.grad[0, 0, 0] > 0)  # the loss grows toward the off-road side
         True
     """
-    nondrivable, index, gt_inside, truncation = _prepare(
+    mask, index, gt_inside, truncation = _prepare(
         waypoints, drivable, grid, truncation, gt_inside, batch_index, "ellipse_loss"
     )
     radius = UNTRUNCATED_RADIUS if truncation is None else truncation
-    values = _fast(waypoints, nondrivable, index, grid, radius)
+    values = _fast(waypoints, mask, index, grid, radius)
     return _finish(values, gt_inside, waypoints.dtype)
 
 
@@ -596,10 +745,10 @@ def point_dtr(
         or not (math.isfinite(sigma) and sigma > 0)
     ):
         raise ValueError(f"point_dtr: sigma must be a positive number [m], got {sigma!r}")
-    nondrivable, index, gt_inside, _ = _prepare(
+    mask, index, gt_inside, _ = _prepare(
         waypoints, drivable, grid, None, gt_inside, batch_index, "point_dtr"
     )
-    values = _fast(waypoints, nondrivable, index, grid, UNTRUNCATED_RADIUS, sigma_override=sigma)
+    values = _fast(waypoints, mask, index, grid, UNTRUNCATED_RADIUS, sigma_override=sigma)
     return _finish(values, gt_inside, waypoints.dtype)
 
 
