@@ -4,7 +4,7 @@ Measured in one run:
 
 * ``fast vs dense``: forward + backward of 16 actors x 30 waypoints at the paper grid
   (938 x 625 cells, 0.16 m), float32, truncation 1; the ratio of the dense time to the fast time
-  (target >= 300x).
+  (target >= 300x), for the CPU kernel and for the torch-op path that other devices use.
 * ``fast``: forward + backward of 64 actors x 30 waypoints at both presets, float32 and
   bfloat16, truncated at 1 and untruncated: median time and peak memory (the largest total of
   live tensor bytes allocated inside the call, from the torch profiler's memory events).
@@ -31,6 +31,7 @@ import torch
 from tqdm import tqdm
 
 from agents.losses import ellipse_loss, ellipse_loss_dense
+import agents.losses.ellipse as ellipse_module
 from agents.losses.ellipse import window_cells
 from scenegym.geometry import Grid
 from scenegym.presets import get_preset
@@ -131,6 +132,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     wp, mask = make_inputs(paper, 16, 30, torch.float32, device=args.device)
     fast_t = time_call(ellipse_loss, wp, mask, paper, 1.0, args.repeats)
+    use_numba = ellipse_module.USE_NUMBA
+    ellipse_module.USE_NUMBA = False  # the torch-op path, as used on GPUs
+    try:
+        torch_t = time_call(ellipse_loss, wp, mask, paper, 1.0, max(3, args.repeats // 4))
+    finally:
+        ellipse_module.USE_NUMBA = use_numba
     dense_t = time_call(ellipse_loss_dense, wp, mask, paper, 1.0, args.dense_repeats, warmup=0)
     with torch.no_grad():
         err = float(
@@ -145,6 +152,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "fast_ms": 1e3 * fast_t,
         "dense_ms": 1e3 * dense_t,
         "speedup": dense_t / fast_t,
+        "fast_torch_path_ms": 1e3 * torch_t,
+        "speedup_torch_path": dense_t / torch_t,
         "max_abs_diff": err,
         "window_cells": window_cells(wp, paper, truncation=1.0),
         "grid_cells": paper.n_x * paper.n_y,
@@ -181,6 +190,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     print(f"  dense  {compare['dense_ms']:10.2f} ms   ({compare['grid_cells']} cells/waypoint)")
     print(f"  speedup {compare['speedup']:9.0f} x   (target >= 300 x), max |diff| {err:.2e}")
+    print(
+        f"  fast, torch-op path (as on GPU) {compare['fast_torch_path_ms']:.2f} ms: "
+        f"{compare['speedup_torch_path']:.0f} x"
+    )
     print()
     print("fast, 64 x 30 waypoints")
     print(f"  {'grid':6} {'dtype':9} {'trunc':6} {'time [ms]':>10} {'peak [MiB]':>11} {'cells':>7}")

@@ -27,7 +27,10 @@ Two implementations share this contract:
   ``O(N * T * S_p * S_s)``, processed in chunks of waypoints. The backward pass is analytic: the
   forward pass reduces each window to five moments, from which the gradients with respect to
   ``x, y, theta`` follow in closed form, so nothing of window size is kept for the backward.
-  (First-order gradients only: a double backward raises.)
+  (First-order gradients only: a double backward raises.) On CPU a fused numba kernel
+  (``USE_NUMBA``) walks the same windows in one pass, skipping drivable and truncated cells
+  before the exponential, and the per-waypoint algebra runs in numpy; the torch-op path serves
+  other devices. Tests compare the two paths.
 
 Numerical choices (applied identically in both implementations):
 
