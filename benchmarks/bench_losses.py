@@ -30,8 +30,8 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from agents.losses import ellipse_loss, ellipse_loss_dense
 import agents.losses.ellipse as ellipse_module
+from agents.losses import ellipse_loss, ellipse_loss_dense
 from agents.losses.ellipse import window_cells
 from scenegym.geometry import Grid
 from scenegym.presets import get_preset
