@@ -28,6 +28,10 @@ from scenegym.maps.lanes import LaneIndex
 
 __all__ = ["BlockParams", "BLOCKS", "TERMINAL_BLOCKS", "BLOCK_NAMES"]
 
+#: Paved apron beside tight turns (roundabout entries and exits, turnarounds) where the corners
+#: of long vehicles sweep beyond the lane [m].
+APRON = 1.6
+
 
 @dataclasses.dataclass(frozen=True)
 class BlockParams:
@@ -80,11 +84,17 @@ def curve(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
     return b.road_segment(s, ArcPath(s.pos, s.heading, radius, angle, side))
 
 
-def _stub(b: MapBuilder, sock: Socket) -> None:
-    """A short road leading off the map: its outgoing lanes exit, its incoming lanes enter."""
+def _stub(b: MapBuilder, sock: Socket, long_ok: bool = True) -> None:
+    """A short road leading off the map: its outgoing lanes exit, its incoming lanes enter.
+
+    ``long_ok=False`` keeps trucks and buses off it (every way on from it is a tight turn).
+    """
     length = float(b.rng.uniform(35.0, 60.0))
     end = b.road_segment(sock, StraightPath(sock.pos, sock.heading, length), main=False)
     b.terminate(end)
+    if not long_ok:
+        for idx in end.bwd_lanes + sock.bwd_lanes:
+            b.lanes[idx].long_ok = False
 
 
 def _junction(b: MapBuilder, s: Socket, p: BlockParams, arms: tuple[bool, bool, bool]) -> Socket:
@@ -188,7 +198,7 @@ def _junction(b: MapBuilder, s: Socket, p: BlockParams, arms: tuple[bool, bool, 
         [center + H * (a * u + c * nrm) for a, c in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
     )
     discs = [
-        shapely.Point(*(center + H * (a * u + c * nrm))).buffer(rc, quad_segs=6)
+        shapely.Point(*(center + H * (a * u + c * nrm))).buffer(0.7 * rc, quad_segs=6)
         for a, c in ((-1, -1), (1, -1), (1, 1), (-1, 1))
     ]
     poly = square.difference(shapely.union_all(discs))
@@ -206,7 +216,7 @@ def _junction(b: MapBuilder, s: Socket, p: BlockParams, arms: tuple[bool, bool, 
             poly = poly.intersection(keep)
     b.junction_polygons.append(poly)
     for stub in stubs:
-        _stub(b, stub)
+        _stub(b, stub, long_ok=all(arms))
     assert out_socket is not None
     out_socket.main_length = inc.main_length + 2 * H + out_socket.main_length
     return out_socket
@@ -224,23 +234,21 @@ def t_junction(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
 
 
 def _lane_count_segment(b: MapBuilder, s: Socket, n_new: int, length: float) -> Socket:
-    """Change the lane count to ``n_new`` per direction: extra forward lanes end (merge toward
-    the curb), extra backward lanes begin here."""
+    """Reduce the lane count to ``n_new`` per direction: the outer forward lanes end (their
+    vehicles merge inward), the outer backward lanes begin here."""
     nf, nb = s.n_fwd, s.n_bwd
-    if nf == n_new and nb == n_new:
+    if nf <= n_new and nb <= n_new:
         return s
-    ending = tuple(range(n_new, nf))
-    seg = b.road_segment(s, StraightPath(s.pos, s.heading, length), ending_fwd=ending)
-    seg.n_fwd = n_new
-    seg.fwd_in = {j: v for j, v in seg.fwd_in.items() if j < n_new}
-    nxt = b.road_segment(
+    drop_f, drop_b = nf - n_new, nb - n_new
+    seg = b.road_segment(s, StraightPath(s.pos, s.heading, length), ending_fwd=tuple(range(drop_f)))
+    return b.road_segment(
         seg,
         StraightPath(seg.pos, seg.heading, 10.0),
         n_fwd=n_new,
         n_bwd=n_new,
-        bwd_map={j: j for j in range(n_new)},
+        fwd_map={j: j - drop_f for j in range(drop_f, nf)},
+        bwd_map={j: j + drop_b for j in range(n_new)},
     )
-    return nxt
 
 
 def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
@@ -340,13 +348,13 @@ def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
             if k == 2:
                 out_socket = seg
         for lane in (entry, ext):
-            b.junction_surfaces.append(b.lane_ring(lane, SHOULDER))
+            b.junction_surfaces.append(b.lane_ring(lane, SHOULDER + APRON))
     ring_outer = shapely.Point(*center).buffer(radius + w_ring / 2 + SHOULDER, quad_segs=16)
-    ring_inner = shapely.Point(*center).buffer(radius - w_ring / 2 - 0.3, quad_segs=16)
+    ring_inner = shapely.Point(*center).buffer(radius - w_ring / 2 - 1.0, quad_segs=16)
     b.junction_polygons.append(ring_outer.difference(ring_inner))
     for k, seg in arm_sockets:
         if k != 2:
-            _stub(b, seg)
+            _stub(b, seg, long_ok=False)
     assert out_socket is not None
     out_socket.main_length = s.main_length + 2 * t_e + out_socket.main_length
     return out_socket
@@ -458,7 +466,7 @@ def u_turn(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
     b.link(inner_f, first)
     b.link(last, inner_b)
     for lane in (arc1, arc2, arc3):
-        b.junction_surfaces.append(b.lane_ring(lane, SHOULDER))
+        b.junction_surfaces.append(b.lane_ring(lane, SHOULDER + APRON))
     # Pave the neck between the teardrop's mouths, up to its island.
     x_far = (r1 + radius) * math.sin(alpha) - radius + w / 2
     y = o + w / 2

@@ -37,6 +37,8 @@ __all__ = [
 SHOULDER = 0.5  # [m] paved strip beyond the outer lane edge, part of the drivable region
 PARKING_WIDTH = 2.5  # [m] roadside parking strip (off the drivable region)
 PARKING_SLOT = 6.5  # [m] length of a parallel-parking slot
+JOIN_OVERLAP = 0.05  # [m] surfaces of adjacent pieces overlap by this much
+LATERAL_ACC = 2.5  # [m/s^2] comfortable lateral acceleration: caps the speed limit of curves
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,6 +335,8 @@ class MapBuilder:
     ) -> LaneIndex:
         if lane.line_types is None:
             lane.line_types = [LineType.NONE, LineType.NONE]
+        if isinstance(lane, CircularLane):
+            lane.speed_limit = min(lane.speed_limit, math.sqrt(LATERAL_ACC * lane.radius))
         self.network.add_lane(frm, to, lane)
         idx = (frm, to, len(self.network.graph[frm][to]) - 1)
         lane.priority = priority
@@ -373,6 +377,8 @@ class MapBuilder:
     def add_strip(self, target: list, path, lo: float, hi: float) -> None:
         """Register the surface between offsets ``lo < hi`` of a path in ``target``."""
         s = path.stations()
+        # Overlap the neighbouring pieces by a few centimetres so that their union is seamless.
+        s = np.concatenate([[s[0] - JOIN_OVERLAP], s[1:-1], [s[-1] + JOIN_OVERLAP]])
         left = path.points(s, hi)
         right = path.points(s, lo)
         target.append(np.concatenate([left, right[::-1]], axis=0))

@@ -42,6 +42,7 @@ class LaneInfo:
         ending: the lane ends without successor inside the map (a merge or lane drop):
             vehicles must change to a side lane before its end.
         entry: vehicles may be spawned at the start of this lane.
+        long_ok: long vehicles (trucks, buses) may be placed here: a straight way on exists.
     """
 
     index: LaneIndex
@@ -53,6 +54,7 @@ class LaneInfo:
     exit: bool = False
     ending: bool = False
     entry: bool = False
+    long_ok: bool = True
 
     @property
     def width(self) -> float:

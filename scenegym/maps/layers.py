@@ -39,7 +39,9 @@ def _polys(rings: list[np.ndarray]) -> list:
 def build_layers(b: MapBuilder) -> dict:
     """All map layers of ``MAP_LAYERS`` as shapely geometries (world frame)."""
     road = _polys(b.road_surfaces)
-    junction = _polys(b.junction_surfaces) + list(b.junction_polygons)
+    junction = _polys(b.junction_surfaces) + [
+        p.buffer(0.05, join_style="mitre") for p in b.junction_polygons
+    ]
     drivable = fill_small_holes(shapely.union_all(road + junction, grid_size=1e-3))
     lane_polys, centers, edges = [], [], []
     for info in b.lanes.values():

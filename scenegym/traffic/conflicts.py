@@ -36,6 +36,29 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray
     return overlap
 
 
+def corners_overlap(
+    ca: np.ndarray, cb: np.ndarray, ha: np.ndarray, hb: np.ndarray, tol: float = 1e-9
+) -> np.ndarray:
+    """Separating-axis overlap test on precomputed corners.
+
+    Args:
+        ca, cb: float ``[..., 4, 2]`` corners (broadcastable).
+        ha, hb: float ``[...]`` headings of the boxes [rad] (their edge directions).
+
+    Returns:
+        bool ``[...]``: positive-area overlap.
+    """
+    overlap = None
+    for theta in (ha, hb):
+        c, s = np.cos(theta), np.sin(theta)
+        for ax, ay in ((c, s), (-s, c)):
+            pa = ca[..., 0] * ax[..., None] + ca[..., 1] * ay[..., None]
+            pb = cb[..., 0] * ax[..., None] + cb[..., 1] * ay[..., None]
+            sep = (pa.max(-1) <= pb.min(-1) + tol) | (pb.max(-1) <= pa.min(-1) + tol)
+            overlap = ~sep if overlap is None else overlap & ~sep
+    return overlap
+
+
 def boxes_overlap_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Plain shapely loop: the reference for :func:`boxes_overlap` (``[N, 5]`` inputs)."""
     out = []

@@ -24,13 +24,14 @@ from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex, lane_headings, sample_lane
 from scenegym.scenario import TrafficConfig
 from scenegym.traffic.actors import ACTOR_SPECS, sample_class, sample_size
-from scenegym.traffic.conflicts import boxes_overlap, overlapping_pairs
+from scenegym.traffic.conflicts import boxes_overlap, corners_overlap, overlapping_pairs
 from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle, idm_stop_acceleration
 
 __all__ = ["TrafficSimulation", "TrafficLog", "CollisionError", "OffroadError"]
 
 HORIZON = np.arange(0.0, 4.01, 0.5)  # [s] prediction times of the conflict check
 CROSS_MIN_SPEED = 3.0  # [m/s] speed floor of predicted paths (a stopped car looks ahead too)
+LONG_VEHICLE = 7.0  # [m] longer vehicles avoid tight turns where they can
 SYNC_LAG = 2  # predicted boxes within this many samples (1 s) of each other count as meeting
 
 
@@ -235,6 +236,8 @@ class TrafficSimulation:
             s = float(rng.uniform(0.0, spacing))
             while s < info.length - 6.0:
                 cls = sample_class(cfg.class_mix, rng)
+                if not info.long_ok and cls in ("truck", "bus"):
+                    cls = "car"
                 size = sample_size(cls, rng)
                 if s > size[0] / 2 + 1.0:
                     lane = info.lane
@@ -288,12 +291,17 @@ class TrafficSimulation:
         boxes = np.column_stack(
             [pos, np.full(len(s), actor.length), np.full(len(s), actor.width), wrap_angle(hh)]
         )
-        others = [self.actors[i].parked_box for i in self.parked_ids if i != aid]
+        # Parked vehicles in the way (the slot ahead) leave the scene before it starts.
+        others = [i for i in self.parked_ids if i != aid]
         if others:
-            ob = np.array(others)
-            hit = boxes_overlap(boxes[:, None, :], ob[None, :, :])
-            if hit.any():
+            ob = np.array([self.actors[i].parked_box for i in others])
+            hit = boxes_overlap(boxes[:, None, :], ob[None, :, :]).any(0)
+            blockers = [others[k] for k in np.flatnonzero(hit)]
+            if len(blockers) > 2:
                 return None
+            for i in blockers:
+                self.parked_ids.remove(i)
+                del self.actors[i]
         return {
             "actor": aid,
             "lane": lane_index,
@@ -325,6 +333,9 @@ class TrafficSimulation:
         if "ring" in moves:  # roundabout: leave at an exit or go on circling
             want = "exit" if self.rng.random() < 0.45 else "ring"
             return succ[moves.index(want)] if want in moves else succ[0]
+        if v.LENGTH > LONG_VEHICLE and "straight" in moves:
+            v.movement = "straight"  # trucks and buses keep to the main roads
+            return succ[moves.index("straight")]
         if v.movement is None or v.movement not in self._road_movements(idx):
             available = self._road_movements(idx)
             w = np.array([self.config.turns.get(mv, 0.0) for mv in available])
@@ -442,6 +453,23 @@ class TrafficSimulation:
         hdg[0] = v.heading
         return pos, hdg
 
+    def _chain_key(self, v: SceneVehicle) -> frozenset | None:
+        """The ordinary lanes v will drive on in the horizon, or None when v changes lanes,
+        crosses a junction, merges or pulls out (then its path is checked against all)."""
+        if isinstance(v, PullOutVehicle) or v.lane_index != v.target_lane_index:
+            return None
+        out = [v.target_lane_index]
+        if v.next_lane is not None:
+            out.append(v.next_lane)
+            succ = self.map.lanes[v.next_lane].successors
+            if succ:
+                out.append(succ[0])
+        for idx in out:
+            info = self.map.lanes[idx]
+            if info.junction or info.ending or info.priority == 0:
+                return None
+        return frozenset(out)
+
     def _key(self, v: SceneVehicle) -> tuple:
         info = self.map.lanes.get(v.target_lane_index)
         if isinstance(v, PullOutVehicle):
@@ -515,16 +543,43 @@ class TrafficSimulation:
                     vs[f].MAX_BRAKE, max(closing, 0.0) ** 2 / (2 * max(gap - 0.5, 0.2)) + 1.0
                 )
                 self._set_yield(vs[f], acc)
-        cross = np.flatnonzero(~following)
+        # Vehicles keeping to different ordinary lanes have parallel paths: nothing to check.
+        chains = [self._chain_key(v) for v in vs]
+        cross = np.array(
+            [
+                p_
+                for p_ in np.flatnonzero(~following)
+                if chains[ii[p_]] is None
+                or chains[jj[p_]] is None
+                or not chains[ii[p_]].isdisjoint(chains[jj[p_]])
+            ],
+            dtype=np.int64,
+        )
         if len(cross) == 0:
             return
         ci, cj = ii[cross], jj[cross]
         # m[p, a, b]: i's predicted box at time a overlaps j's at time b.
-        m = boxes_overlap(paths[ci][:, :, None, :], paths[cj][:, None, :, :])
+        corners = box_corners(paths)  # [n, K, 4, 2]
+        m = corners_overlap(
+            corners[ci][:, :, None],
+            corners[cj][:, None, :],
+            paths[ci, :, 4][:, :, None],
+            paths[cj, :, 4][:, None, :],
+        )
         lag = np.abs(np.arange(k_n)[:, None] - np.arange(k_n)[None, :]) <= SYNC_LAG
         sync = (m & lag).any((1, 2))
-        hit_j = m[:, 1:, 0].any(1)  # i's path runs into j's current box
-        hit_i = m[:, 0, 1:].any(1)
+        # Blocking: a path runs into the other's current box (without the safety margins,
+        # so that a vehicle waiting just outside a swept path does not hand its turn over).
+        core = paths.copy()
+        core[:, :, 2] = length[:, None]
+        core[:, :, 3] = width[:, None]
+        core_c = box_corners(core)
+        hit_j = corners_overlap(
+            core_c[ci, 1:], core_c[cj, :1], core[ci, 1:, 4], core[cj, :1, 4]
+        ).any(1)  # i's path runs into j's current box
+        hit_i = corners_overlap(
+            core_c[cj, 1:], core_c[ci, :1], core[cj, 1:, 4], core[ci, :1, 4]
+        ).any(1)
         enter_i = m.any(2)  # [P, K]: i's box at time a is on j's swept path
         enter_j = m.any(1)
         for p_ in np.flatnonzero(sync | hit_j | hit_i):
@@ -565,6 +620,8 @@ class TrafficSimulation:
             if self.rng.random() >= rate * self.dt:
                 continue
             cls = sample_class(cfg.class_mix, self.rng)
+            if not self.map.lanes[idx].long_ok and cls in ("truck", "bus"):
+                cls = "car"
             size = sample_size(cls, self.rng)
             lane = self.map.network.get_lane(idx)
             s = size[0] / 2 + 0.5
@@ -576,7 +633,7 @@ class TrafficSimulation:
             ahead = 4.0 + speed * 1.2
             probe[:2] += (ahead / 2) * np.array([math.cos(box[4]), math.sin(box[4])])
             probe[2] += ahead
-            if not self._clear(probe, 2.0, 0.3):
+            if not self._clear(probe, 2.0, 1.5):  # lane changers beside the entry too
                 continue
             actor = self._new_actor(cls, "vehicle", size)
             self._make_vehicle(actor, idx, s, speed)

@@ -1,8 +1,8 @@
 """highway-env vehicles and road with the behaviour a scene needs.
 
 - :class:`SceneRoad` is a highway-env ``Road`` (``neighbour_vehicles_connected_lanes=True``)
-  whose ``neighbour_vehicles`` tests only the vehicles inside the searched lanes' bounding boxes
-  (same answer as highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
+  whose ``neighbour_vehicles`` runs the on-lane tests vectorized and cached per tick (same
+  answer as highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
   and whose ``step`` leaves collision handling to the traffic simulation (which prevents them).
 - :class:`SceneVehicle` is an ``IDMVehicle`` (IDM + MOBIL) with a per-instance size, a lane-level
   route (junction movements chosen from the map's lane graph), yielding to conflicting traffic,
@@ -29,76 +29,52 @@ from scenegym.maps.lanes import LaneIndex
 if TYPE_CHECKING:
     from scenegym.traffic.simulation import TrafficSimulation
 
-__all__ = ["SceneRoad", "SceneVehicle", "PullOutVehicle", "lane_aabb", "idm_stop_acceleration"]
+__all__ = ["SceneRoad", "SceneVehicle", "PullOutVehicle", "lane_hits", "idm_stop_acceleration"]
 
 MIN_GAP = 2.0  # [m] bumper-to-bumper jam distance
 
 
-def lane_aabb(lane, margin: float) -> np.ndarray:
-    """Axis-aligned box ``(x0, y0, x1, y1)`` containing every point ``lane.on_lane`` accepts
-    with lateral ``margin``."""
-    ext = lane.VEHICLE_LENGTH
-    if type(lane) is CircularLane:
-        r = lane.radius + lane.width / 2 + margin
-        return np.array(
-            [lane.center[0] - r, lane.center[1] - r, lane.center[0] + r, lane.center[1] + r]
-        )
-    lat = lane.width_at(0) / 2 + margin
-    if type(lane) is SineLane:
-        lat += abs(lane.amplitude)
-    if isinstance(lane, StraightLane):
-        pts = [
-            lane.start + s * lane.direction + r * lane.direction_lateral
-            for s in (-ext, lane.length + ext)
-            for r in (-lat, lat)
-        ]
-        pts = np.array(pts)
-        return np.array([pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()])
-    # Other lanes: a generous box around sampled points.
-    s = np.linspace(-ext, lane.length + ext, 50)
-    pts = np.array([lane.position(a, 0.0) for a in s])
-    pad = lat + 1.0
-    return np.array(
-        [pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad]
-    )
+def lane_hits(lane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which positions ``pos [N, 2]`` ``lane.on_lane(p, margin=1)`` accepts, and their
+    longitudinal coordinates: ``(indices [M], lon [M])``.
 
-
-def on_lane_mask(lane, pos: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """bool ``[N]``: may ``lane.on_lane(p, margin=1)`` hold for each position ``pos [N, 2]``?
-
-    Exact for straight and circular lanes (the same test, vectorized); a bounding-box test (a
-    superset) for other lanes.
+    The same formulas as highway-env's ``local_coordinates``/``on_lane``, vectorized, for
+    straight, sine and circular lanes; a loop over the lane's own methods otherwise.
     """
-    if len(pos) == 0:
-        return np.zeros(0, dtype=bool)
+    n = len(pos)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
     ext = lane.VEHICLE_LENGTH
-    if type(lane) is StraightLane:
+    kind = type(lane)
+    if kind is StraightLane or kind is SineLane:
         delta = pos - lane.start
         lon = delta @ lane.direction
         lat = delta @ lane.direction_lateral
-        return (
-            (np.abs(lat) <= lane.width / 2 + 1.0 + 1e-9)
-            & (lon >= -ext - 1e-9)
-            & (lon < lane.length + ext + 1e-9)
-        )
-    if type(lane) is CircularLane:
+        if kind is SineLane:
+            lat = lat - lane.amplitude * np.sin(lane.pulsation * lon + lane.phase)
+    elif kind is CircularLane:
         delta = pos - lane.center
         phi = np.arctan2(delta[:, 1], delta[:, 0])
         phi = lane.start_phase + (np.remainder(phi - lane.start_phase + np.pi, 2 * np.pi) - np.pi)
-        r = np.hypot(delta[:, 0], delta[:, 1])
+        r = np.linalg.norm(delta, axis=1)
         lon = lane.direction * (phi - lane.start_phase) * lane.radius
         lat = lane.direction * (lane.radius - r)
-        return (
-            (np.abs(lat) <= lane.width / 2 + 1.0 + 1e-6)
-            & (lon >= -ext - 1e-6)
-            & (lon < lane.length + ext + 1e-6)
+    else:
+        coords = np.array([lane.local_coordinates(p) for p in pos], dtype=np.float64)
+        lon, lat = coords[:, 0], coords[:, 1]
+    width = (
+        np.array([lane.width_at(x) for x in lon])
+        if kind
+        not in (
+            StraightLane,
+            SineLane,
+            CircularLane,
         )
-    return (
-        (pos[:, 0] >= box[0])
-        & (pos[:, 0] <= box[2])
-        & (pos[:, 1] >= box[1])
-        & (pos[:, 1] <= box[3])
+        else lane.width
     )
+    ok = (np.abs(lat) <= width / 2 + 1.0) & (lon >= -ext) & (lon < lane.length + ext)
+    idx = np.flatnonzero(ok)
+    return idx, lon[idx]
 
 
 class SceneRoad(Road):
@@ -112,7 +88,6 @@ class SceneRoad(Road):
             neighbour_vehicles_connected_lanes=True,
             **kw,
         )
-        self._aabb: dict = {}
         self._prev: dict[str, list] = {}
         for to_dict in network.graph.values():
             for to, lanes in to_dict.items():
@@ -120,17 +95,18 @@ class SceneRoad(Road):
         self._positions = np.zeros((0, 2))
 
     def refresh(self) -> None:
-        """Cache the vehicles' positions; call after the vehicles moved."""
+        """Cache the vehicles' positions; call whenever vehicles moved, came or went."""
         self._positions = (
             np.array([v.position for v in self.vehicles]) if self.vehicles else np.zeros((0, 2))
         )
+        self._hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _box(self, lane) -> np.ndarray:
+    def _lane_hits(self, lane) -> tuple[np.ndarray, np.ndarray]:
         key = id(lane)
-        box = self._aabb.get(key)
-        if box is None:
-            box = self._aabb[key] = lane_aabb(lane, 1.0)
-        return box
+        hit = self._hits.get(key)
+        if hit is None:
+            hit = self._hits[key] = lane_hits(lane, self._positions)
+        return hit
 
     def _lanes_offsets(self, lane_index):
         lane = self.network.get_lane(lane_index)
@@ -154,9 +130,9 @@ class SceneRoad(Road):
     def neighbour_vehicles(self, vehicle, lane_index: LaneIndex = None):
         """Preceding and following vehicles of ``vehicle`` on ``lane_index`` (or its lane).
 
-        Same result as highway-env's ``Road.neighbour_vehicles`` with connected lanes, but the
-        per-vehicle test runs only on the vehicles a vectorized pre-test keeps (tolerances make
-        the pre-test a superset of highway-env's).
+        Same result as highway-env's ``Road.neighbour_vehicles`` with connected lanes; the
+        on-lane tests of all vehicles run vectorized, once per lane and tick (cached until the
+        next ``refresh``).
         """
         lane_index = lane_index or vehicle.lane_index
         if not lane_index:
@@ -165,15 +141,27 @@ class SceneRoad(Road):
         s = lane.local_coordinates(vehicle.position)[0]
         s_front = s_rear = None
         v_front = v_rear = None
-        pos = self._positions
-        if len(pos) != len(self.vehicles):
+        if len(self._positions) != len(self.vehicles):
             self.refresh()
-            pos = self._positions
-        inside = np.zeros(len(pos), dtype=bool)
-        for search_lane, _ in lanes_offsets:
-            inside |= on_lane_mask(search_lane, pos, self._box(search_lane))
-        candidates = [self.vehicles[i] for i in np.flatnonzero(inside)] + self.objects
-        for v in candidates:
+        # Each vehicle counts on the first searched lane that holds it (as in highway-env).
+        first: dict[int, float] = {}
+        for search_lane, offset in lanes_offsets:
+            idx, lon = self._lane_hits(search_lane)
+            for i, s_v in zip(idx.tolist(), lon.tolist()):
+                if i not in first:
+                    first[i] = s_v + offset
+        for i in sorted(first):
+            v = self.vehicles[i]
+            if v is vehicle:
+                continue
+            s_v = first[i]
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front = s_v
+                v_front = v
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear = s_v
+                v_rear = v
+        for v in self.objects:
             if v is vehicle or isinstance(v, Landmark):
                 continue
             for search_lane, offset in lanes_offsets:
@@ -388,9 +376,8 @@ class PullOutVehicle(SceneVehicle):
         self, p0: np.ndarray, h0: float, p3: np.ndarray, h3: float, speed: float
     ) -> None:
         d = float(np.linalg.norm(p3 - p0))
-        c = 0.4 * d
-        p1 = p0 + c * np.array([math.cos(h0), math.sin(h0)])
-        p2 = p3 - c * np.array([math.cos(h3), math.sin(h3)])
+        p1 = p0 + 0.3 * d * np.array([math.cos(h0), math.sin(h0)])
+        p2 = p3 - 0.4 * d * np.array([math.cos(h3), math.sin(h3)])
         t = np.linspace(0.0, 1.0, 101)[:, None]
         pts = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)

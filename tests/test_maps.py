@@ -1,0 +1,155 @@
+"""Procedural maps: lane sampling, block geometry, connectivity and shapely layers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from highway_env.road.lane import CircularLane, SineLane, StraightLane
+
+from scenegym.geometry import box_corners
+from scenegym.maps import BLOCK_NAMES, build_map, sample_lane, sample_lane_reference
+from scenegym.maps.builder import l_connector, shift_connector
+from scenegym.maps.lanes import lane_headings
+from scenegym.maps.layers import SLIVER_AREA
+from scenegym.scenario import MapConfig, load_scenario
+from scenegym.scene import MAP_LAYERS
+
+SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge")
+
+
+def _lanes():
+    return [
+        StraightLane([1.0, 2.0], [40.0, -7.0], width=3.2),
+        SineLane([0.0, 0.0], [50.0, 10.0], amplitude=1.5, pulsation=0.2, phase=0.3),
+        CircularLane([5.0, 5.0], 12.0, 0.3, 2.0, clockwise=True),
+        CircularLane([-3.0, 1.0], 20.0, 1.0, -0.5, clockwise=False),
+    ]
+
+
+@pytest.mark.parametrize("lane", _lanes(), ids=lambda ln: type(ln).__name__)
+def test_vectorized_lane_sampling_matches_highway_env(lane):
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-5, lane.length + 5, 50)
+    r = rng.uniform(-2, 2, 50)
+    np.testing.assert_allclose(
+        sample_lane(lane, s, r), sample_lane_reference(lane, s, r), atol=1e-9
+    )
+    ref_h = np.array([lane.heading_at(float(x)) for x in s])
+    np.testing.assert_allclose(lane_headings(lane, s), ref_h, atol=1e-9)
+
+
+@pytest.mark.parametrize("turn", [1, -1])
+@pytest.mark.parametrize("qx, qy", [(10.0, 10.0), (14.0, 9.0), (8.0, 13.0)])
+def test_l_connector_is_continuous_and_ends_on_target(turn, qx, qy):
+    p = np.array([3.0, -2.0])
+    h = 0.4
+    u, n = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
+    q = p + qx * u + turn * qy * n
+    lanes = l_connector(p, h, q, turn, 3.5, 10.0)
+    np.testing.assert_allclose(lanes[0].position(0, 0), p, atol=1e-9)
+    np.testing.assert_allclose(lanes[-1].position(lanes[-1].length, 0), q, atol=1e-6)
+    for a, b in zip(lanes[:-1], lanes[1:]):
+        np.testing.assert_allclose(a.position(a.length, 0), b.position(0, 0), atol=1e-6)
+        assert abs(math.remainder(a.heading_at(a.length) - b.heading_at(0), 2 * math.pi)) < 1e-6
+    end_h = lanes[-1].heading_at(lanes[-1].length)
+    assert abs(math.remainder(end_h - (h + turn * math.pi / 2), 2 * math.pi)) < 1e-6
+    with pytest.raises(ValueError, match="l_connector"):
+        l_connector(p, h, p - 5 * u, turn, 3.5, 10.0)
+
+
+def test_shift_connector_keeps_heading_at_both_ends():
+    p, q = np.array([0.0, 0.0]), np.array([30.0, 3.5])
+    lane = shift_connector(p, 0.0, q, 3.5, 10.0)
+    np.testing.assert_allclose(lane.position(0, 0), p, atol=1e-9)
+    np.testing.assert_allclose(lane.position(lane.length, 0), q, atol=1e-9)
+    assert abs(lane.heading_at(0)) < 1e-9 and abs(lane.heading_at(lane.length)) < 1e-9
+
+
+def _check_map(m, cfg):
+    layers = m.layers.layers
+    assert set(layers) == set(MAP_LAYERS)
+    drivable = layers["drivable"]
+    assert drivable.is_valid and drivable.geom_type == "Polygon", "drivable must be connected"
+    for ring in drivable.interiors:
+        assert shapely.Polygon(ring).area >= SLIVER_AREA, "sliver hole in the drivable region"
+    lo, hi = cfg.lanes_per_direction
+    assert lo <= m.n_lanes <= hi
+    assert cfg.lane_width[0] <= m.section.lane_width <= cfg.lane_width[1]
+    # Every lane centre line lies on the drivable region, and lanes join their successors.
+    for idx, info in m.lanes.items():
+        s = np.linspace(0.05, info.length - 0.05, 8)
+        pts = sample_lane(info.lane, s, 0.0)
+        assert shapely.contains_xy(drivable, pts[:, 0], pts[:, 1]).all(), idx
+        for succ in info.successors:
+            nxt = m.lanes[succ].lane
+            end = info.lane.position(info.length, 0)
+            np.testing.assert_allclose(end, nxt.position(0, 0), atol=0.05, err_msg=str((idx, succ)))
+            dh = math.remainder(info.lane.heading_at(info.length) - nxt.heading_at(0), 2 * math.pi)
+            assert abs(dh) < math.radians(3), (idx, succ, dh)
+        assert 3.0 <= info.width <= 5.0
+    assert m.entries and m.exits
+    # Parking is off the road; structures clear of road, parking and sidewalks.
+    assert layers["parking"].intersection(drivable).area < 1e-6
+    st = m.layers.structures
+    if len(st):
+        polys = shapely.polygons(box_corners(st.boxes))
+        paved = shapely.union_all([drivable, layers["parking"], layers["sidewalks"]])
+        assert not shapely.intersects(paved, polys).any()
+        assert (st.z[:, 1] > 0).all()
+    for spot in m.parking_spots:
+        assert shapely.contains_xy(layers["parking"].buffer(1e-6), spot.x, spot.y)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenario_maps_are_valid(name):
+    cfg = load_scenario(name).map
+    for seed in range(3):
+        _check_map(build_map(cfg, seed, min_length=200.0), cfg)
+
+
+@pytest.mark.parametrize("block", BLOCK_NAMES)
+def test_every_block_builds_alone(block):
+    cfg = MapConfig(blocks=("straight", block), lanes_per_direction=(1, 3), parking_prob=0.5)
+    for seed in range(2):
+        m = build_map(cfg, seed)
+        assert block in m.blocks
+        _check_map(m, cfg)
+
+
+def test_map_is_deterministic_and_seed_dependent():
+    cfg = load_scenario("urban").map
+    a, b, c = build_map(cfg, 5), build_map(cfg, 5), build_map(cfg, 6)
+    assert a.layers.drivable.equals(b.layers.drivable)
+    assert list(a.lanes) == list(b.lanes)
+    np.testing.assert_array_equal(a.layers.structures.boxes, b.layers.structures.boxes)
+    assert not a.layers.drivable.equals(c.layers.drivable)
+
+
+def test_min_length_extends_the_main_chain():
+    cfg = MapConfig(blocks=("straight",), straight_length=(50.0, 60.0))
+    short, long_ = build_map(cfg, 0), build_map(cfg, 0, min_length=600.0)
+    assert len(long_.blocks) > len(short.blocks)
+    xs = long_.layers.drivable.bounds
+    assert xs[2] - xs[0] >= 600.0
+
+
+def test_urban_map_has_junctions_parking_sidewalks_and_structures():
+    m = build_map(load_scenario("urban").map, 0)
+    layers = m.layers.layers
+    for name in ("junctions", "parking", "sidewalks", "markings", "centerlines"):
+        assert not layers[name].is_empty, name
+    moves = {info.movement for info in m.lanes.values()}
+    assert {"left", "right", "straight", "uturn"} <= moves
+    mats = set(m.layers.structures.material.tolist())
+    assert len(mats) == 3  # buildings, poles, trees
+    # Left-turn pockets exist: a lane with no predecessor whose only successor turns left.
+    preds = {s for info in m.lanes.values() for s in info.successors}
+    pockets = [
+        i
+        for i, info in m.lanes.items()
+        if i not in preds and info.successors and m.lanes[info.successors[0]].movement == "left"
+    ]
+    assert pockets
