@@ -12,6 +12,7 @@ import agents.losses.ellipse as ellipse_module
 from agents.losses import (
     K_SIGMA,
     SIGMA_MIN_CELLS,
+    TRUNCATION_SLACK,
     ellipse_loss,
     ellipse_loss_dense,
     offroad,
@@ -77,7 +78,10 @@ def _loop_reference(waypoints, drivable, grid, truncation, gt_inside=None, batch
             d = cells - torch.stack([x, y])
             m2 = torch.einsum("ci,ij,cj->c", d, torch.linalg.inv(sigma), d)
             dens = torch.exp(-0.5 * m2) / (2 * math.pi * torch.sqrt(torch.linalg.det(sigma)))
-            keep = torch.ones_like(m2) if truncation is None else (m2 <= truncation**2).double()
+            if truncation is None:
+                keep = torch.ones_like(m2)
+            else:
+                keep = (m2 <= truncation**2 * (1 + TRUNCATION_SLACK)).double()
             value = (dens * keep * nondrivable).sum() * grid.cell**2
             if gt_inside is not None:
                 value = value * gt_inside[i, t]
@@ -394,3 +398,18 @@ def test_numba_and_torch_paths_agree(monkeypatch):
         out[flag] = _grads(ellipse_loss, wp, masks, GRID, batch_index=index, truncation=1.5)
     torch.testing.assert_close(out[True][0], out[False][0], atol=1e-12, rtol=1e-10)
     torch.testing.assert_close(out[True][1], out[False][1], atol=1e-12, rtol=1e-10)
+
+
+@pytest.mark.parametrize("truncation", [1.0, 0.5, 2.0])
+def test_cells_exactly_on_the_truncation_ellipse(truncation, path):
+    """At 45 degrees the ellipse's tips fall exactly on cell centres (m = truncation in exact
+    arithmetic): every implementation must count them as inside, whatever its rounding."""
+    grid = Grid(-5.0, 5.0, -5.0, 5.0, 0.1)
+    xs, _ = grid.cell_centers()
+    mask = torch.as_tensor(xs[:, None] <= 0.0).double().expand(grid.shape).contiguous()
+    wp = torch.tensor([[[-0.6, 0.0, 4.5, 2.0, math.pi / 4]]], dtype=torch.float64)
+    fast = ellipse_loss(wp, mask, grid, truncation=truncation)
+    dense = ellipse_loss_dense(wp, mask, grid, truncation=truncation)
+    loop = _loop_reference(wp, mask, grid, truncation)
+    torch.testing.assert_close(fast, dense, atol=1e-12, rtol=0)
+    torch.testing.assert_close(dense, loop, atol=1e-12, rtol=0)

@@ -60,6 +60,7 @@ from scenegym.geometry import Grid
 __all__ = [
     "K_SIGMA",
     "SIGMA_MIN_CELLS",
+    "TRUNCATION_SLACK",
     "UNTRUNCATED_RADIUS",
     "POINT_DTR_SIGMA",
     "ellipse_loss",
@@ -76,6 +77,12 @@ SIGMA_MIN_CELLS = 0.1
 
 UNTRUNCATED_RADIUS = 5.0
 """Mahalanobis radius beyond which the fast version drops cells when ``truncation is None``."""
+
+TRUNCATION_SLACK = 1e-9
+"""Relative slack on ``m^2 <= truncation^2``. A cell centre exactly on the truncation ellipse
+(common: a box at 45 degrees whose ellipse tips fall on cell centres) is inside in exact
+arithmetic; the slack makes that decision independent of rounding, so that the fast and the
+dense versions (and other implementations) agree on it."""
 
 POINT_DTR_SIGMA = 1.0
 """Default standard deviation [m] of the isotropic Gaussian of :func:`point_dtr`."""
@@ -292,7 +299,7 @@ def ellipse_loss_dense(
     xs = torch.as_tensor(xs_np, device=wp.device).to(cdt)
     ys = torch.as_tensor(ys_np, device=wp.device).to(cdt)
     sample = index.repeat_interleave(horizon)
-    r2 = None if truncation is None else truncation * truncation
+    r2 = None if truncation is None else truncation * truncation * (1.0 + TRUNCATION_SLACK)
     per_chunk = max(1, _DENSE_CHUNK_ELEMENTS // (grid.n_x * grid.n_y))
     outputs = []
     for start in range(0, wp.shape[0], per_chunk):
@@ -503,7 +510,7 @@ def _group_torch(
         sl = slice(a, a + per_chunk)
         mass, mom = _sheared_moments(
             p[sl], s[sl], q_pp[sl], q_ps[sl], q_ss[sl], windows, sample[sl], ax_p, ax_s,
-            ext_p, ext_s, r * r, need,
+            ext_p, ext_s, r * r * (1.0 + TRUNCATION_SLACK), need,
         )  # fmt: skip
         masses.append(mass)
         moments.append(mom if need else p.new_zeros(mass.shape[0], 5))
@@ -519,7 +526,8 @@ def _group_numba(p, s, q_pp, q_ps, q_ss, sigma_pp, drivable_ps, sample, ax_p, ax
     out = np.empty((p.shape[0], 6))
     _window_kernel(
         np.clip(p, lo_p, hi_p), np.clip(s, lo_s, hi_s), q_pp, q_ps, q_ss, sample, drivable_ps,
-        ax_p.origin, ax_s.origin, ax_p.cell, ext_p, ext_s, s_p, s_s, r * r, out,
+        ax_p.origin, ax_s.origin, ax_p.cell, ext_p, ext_s, s_p, s_s,
+        r * r * (1.0 + TRUNCATION_SLACK), out,
     )  # fmt: skip
     return out[:, 0], out[:, 1:]
 
