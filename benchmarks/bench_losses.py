@@ -7,7 +7,9 @@ Measured in one run:
   (target >= 300x), for the CPU kernel and for the torch-op path that other devices use.
 * ``fast``: forward + backward of 64 actors x 30 waypoints at both presets, float32 and
   bfloat16, truncated at 1 and untruncated: median time and peak memory (the largest total of
-  live tensor bytes allocated inside the call, from the torch profiler's memory events).
+  live tensor bytes allocated inside the call, from the torch profiler's memory events; on CUDA
+  the allocator's peak), for the CPU kernel (whose only allocations are O(N T) arrays) and for
+  the torch-op path (O(N T window), in chunks).
 
 Boxes are vehicle-sized (l in [3.5, 5.5] m, w in [1.6, 2.2] m) with random headings, spread
 over the grid; the drivable mask is made of random 4 m blocks.
@@ -164,6 +166,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         reps = args.repeats if trunc is not None else max(3, args.repeats // 4)  # ~20x the cells
         t = time_call(ellipse_loss, wp, mask, grid, trunc, reps)
         mem = peak_memory(ellipse_loss, wp, mask, grid, trunc)
+        use_numba = ellipse_module.USE_NUMBA
+        ellipse_module.USE_NUMBA = False  # the torch-op path, as used on GPUs
+        try:
+            t_torch = time_call(ellipse_loss, wp, mask, grid, trunc, max(3, args.repeats // 4))
+            mem_torch = peak_memory(ellipse_loss, wp, mask, grid, trunc)
+        finally:
+            ellipse_module.USE_NUMBA = use_numba
         rows.append(
             {
                 "grid": name,
@@ -173,6 +182,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 "truncation": trunc,
                 "fast_ms": 1e3 * t,
                 "peak_mib": mem / 2**20,
+                "torch_path_ms": 1e3 * t_torch,
+                "torch_path_peak_mib": mem_torch / 2**20,
                 "window_cells": window_cells(wp, grid, truncation=trunc),
             }
         )
@@ -196,12 +207,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     print()
     print("fast, 64 x 30 waypoints")
-    print(f"  {'grid':6} {'dtype':9} {'trunc':6} {'time [ms]':>10} {'peak [MiB]':>11} {'cells':>7}")
+    print(
+        f"  {'grid':6} {'dtype':9} {'trunc':6} {'time [ms]':>10} {'peak [MiB]':>11} "
+        f"{'cells':>7} {'torch-path [ms]':>16} {'torch-path peak [MiB]':>22}"
+    )
     for r in rows:
         trunc = "none" if r["truncation"] is None else f"{r['truncation']:g}"
         print(
             f"  {r['grid']:6} {r['dtype']:9} {trunc:6} {r['fast_ms']:10.2f} "
-            f"{r['peak_mib']:11.1f} {r['window_cells']:7.0f}"
+            f"{r['peak_mib']:11.1f} {r['window_cells']:7.0f} {r['torch_path_ms']:16.2f} "
+            f"{r['torch_path_peak_mib']:22.1f}"
         )
     result = {
         "benchmark": "bench_losses",
