@@ -80,8 +80,9 @@ ROW_GROUP_FRAMES = 10
 #: Name of the maps-table row that carries the static structures.
 STRUCTURES_LAYER = "structures"
 
-#: zstd level used for every column.
-ZSTD_LEVEL = 3
+#: zstd level of every column (whole frames file of a 20 s urban scene at the cpu preset: 57.5 kB
+#: per frame at level 3, 56.4 at 6, for 0.7 ms more per frame).
+ZSTD_LEVEL = 6
 
 _F3 = pa.list_(pa.float64(), 3)
 _F5 = pa.list_(pa.float64(), 5)
@@ -117,9 +118,15 @@ MAPS_SCHEMA = pa.schema(
     ]
 )
 
-#: Columns written without a dictionary: range images hold too many distinct values for one to
-#: help (measured: 39 kB/frame with, 28 kB without at the cpu preset); intensity keeps it (20 vs 29).
-_NO_DICTIONARY = ("range_cm",)
+#: Leaf columns written with a dictionary, by leaf path (a top-level name does not reach a list's
+#: values). Measured on a 20 s urban scene at the cpu preset, bytes per frame: intensity 31.1 kB
+#: PLAIN, 25.0 kB with one; range images (too many distinct values) and the short per-frame
+#: actor lists (under 1 kB per frame in all) came out smaller without.
+_DICTIONARY = ("scene_id", "scene_seed", "frame", "time_s", "intensity.list.element")
+
+#: Range images are stored BYTE_STREAM_SPLIT (Parquet 2.11; pyarrow >= 17 reads it): the high
+#: bytes of neighbouring ranges repeat, so zstd packs them apart from the noisy low bytes.
+_ENCODINGS = {"range_cm.list.element": "BYTE_STREAM_SPLIT"}
 
 
 def encode_range_image(range_m: np.ndarray) -> np.ndarray:
@@ -344,6 +351,17 @@ def scene_to_tables(
     return _frames_table(scene, scene_id, timings), _maps_table(scene, scene_id)
 
 
+def _leaf_paths(schema: pa.Schema) -> list[str]:
+    """Parquet leaf column paths of an arrow schema (``a``, ``b.list.element``, ...)."""
+
+    def walk(prefix: str, t: pa.DataType) -> list[str]:
+        if pa.types.is_list(t) or pa.types.is_fixed_size_list(t):
+            return walk(f"{prefix}.list.element", t.value_type)
+        return [prefix]
+
+    return [leaf for f in schema for leaf in walk(f.name, f.type)]
+
+
 def write_parquet_bytes(table: pa.Table, *, frames: bool) -> bytes:
     """Serialize a table deterministically (fixed row groups, zstd, no time-dependent fields)."""
     sink = io.BytesIO()
@@ -353,7 +371,11 @@ def write_parquet_bytes(table: pa.Table, *, frames: bool) -> bytes:
         row_group_size=ROW_GROUP_FRAMES if frames else 1024,
         compression="zstd",
         compression_level=ZSTD_LEVEL,
-        use_dictionary=[c for c in table.column_names if c not in _NO_DICTIONARY],
+        use_dictionary=[c for c in _leaf_paths(table.schema) if c in _DICTIONARY],
+        column_encoding={
+            k: v for k, v in _ENCODINGS.items() if k.split(".")[0] in table.column_names
+        }
+        or None,
         write_statistics=True,
     )
     return sink.getvalue()
