@@ -14,6 +14,13 @@ validation split (said so in the results).
 
 Runs are kept under ``--work`` and reused when complete, so an interrupted comparison continues.
 Writes ``OUT/results.md`` and ``OUT/results.json``.
+
+GPU users, the paper's setup (150 m x 100 m at 0.16 m, T_h = 10)::
+
+    scenegym generate --scenario urban --scenes 200 --seed 0 --preset paper --out data/paper
+    scenegym generate --scenario urban --scenes 40 --seed 1000 --preset paper --out data/paper_test
+    agents compare --preset paper --device cuda --bf16 --steps 20000 --batch-size 8 \
+        --data data/paper --test-data data/paper_test --out docs/paper
 """
 
 from __future__ import annotations
@@ -77,6 +84,8 @@ class CompareConfig:
     """'cpu' or 'cuda'."""
     bf16: bool = False
     """bf16 autocast for training."""
+    preset: str = "cpu"
+    """BEV preset of the model; must match the dataset's ('paper' for GPU users)."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -126,7 +135,12 @@ class _Runner:
         base = TrainConfig()
         self.steps = cfg.steps or (2 if cfg.quick else base.steps)
         self.batch_size = cfg.batch_size or (2 if cfg.quick else base.batch_size)
-        self.model = QUICK_MODEL if cfg.quick else base.model
+        self.model = dataclasses.replace(
+            QUICK_MODEL if cfg.quick else base.model,
+            preset=cfg.preset,
+            lidar_channels=0,
+            map_channels=0,
+        )
         self.trained = 0
         self.train_seconds: list[float] = []
 
@@ -142,7 +156,8 @@ class _Runner:
 
     def train_config(self, kind: str, truncation: str, lam: float | None, seed: int) -> TrainConfig:
         lam_s = "default" if lam is None else f"{lam:g}"
-        name = f"{kind}_t{truncation}_l{lam_s}_s{seed}"
+        tag = "_quick" if self.cfg.quick else ""
+        name = f"{kind}_t{truncation}_l{lam_s}_s{seed}_n{self.steps}_b{self.batch_size}{tag}"
         return TrainConfig(
             data=self.cfg.data,
             out=str(self.work / name),

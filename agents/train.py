@@ -4,6 +4,11 @@ Reads top to bottom: parse the config, seed everything, open the dataset, build 
 optimizer, resume if asked, then loop: batch -> named loss terms -> check finite -> step ->
 log -> checkpoint. Runs the same on CUDA, and under ``torchrun`` as DDP (gloo on the CPU).
 
+GPU / the paper's preset: generate the dataset with ``scenegym generate --preset paper`` and
+train with ``agents train --model.preset paper --device cuda --bf16 --batch-size 8 --steps 20000
+--model.widths 64 128 192 --model.fpn-channels 128``; ``torchrun --nproc_per_node N -m
+agents.train ...`` runs DDP (nccl on CUDA, gloo on the CPU), ``--batch-size`` per process.
+
 Reproducibility: the data order is a pure function of ``(seed, step)`` and every RNG state is
 in the checkpoint, so a killed run continued with ``--resume`` ends with the same weights and
 the same metrics as a straight run.

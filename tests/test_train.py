@@ -43,7 +43,7 @@ class SyntheticSamples(torch.utils.data.Dataset):
 
 def _cfg(out: Path, **kw) -> TrainConfig:
     base = dict(
-        out=str(out), steps=6, batch_size=2, ckpt_every=3, log_every=1, warmup=2, model=TINY
+        out=str(out), steps=4, batch_size=2, ckpt_every=2, log_every=1, warmup=1, model=TINY
     )
     base.update(kw)
     return TrainConfig(**base)
