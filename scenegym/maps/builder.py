@@ -389,7 +389,7 @@ class MapBuilder:
     def lane_ring(self, lane: AbstractLane, extra: float = 0.0) -> np.ndarray:
         from scenegym.maps.lanes import lane_polygon_ring
 
-        return lane_polygon_ring(lane, float(lane.width_at(0.0)) + 2 * extra)
+        return lane_polygon_ring(lane, float(lane.width_at(0.0)) + 2 * extra, extend=JOIN_OVERLAP)
 
     # -- road segments -------------------------------------------------------------------------
     def road_segment(

@@ -132,11 +132,15 @@ def lane_headings(lane: AbstractLane, s: np.ndarray) -> np.ndarray:
 
 
 def lane_polygon_ring(
-    lane: AbstractLane, width: float | None = None, step: float = 2.0
+    lane: AbstractLane, width: float | None = None, step: float = 2.0, extend: float = 0.0
 ) -> np.ndarray:
-    """Closed outline of a lane surface: float64 ``[2N, 2]`` (left edge forward, right edge back)."""
+    """Closed outline of a lane surface: float64 ``[2N, 2]`` (left edge forward, right edge back).
+
+    ``extend`` lengthens the surface at both ends [m] (so that consecutive pieces overlap).
+    """
     w = float(lane.width_at(0.0)) if width is None else float(width)
     s = lane_stations(lane, step)
+    s = np.concatenate([[s[0] - extend], s[1:-1], [s[-1] + extend]])
     left = sample_lane(lane, s, w / 2)
     right = sample_lane(lane, s, -w / 2)
     return np.concatenate([left, right[::-1]], axis=0)

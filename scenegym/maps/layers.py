@@ -42,7 +42,8 @@ def build_layers(b: MapBuilder) -> dict:
     junction = _polys(b.junction_surfaces) + [
         p.buffer(0.05, join_style="mitre") for p in b.junction_polygons
     ]
-    drivable = fill_small_holes(shapely.union_all(road + junction, grid_size=1e-3))
+    # Pieces overlap by a few centimetres at their joins, so a plain union is seamless.
+    drivable = fill_small_holes(shapely.union_all(road + junction))
     lane_polys, centers, edges = [], [], []
     for info in b.lanes.values():
         lane = info.lane
@@ -55,11 +56,14 @@ def build_layers(b: MapBuilder) -> dict:
         centers.append(c)
         edges.append(left)
         edges.append(right)
-    parking = shapely.union_all(_polys(b.parking_surfaces), grid_size=1e-3)
-    parking = parking.difference(drivable) if not parking.is_empty else parking
-    sidewalks = shapely.union_all(_polys(b.sidewalk_surfaces), grid_size=1e-3)
+    parking = shapely.union_all(_polys(b.parking_surfaces))
+    if not parking.is_empty:
+        parking = parking.difference(drivable)
+    sidewalks = shapely.union_all(_polys(b.sidewalk_surfaces))
     if not sidewalks.is_empty:
-        sidewalks = sidewalks.difference(shapely.union_all([drivable, parking]))
+        sidewalks = sidewalks.difference(drivable)
+        if not parking.is_empty:
+            sidewalks = sidewalks.difference(parking)
     layers = {
         "drivable": drivable,
         "lane_surfaces": shapely.MultiPolygon([shapely.Polygon(r) for r in lane_polys]),
@@ -68,9 +72,7 @@ def build_layers(b: MapBuilder) -> dict:
         if b.markings
         else shapely.MultiLineString(),
         "centerlines": shapely.MultiLineString(centers),
-        "junctions": shapely.union_all(junction, grid_size=1e-3)
-        if junction
-        else shapely.MultiPolygon(),
+        "junctions": shapely.union_all(junction) if junction else shapely.MultiPolygon(),
         "parking": parking,
         "sidewalks": sidewalks,
     }
@@ -161,11 +163,13 @@ def build_structures(b: MapBuilder, layers: dict, density: float) -> Structures:
     z_a = np.asarray(zs, dtype=np.float64)
     mat_a = np.asarray(mats, dtype=np.int64)
     polys = _box_polys(boxes_a)
-    paved = shapely.union_all(
-        [layers["drivable"].buffer(0.5, quad_segs=2), layers["parking"], layers["sidewalks"]]
-    )
-    shapely.prepare(paved)
-    ok = ~shapely.intersects(paved, polys)
+    grown = _box_polys(boxes_a + np.array([0.0, 0.0, 1.0, 1.0, 0.0]))  # 0.5 m clear of the road
+    ok = np.ones(len(polys), dtype=bool)
+    for name, test in (("drivable", grown), ("parking", polys), ("sidewalks", polys)):
+        geom = layers[name]
+        if not geom.is_empty:
+            shapely.prepare(geom)
+            ok &= ~shapely.intersects(geom, test)
     # Greedy: keep each structure unless it overlaps an already kept one.
     tree = shapely.STRtree(polys)
     keep = np.zeros(len(polys), dtype=bool)

@@ -231,7 +231,16 @@ class TrafficSimulation:
         # Initial moving traffic on ordinary lanes.
         spacing = 100.0 / cfg.density if cfg.density > 0 else math.inf
         for idx, info in m.lanes.items():
-            if info.junction or info.ending or info.length < 12 or not math.isfinite(spacing):
+            if info.ending or info.length < 8 or not math.isfinite(spacing):
+                continue
+            if info.junction and info.movement in ("left", "right", "uturn"):
+                # Some vehicles start in the middle of a turn; the approach has the rest.
+                if rng.random() > 0.8 or not info.successors:
+                    continue
+                s = float(rng.uniform(0.0, 0.2 * info.length))
+                self._try_place(idx, info, s)
+                continue
+            if info.junction:
                 continue
             s = float(rng.uniform(0.0, spacing))
             while s < info.length - 6.0:
@@ -263,12 +272,31 @@ class TrafficSimulation:
             if len(self.pullouts) >= cfg.pullouts:
                 break
             aid = candidates[int(k)]
+            if aid not in self.parked_ids:  # cleared away for another pull-out
+                continue
             plan = self._plan_pullout(aid)
             if plan is None:
                 continue
             plan["t_start"] = float(rng.uniform(0.5, max(0.6, horizon - 9.0)))
             self.pullouts.append(plan)
         self.road.refresh()
+
+    def _try_place(self, idx: LaneIndex, info, s: float) -> None:
+        """Place a vehicle at station ``s`` of lane ``idx`` if it is clear of everything."""
+        rng = self.rng
+        cls = sample_class(self.config.class_mix, rng)
+        if (not info.long_ok or info.junction) and cls in ("truck", "bus"):
+            cls = "car"
+        size = sample_size(cls, rng)
+        if s <= size[0] / 2 + 1.0 and not info.junction:
+            return
+        lane = info.lane
+        speed = lane.speed_limit * float(rng.uniform(0.5, 0.8))
+        p = lane.position(s, 0.0)
+        box = np.array([p[0], p[1], size[0], size[1], float(wrap_angle(lane.heading_at(s)))])
+        if self._clear(box, 2.0 + 0.6 * speed, 0.2):
+            actor = self._new_actor(cls, "vehicle", size)
+            self._make_vehicle(actor, idx, s, speed)
 
     def _plan_pullout(self, aid: int) -> dict | None:
         """A path from the parking slot of actor ``aid`` into its curb lane, clear of the other
@@ -297,7 +325,8 @@ class TrafficSimulation:
             ob = np.array([self.actors[i].parked_box for i in others])
             hit = boxes_overlap(boxes[:, None, :], ob[None, :, :]).any(0)
             blockers = [others[k] for k in np.flatnonzero(hit)]
-            if len(blockers) > 2:
+            planned = {p["actor"] for p in self.pullouts}
+            if len(blockers) > 2 or planned.intersection(blockers):
                 return None
             for i in blockers:
                 self.parked_ids.remove(i)
@@ -644,14 +673,19 @@ class TrafficSimulation:
             if plan["started"] or t < plan["t_start"]:
                 continue
             actor = self.actors[plan["actor"]]
-            # Wait until nothing approaches the slot.
+            # Wait until no vehicle on the curb lane (or beside it) is near or closing in.
+            lane = self.map.network.get_lane(plan["lane"])
+            s_slot = lane.local_coordinates(plan["p0"])[0]
             p0 = plan["p0"]
             blocked = False
             for v in self.road.vehicles:
-                rel = p0 - v.position
-                dist = float(np.linalg.norm(rel))
-                toward = float(rel @ np.array([math.cos(v.heading), math.sin(v.heading)]))
-                if dist < 16.0 or (toward > 0 and dist < 12.0 + 5.0 * v.speed):
+                lon, lat = lane.local_coordinates(v.position)
+                if (
+                    abs(lat) > 1.6 * lane.width
+                    or abs(math.remainder(v.heading - lane.heading_at(lon), 2 * math.pi)) > 1.0
+                ):
+                    continue
+                if s_slot - 12.0 - 4.0 * v.speed < lon < s_slot + 22.0:
                     blocked = True
                     break
             if blocked:

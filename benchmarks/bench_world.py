@@ -1,0 +1,140 @@
+"""World benchmark: time per scene by scenario, split into map build and traffic ticks.
+
+The traffic is compared with highway-env's own ``Road.act`` + ``Road.step`` driving the same
+vehicles (same network, positions, speeds, lanes and per-instance sizes) as plain highway-env
+``IDMVehicle``s, measured in the same run.
+
+Usage::
+
+    python benchmarks/bench_world.py [--scenarios urban,highway] [--seeds 3] [--ticks 100]
+        [--duration 20] [--json]
+
+Targets: map build < 50 ms; traffic ticks/s >= 0.8x highway-env's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
+from tqdm import tqdm
+
+from scenegym.scenario import load_scenario
+from scenegym.traffic.simulation import TrafficSimulation
+from scenegym.traffic.vehicles import PullOutVehicle
+from scenegym.world import DT, build_scene_map, generate_scene
+
+
+def bare_highway_env_road(sim: TrafficSimulation) -> Road:
+    """A plain highway-env road with IDM/MOBIL copies of ``sim``'s current vehicles."""
+    road = Road(
+        network=sim.map.network,
+        vehicles=[],
+        np_random=np.random.default_rng(0),
+        neighbour_vehicles_connected_lanes=True,
+    )
+    for v in sim.road.vehicles:
+        if isinstance(v, PullOutVehicle):
+            continue
+        c = IDMVehicle(
+            road,
+            v.position.copy(),
+            heading=v.heading,
+            speed=v.speed,
+            target_lane_index=v.target_lane_index,
+            target_speed=v.target_speed,
+        )
+        c.LENGTH, c.WIDTH = v.LENGTH, v.WIDTH
+        c.diagonal = float(np.hypot(c.LENGTH, c.WIDTH))
+        road.vehicles.append(c)
+    return road
+
+
+def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
+    sc = load_scenario(name)
+    build_ms, ours_tps, bare_tps, scene_s, n_vehicles = [], [], [], [], []
+    for seed in range(seeds):
+        t0 = time.perf_counter()
+        road_map = build_scene_map(sc, seed, duration)
+        build_ms.append((time.perf_counter() - t0) * 1e3)
+        sim = TrafficSimulation(road_map, sc.traffic, seed=seed * 1000, dt=DT, n_frames=ticks + 1)
+        sim.populate()
+        sim.frame = 0
+        sim._log()
+        bare = bare_highway_env_road(sim)  # same vehicles, same starting state
+        n_vehicles.append(len(bare.vehicles))
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            bare.act()
+            bare.step(DT)
+        bare_tps.append(ticks / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            sim.tick()
+        ours_tps.append(ticks / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        generate_scene(name, seed=seed, duration_s=duration)
+        scene_s.append(time.perf_counter() - t0)
+    ours, bare_ = statistics.median(ours_tps), statistics.median(bare_tps)
+    return {
+        "scenario": name,
+        "map_build_ms": statistics.median(build_ms),
+        "vehicles": statistics.median(n_vehicles),
+        "ticks_per_s": ours,
+        "highway_env_ticks_per_s": bare_,
+        "ratio": ours / bare_,
+        "scene_s": statistics.median(scene_s),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--scenarios", default="urban,highway,roundabout,intersection,parking_merge"
+    )
+    parser.add_argument("--seeds", type=int, default=2, help="maps per scenario")
+    parser.add_argument("--ticks", type=int, default=60, help="ticks timed per traffic run")
+    parser.add_argument("--duration", type=float, default=20.0, help="scene duration [s]")
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+    args = parser.parse_args(argv)
+    rows = [
+        bench_scenario(name, args.seeds, args.ticks, args.duration)
+        for name in tqdm(args.scenarios.split(","), desc="scenarios", file=sys.stderr)
+    ]
+    header = (
+        f"{'scenario':<14}{'map ms':>9}{'vehicles':>10}{'ticks/s':>10}{'hw-env t/s':>12}"
+        f"{'ratio':>8}{'scene s':>9}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(
+            f"{r['scenario']:<14}{r['map_build_ms']:>9.1f}{r['vehicles']:>10.0f}"
+            f"{r['ticks_per_s']:>10.1f}{r['highway_env_ticks_per_s']:>12.1f}{r['ratio']:>8.2f}"
+            f"{r['scene_s']:>9.2f}"
+        )
+    summary = {
+        "benchmark": "world",
+        "duration_s": args.duration,
+        "rows": rows,
+        "map_build_ms_max": max(r["map_build_ms"] for r in rows),
+        "ratio_min": min(r["ratio"] for r in rows),
+        "targets": {"map_build_ms": 50.0, "ratio": 0.8},
+    }
+    print(
+        f"map build max {summary['map_build_ms_max']:.1f} ms (target < 50); "
+        f"traffic ratio min {summary['ratio_min']:.2f} (target >= 0.8)"
+    )
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

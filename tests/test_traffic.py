@@ -1,0 +1,181 @@
+"""Traffic: box overlap tests, the pruned highway-env neighbour search, sizes, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from highway_env.road.road import Road
+
+from scenegym.scenario import load_scenario
+from scenegym.scene import ACTOR_CLASSES
+from scenegym.traffic import (
+    ACTOR_SPECS,
+    TrafficSimulation,
+    boxes_overlap,
+    boxes_overlap_reference,
+    overlapping_pairs,
+    sample_size,
+)
+from scenegym.traffic.conflicts import corners_overlap
+from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle, lane_hits
+from scenegym.world import build_scene_map
+
+
+def _random_boxes(rng, n):
+    return np.column_stack(
+        [
+            rng.uniform(-4, 4, (n, 2)),
+            rng.uniform(1, 6, n),
+            rng.uniform(0.5, 3, n),
+            rng.uniform(-math.pi, math.pi, n),
+        ]
+    )
+
+
+def test_boxes_overlap_matches_shapely():
+    rng = np.random.default_rng(0)
+    a, b = _random_boxes(rng, 400), _random_boxes(rng, 400)
+    fast = boxes_overlap(a, b)
+    ref = boxes_overlap_reference(a, b)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0.1 < fast.mean() < 0.9
+    # Touching boxes do not overlap; a hair of overlap does.
+    box = np.array([[0.0, 0.0, 4.0, 2.0, 0.0]])
+    assert not boxes_overlap(box, box + [4.0, 0, 0, 0, 0])[0]
+    assert boxes_overlap(box, box + [3.99, 0, 0, 0, 0])[0]
+
+
+def test_corners_overlap_matches_boxes_overlap():
+    from scenegym.geometry import box_corners
+
+    rng = np.random.default_rng(1)
+    a, b = _random_boxes(rng, 300), _random_boxes(rng, 300)
+    got = corners_overlap(box_corners(a), box_corners(b), a[:, 4], b[:, 4])
+    np.testing.assert_array_equal(got, boxes_overlap(a, b))
+
+
+def test_overlapping_pairs_matches_all_pairs():
+    rng = np.random.default_rng(2)
+    boxes = _random_boxes(rng, 30) * [3, 3, 1, 1, 1]
+    valid = rng.random(30) < 0.8
+    boxes[~valid] = np.nan
+    got = {tuple(p) for p in overlapping_pairs(boxes, valid).tolist()}
+    want = {
+        (i, j)
+        for i in range(30)
+        for j in range(i + 1, 30)
+        if valid[i] and valid[j] and boxes_overlap_reference(boxes[i : i + 1], boxes[j : j + 1])[0]
+    }
+    assert got == want
+
+
+@pytest.mark.parametrize("name", ACTOR_CLASSES)
+def test_actor_sizes_are_realistic(name):
+    rng = np.random.default_rng(3)
+    spec = ACTOR_SPECS[name]
+    for _ in range(50):
+        length, width, height = sample_size(name, rng)
+        assert spec.length[0] <= length <= spec.length[1]
+        assert spec.width[0] <= width <= spec.width[1]
+        assert spec.height[0] <= height <= spec.height[1]
+        assert length > width
+
+
+@pytest.fixture(scope="module")
+def urban_sim():
+    sc = load_scenario("urban")
+    m = build_scene_map(sc, 1, 4.0)
+    sim = TrafficSimulation(m, sc.traffic, seed=1, n_frames=40)
+    sim.populate()
+    sim.frame = 0
+    sim._log()
+    for _ in range(25):
+        sim.tick()
+    return sim
+
+
+def test_pruned_neighbour_search_matches_highway_env(urban_sim):
+    road = urban_sim.road
+    road.refresh()
+    assert road.neighbour_vehicles_connected_lanes
+    checked = 0
+    for v in road.vehicles:
+        for idx in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
+            assert road.neighbour_vehicles(v, idx) == Road.neighbour_vehicles(road, v, idx)
+            checked += 1
+    assert checked > 20
+
+
+def test_lane_hits_match_on_lane(urban_sim):
+    road = urban_sim.road
+    pos = np.array([v.position for v in road.vehicles])
+    for info in list(urban_sim.map.lanes.values())[::3]:
+        lane = info.lane
+        idx, lon = lane_hits(lane, pos)
+        ref = [i for i, p in enumerate(pos) if lane.on_lane(p, margin=1)]
+        assert idx.tolist() == ref
+        for i, s in zip(idx, lon):
+            assert s == pytest.approx(lane.local_coordinates(pos[i])[0], abs=1e-9)
+
+
+def test_local_lane_tracking_agrees_with_global_search(urban_sim):
+    """Off junctions, the candidate-lane lookup finds highway-env's globally closest lane."""
+    net = urban_sim.map.network
+    n = 0
+    for v in urban_sim.road.vehicles:
+        if isinstance(v, PullOutVehicle) or urban_sim.map.lanes[v.lane_index].junction:
+            continue
+        glob = net.get_closest_lane_index(v.position, v.heading)
+        if urban_sim.map.lanes[glob].junction:
+            continue
+        assert v.lane_index == glob or net.get_lane(v.lane_index).distance_with_heading(
+            v.position, v.heading
+        ) == pytest.approx(net.get_lane(glob).distance_with_heading(v.position, v.heading))
+        n += 1
+    assert n > 10
+
+
+def test_vehicles_are_highway_env_idm_with_consistent_sizes(urban_sim):
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    vs = [v for v in urban_sim.road.vehicles if not isinstance(v, PullOutVehicle)]
+    assert vs and all(isinstance(v, (SceneVehicle, IDMVehicle)) for v in vs)
+    for v in vs:
+        actor = urban_sim.actors[v.actor_id]
+        assert v.LENGTH == actor.length and v.WIDTH == actor.width
+        assert v.diagonal == pytest.approx(math.hypot(v.LENGTH, v.WIDTH))
+    assert len({v.LENGTH for v in vs}) == len(vs)  # per instance, not per class
+    ego = [v for v in vs if v.is_ego]
+    assert len(ego) == 1 and ego[0].actor_id == 0
+
+
+def test_simulation_is_deterministic():
+    sc = load_scenario("intersection")
+    m = build_scene_map(sc, 2, 3.0)
+    logs = [TrafficSimulation(m, sc.traffic, seed=7, n_frames=30).run() for _ in range(2)]
+    np.testing.assert_array_equal(logs[0].boxes, logs[1].boxes)
+    np.testing.assert_array_equal(logs[0].actor_ids, logs[1].actor_ids)
+    other = TrafficSimulation(m, sc.traffic, seed=8, n_frames=30).run()
+    assert other.boxes.shape != logs[0].boxes.shape or not np.array_equal(
+        np.nan_to_num(other.boxes), np.nan_to_num(logs[0].boxes)
+    )
+
+
+def test_spawn_and_exit():
+    """Vehicles enter at map entries and leave at exits; ids are never reused."""
+    sc = load_scenario("roundabout")
+    m = build_scene_map(sc, 0, 12.0)
+    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=120)
+    log = sim.run()
+    first = np.argmax(log.valid, axis=0)
+    last = log.valid.shape[0] - 1 - np.argmax(log.valid[::-1], axis=0)
+    spawned = (first > 0) & ~log.parked
+    left = (last < log.valid.shape[0] - 1) & log.valid.any(0)
+    assert spawned.any() and left.any()
+    # A track is contiguous: an actor never comes back.
+    for a in range(log.valid.shape[1]):
+        idx = np.flatnonzero(log.valid[:, a])
+        assert len(idx) == 0 or (np.diff(idx) == 1).all()
+    assert len(set(log.actor_ids.tolist())) == len(log.actor_ids)
