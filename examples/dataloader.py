@@ -55,8 +55,13 @@ def main() -> None:
             for key, value in batch.items():
                 print(f"  {key:<16} {str(value.dtype):<14} {tuple(value.shape)}")
             actors = int(batch["gt_valid"].sum())
-            inside = float(batch["gt_inside"][batch["gt_future_valid"]].mean())
-            print(f"  first batch: {actors} actors, {inside:.0%} of future boxes in-road (I*)")
+            parked = int(batch["gt_parked"].sum())
+            moving = batch["gt_future_valid"] & ~batch["gt_parked"][..., None]
+            inside = float(batch["gt_inside"][moving].mean()) if moving.any() else float("nan")
+            print(
+                f"  first batch: {actors} actors ({parked} parked); {inside:.0%} of the moving "
+                "actors' future boxes are in-road (I*)"
+            )
     print(f"{n} samples in {time.perf_counter() - t0:.1f} s")
 
 

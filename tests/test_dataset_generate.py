@@ -126,6 +126,14 @@ def test_refusals(clean: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str
     err = capsys.readouterr().err
     assert "mars" in err and "urban" in err
     assert not (tmp_path / "m").exists()
+    # a complete directory whose shard went missing is not silently "complete"
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(clean, broken)
+    (broken / "maps" / "shard-00001.parquet").unlink()
+    assert generate_main([*ARGS, "--out", str(broken)]) == 2
+    assert "maps/shard-00001.parquet" in capsys.readouterr().err
     with pytest.raises(ValueError, match="workers"):
         generate_dataset(tmp_path / "w", CONFIG, workers=0)
     with pytest.raises(ValueError, match="backend"):

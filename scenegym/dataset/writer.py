@@ -264,6 +264,14 @@ def _prepare(root: Path, config: GenerateConfig) -> str | None:
                 f"{str(root)!r} already holds a dataset generated with {manifest['config']}, "
                 f"not {config.to_dict()}; choose another --out"
             )
+        for shard in manifest["shards"]:
+            for key, size_key in (("frames", "bytes"), ("maps", "map_bytes")):
+                path = root / shard[key]
+                if not path.exists() or path.stat().st_size != shard[size_key]:
+                    raise DatasetError(
+                        f"{str(root)!r} is a complete dataset whose shard {shard[key]} is missing "
+                        f"or was modified; run 'scenegym info {root}' and regenerate it elsewhere"
+                    )
         (root / PLAN_NAME).unlink(missing_ok=True)  # left by a run killed after the manifest
         return "complete"
     plan_path = root / PLAN_NAME
