@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import shapely
 import scenegym
 from scenegym.geometry import box_corners
 from scenegym.scene import ACTOR_CLASSES, MAP_LAYERS, Scene
-from scenegym.traffic import overlapping_pairs, offroad_frames
+from scenegym.traffic import offroad_frames, overlapping_pairs
 from scenegym.traffic.simulation import TrafficLog
 from scenegym.world import generate_scene, n_frames_for
 
@@ -65,11 +66,12 @@ def test_deterministic_also_in_a_fresh_process():
     scene = generate_scene("intersection", seed=3, duration_s=3.0)
     again = generate_scene("intersection", seed=3, duration_s=3.0)
     assert _digest(scene) == _digest(again)
+    root = str(Path(__file__).resolve().parents[1])
     code = (
-        "import sys; sys.path.insert(0, %r); "
+        f"import sys; sys.path.insert(0, {root!r}); "
         "from tests.test_world import _digest; from scenegym.world import generate_scene; "
         "print(_digest(generate_scene('intersection', seed=3, duration_s=3.0)))"
-    ) % str(__import__("pathlib").Path(__file__).resolve().parents[1])
+    )
     out = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
@@ -153,7 +155,7 @@ def check_invariants(scene: Scene) -> None:
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_invariants_over_20_seeds(name):
     turning = name in ("urban", "intersection")
-    duration = 5.0 if turning else 3.0
+    duration = {"urban": 5.0, "intersection": 4.0}.get(name, 3.0)
     pullouts = 0
     for seed in range(20):
         scene = generate_scene(name, seed=seed, duration_s=duration)

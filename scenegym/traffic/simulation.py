@@ -244,20 +244,7 @@ class TrafficSimulation:
                 continue
             s = float(rng.uniform(0.0, spacing))
             while s < info.length - 6.0:
-                cls = sample_class(cfg.class_mix, rng)
-                if not info.long_ok and cls in ("truck", "bus"):
-                    cls = "car"
-                size = sample_size(cls, rng)
-                if s > size[0] / 2 + 1.0:
-                    lane = info.lane
-                    speed = lane.speed_limit * float(rng.uniform(0.5, 0.8))
-                    p = lane.position(s, 0.0)
-                    box = np.array(
-                        [p[0], p[1], size[0], size[1], float(wrap_angle(lane.heading_at(s)))]
-                    )
-                    if self._clear(box, 2.0 + 0.6 * speed, 0.2):
-                        actor = self._new_actor(cls, "vehicle", size)
-                        self._make_vehicle(actor, idx, s, speed)
+                self._try_place(idx, info, s)
                 s += spacing * float(rng.uniform(0.6, 1.4))
         # Pull-outs.
         candidates = [
