@@ -89,6 +89,7 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
         "ticks_per_s": ours,
         "highway_env_ticks_per_s": bare_,
         "ratio": ours / bare_,
+        "traffic_s_per_scene": (duration / DT) / ours,
         "scene_s": statistics.median(scene_s),
     }
 
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     header = (
         f"{'scenario':<14}{'map ms':>9}{'vehicles':>10}{'ticks/s':>10}{'hw-env t/s':>12}"
-        f"{'ratio':>8}{'scene s':>9}"
+        f"{'ratio':>8}{'traffic s':>11}{'scene s':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{r['scenario']:<14}{r['map_build_ms']:>9.1f}{r['vehicles']:>10.0f}"
             f"{r['ticks_per_s']:>10.1f}{r['highway_env_ticks_per_s']:>12.1f}{r['ratio']:>8.2f}"
-            f"{r['scene_s']:>9.2f}"
+            f"{r['traffic_s_per_scene']:>11.2f}{r['scene_s']:>9.2f}"
         )
     summary = {
         "benchmark": "world",

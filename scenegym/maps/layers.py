@@ -96,7 +96,7 @@ class _Along:
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
 
     def __call__(self, s: float, off: float) -> tuple[np.ndarray, float]:
-        i = int(np.clip(np.searchsorted(self.cum, s) - 1, 0, len(self.seg) - 1))
+        i = min(max(int(np.searchsorted(self.cum, s)) - 1, 0), len(self.seg) - 1)
         t = (s - self.cum[i]) / max(self.seg_len[i], 1e-9)
         p = self.pts[i] + t * self.seg[i]
         n = self.nrm[i] / max(np.linalg.norm(self.nrm[i]), 1e-9)
