@@ -516,6 +516,14 @@ def test_scene_dataset_samples(dataset_dir: Path) -> None:
     assert sample["map"].dtype == torch.float32 and sample["map"].shape[1:] == (n_x, n_y)
     assert int(sample["scene_index"]) == 0 and int(sample["frame"]) == 7
     assert sample["lidar"].sum() > 0 and sample["drivable"].sum() > 0
+    # the sweep cache shared by consecutive samples changes nothing
+    from scenegym.dataset import make_sample
+
+    for k in (4, 5, 6):
+        s_idx, frame = train.index[k]
+        ref = make_sample(train.store.scene(s_idx), frame, preset, s_idx)
+        got = train[k]
+        assert all(bool((got[key] == ref[key]).all()) for key in ref)
     strided = SceneDataset(dataset_dir, split="all", stride=5)
     assert [f for s, f in strided.index if s == 0] == [4, 9, 14]
     loader = torch.utils.data.DataLoader(val, batch_size=4, shuffle=False)

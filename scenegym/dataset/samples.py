@@ -42,9 +42,17 @@ def split_scenes(n_scenes: int, split: str, val_fraction: float) -> list[int]:
 
 
 def make_sample(
-    scene: Scene, frame: int, preset: Preset | str, scene_index: int = 0, a_max: int = A_MAX
+    scene: Scene,
+    frame: int,
+    preset: Preset | str,
+    scene_index: int = 0,
+    a_max: int = A_MAX,
+    sweeps: dict[int, np.ndarray] | None = None,
 ) -> dict[str, torch.Tensor]:
     """The training sample of ``frame`` of ``scene`` (BEV tensors via ``scenegym.bev.featurize``).
+
+    ``sweeps`` optionally holds ``scene.lidar(f)`` point clouds by frame (a cache shared by
+    consecutive samples); the sample is the same with or without it.
 
     Returns:
         ``lidar`` float32 ``[V*T_h, n_x, n_y]``, ``map`` float32 ``[M, n_x, n_y]``, ``drivable``
@@ -54,7 +62,7 @@ def make_sample(
     from scenegym.bev import featurize
 
     preset = get_preset(preset)
-    bev = featurize(scene, frame, preset)
+    bev = featurize(scene, frame, preset, sweeps=sweeps)
     targets = make_targets(
         scene, frame, preset.grid, preset.t_future, np.asarray(bev.drivable), a_max=a_max
     )
@@ -119,11 +127,32 @@ class SceneDataset(torch.utils.data.Dataset):
         ]
         self._cache_size = max(1, int(scene_cache))
         self._scenes: collections.OrderedDict[int, Scene] = collections.OrderedDict()
+        # Point clouds of recent sweeps: samples read in order share T_h - 1 of their T_h sweeps.
+        self._sweeps: collections.OrderedDict[tuple[int, int], np.ndarray] = (
+            collections.OrderedDict()
+        )
+        self._sweep_cache_size = 4 * self.preset.t_history
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_scenes"] = collections.OrderedDict()
+        state["_sweeps"] = collections.OrderedDict()
         return state
+
+    def _sweeps_for(self, scene_index: int, scene: Scene, frame: int) -> dict[int, np.ndarray]:
+        out = {}
+        for f in range(max(0, frame - self.preset.t_history + 1), frame + 1):
+            key = (scene_index, f)
+            pts = self._sweeps.get(key)
+            if pts is None:
+                pts = scene.lidar(f)
+                self._sweeps[key] = pts
+                while len(self._sweeps) > self._sweep_cache_size:
+                    self._sweeps.popitem(last=False)
+            else:
+                self._sweeps.move_to_end(key)
+            out[f] = pts
+        return out
 
     def __len__(self) -> int:
         return len(self.index)
@@ -144,7 +173,9 @@ class SceneDataset(torch.utils.data.Dataset):
         if not -len(self) <= k < len(self):
             raise IndexError(f"sample index {k} out of range for {len(self)} samples")
         scene_index, frame = self.index[k]
-        return make_sample(self.scene(scene_index), frame, self.preset, scene_index, self.a_max)
+        scene = self.scene(scene_index)
+        sweeps = self._sweeps_for(scene_index, scene, frame)
+        return make_sample(scene, frame, self.preset, scene_index, self.a_max, sweeps=sweeps)
 
     def samples_per_scene(self) -> float:
         return len(self) / max(1, len(self.scenes)) if self.scenes else math.nan
