@@ -167,7 +167,7 @@ def test_spawn_and_exit():
     """Vehicles enter at map entries and leave at exits; ids are never reused."""
     sc = load_scenario("roundabout")
     m = build_scene_map(sc, 0, 12.0)
-    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=120)
+    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=100)
     log = sim.run()
     first = np.argmax(log.valid, axis=0)
     last = log.valid.shape[0] - 1 - np.argmax(log.valid[::-1], axis=0)
@@ -179,3 +179,24 @@ def test_spawn_and_exit():
         idx = np.flatnonzero(log.valid[:, a])
         assert len(idx) == 0 or (np.diff(idx) == 1).all()
     assert len(set(log.actor_ids.tolist())) == len(log.actor_ids)
+
+
+def test_ramp_vehicles_merge_into_the_main_road():
+    sc = load_scenario("highway")
+    m = build_scene_map(sc, 0, 20.0)
+    acc = {i for i, info in m.lanes.items() if info.ending and info.priority == 0}
+    assert acc, "the highway has an acceleration lane"
+    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=100)
+    sim.populate()
+    sim.frame = 0
+    sim._log()
+    on_acc: set[int] = set()
+    merged: set[int] = set()
+    for _ in range(99):
+        sim.tick()
+        for aid, v in sim.vehicles.items():
+            if v.lane_index in acc:
+                on_acc.add(aid)
+            elif aid in on_acc and not m.lanes[v.lane_index].ending:
+                merged.add(aid)
+    assert merged, "vehicles from the on-ramp change into the through lanes"

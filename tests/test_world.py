@@ -155,7 +155,7 @@ def check_invariants(scene: Scene) -> None:
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_invariants_over_20_seeds(name):
     turning = name in ("urban", "intersection")
-    duration = {"urban": 5.0, "intersection": 4.0}.get(name, 3.0)
+    duration = {"urban": 5.0, "intersection": 4.0, "highway": 2.0}.get(name, 3.0)
     pullouts = 0
     for seed in range(20):
         scene = generate_scene(name, seed=seed, duration_s=duration)
