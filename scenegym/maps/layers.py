@@ -77,6 +77,9 @@ def build_layers(b: MapBuilder) -> dict:
         "sidewalks": sidewalks,
     }
     assert set(layers) == set(MAP_LAYERS)
+    for name in ("drivable", "lane_surfaces", "junctions", "parking", "sidewalks"):
+        if layers[name].is_empty:  # keep the type of surface layers uniform
+            layers[name] = shapely.MultiPolygon()
     return layers
 
 
