@@ -1,0 +1,111 @@
+"""The main job: the whole scenegym pipeline on the embedded default.
+
+1. generate a small urban dataset (Parquet shards + manifest),
+2. train a vanilla (MultiXNet) model and an ellipse-loss model on it,
+3. evaluate both on the validation split (AP, l2, CtrORFP, BoxORFP at 0.8 recall),
+4. print the comparison table and write Rerun replays (.rrd) of a scene and of the predictions.
+
+Every step is the project's own command line, so what runs here is what users run. Re-running
+reuses finished steps (a complete dataset is left alone; a finished training run is kept).
+
+Usage:
+    python examples/pipeline.py [--out out/demo] [--scenes 12] [--steps 600]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+MODELS = {"vanilla": ["--loss", "vanilla"], "ellipse": ["--loss", "ellipse", "--truncation", "1"]}
+ROWS = [
+    ("ap", "AP@0.5"),
+    ("l2_avg", "l2 Avg [m]"),
+    ("l2_3s", "l2 @3s [m]"),
+    ("ctr_orfp_avg", "CtrORFP Avg"),
+    ("ctr_orfp_3s", "CtrORFP @3s"),
+    ("box_orfp_avg", "BoxORFP Avg"),
+    ("box_orfp_3s", "BoxORFP @3s"),
+]
+
+
+def run(cmd: list[str]) -> None:
+    """Run one pipeline step, echoing the command; stop the pipeline if it fails."""
+    print(f"\n$ {shlex.join(cmd)}", flush=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd)
+    if proc.returncode != 0:
+        sys.exit(f"pipeline: step failed with exit code {proc.returncode}: {shlex.join(cmd)}")
+    print(f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
+
+
+def fmt(value: object) -> str:
+    return "n/a" if value is None else f"{float(value):.4f}"  # type: ignore[arg-type]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    parser.add_argument("--scenario", default="urban", help="scenario name (default urban)")
+    parser.add_argument("--scenes", type=int, default=12, help="scenes to generate (default 12)")
+    parser.add_argument(
+        "--duration", type=float, default=20.0, help="scene length [s] (default 20)"
+    )
+    parser.add_argument(
+        "--steps", type=int, default=600, help="training steps per model (default 600)"
+    )
+    parser.add_argument("--workers", type=int, default=2, help="generation workers (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="dataset and training seed (default 0)")
+    args = parser.parse_args(argv)
+
+    out = Path(args.out)
+    data = out / "data"
+    py = sys.executable
+    t_start = time.perf_counter()
+    run([py, "-m", "scenegym.cli", "generate", "--scenario", args.scenario, "--scenes",
+         str(args.scenes), "--seed", str(args.seed), "--out", str(data), "--workers",
+         str(args.workers), "--duration", str(args.duration)])  # fmt: skip
+    run([py, "-m", "scenegym.cli", "info", str(data)])
+    replays = [out / "scene0.rrd"]
+    run([py, "-m", "scenegym.cli", "replay", str(data), "--scene", "0", "--out", str(replays[0])])
+
+    results: dict[str, dict] = {}
+    for name, flags in MODELS.items():
+        run_dir = out / "runs" / name
+        if not (run_dir / "checkpoint.pt").exists() or not (run_dir / "DONE").exists():
+            run([py, "-m", "agents.cli", "train", "--data", str(data), "--out", str(run_dir),
+                 "--steps", str(args.steps), "--seed", str(args.seed), "--resume", *flags])  # fmt: skip
+            (run_dir / "DONE").write_text("ok\n")
+        metrics_path = out / f"eval_{name}.json"
+        rrd = out / f"predictions_{name}.rrd"
+        run([py, "-m", "agents.cli", "evaluate", "--ckpt", str(run_dir), "--data", str(data),
+             "--split", "val", "--out", str(metrics_path), "--rrd", str(rrd)])  # fmt: skip
+        replays.append(rrd)
+        results[name] = json.loads(metrics_path.read_text())
+
+    print("\nEllipse loss vs vanilla (validation split, true positives at 0.8 recall)\n")
+    names = list(results)
+    print(f"| {'metric':<12} | " + " | ".join(f"{n:>9}" for n in names) + " |")
+    print(f"|{'-' * 14}|" + "|".join("-" * 11 for _ in names) + "|")
+    for key, label in ROWS:
+        cells = " | ".join(f"{fmt(results[n].get(key)):>9}" for n in names)
+        print(f"| {label:<12} | {cells} |")
+    for n in names:
+        if not results[n].get("reached_recall", True):
+            print(f"note: {n} never reached 0.8 recall (max {results[n].get('max_recall')})")
+    print("\nRerun replays (open with `rerun FILE`):")
+    for path in replays:
+        print(f"  {path}")
+    print(f"\npipeline finished in {(time.perf_counter() - t_start) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
