@@ -176,7 +176,7 @@ def test_two_envs_same_rollout_stored(stored_dir: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 
 SCENARIOS = ["urban", "highway", "roundabout", "intersection", "parking_merge"]
-SHORT_S = 3.8  # 38 frames: T_h + T_f + 3 steps
+SHORT_S = 3.6  # 36 frames: T_h + T_f + 1, two steps per episode
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

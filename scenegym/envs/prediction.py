@@ -78,7 +78,8 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
     ``future [A_MAX, T_f, 5]``, ``future_valid``, ``inside`` (I*), ``valid``, ``classes``, ``ids``,
     ``parked`` (padded, see ``scenegym.dataset.targets.make_targets``), plus ``scenario``,
     ``scene_seed``, ``scene_index`` (stored source, else -1) and ``frame``; a step adds
-    ``metrics`` of the action it scored (``score_action``).
+    ``metrics`` of the action it scored (``score_action``: l2, l2_3s, orfp_box, recall, counts,
+    the reward terms, per-detection ``orfp_flags [K, T_f]`` and ``matched_gt [K]``).
 
     Args:
         scenario: scenario of procedural episodes (``scenegym.world.generate_scene``).
@@ -89,6 +90,8 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
             kept detections and their trajectories red).
         duration_s: length of generated scenes [s] (shorter scenes make quick tests).
         reward: scoring of an action; default ``RewardConfig()``.
+        verify_dataset: check the shard checksums of ``dataset`` at construction (a corrupted
+            shard raises ``scenegym.dataset.ChecksumError`` naming it).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -102,6 +105,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         render_mode: str | None = None,
         duration_s: float = 20.0,
         reward: RewardConfig | None = None,
+        verify_dataset: bool = True,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -132,7 +136,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         if self.dataset_dir is not None:
             from scenegym.dataset.reader import open_dataset
 
-            self._store = open_dataset(self.dataset_dir)
+            self._store = open_dataset(self.dataset_dir, verify=verify_dataset)
             scenario = self._store.config.scenario
         self.scenario = _check_scenario(scenario)
 
