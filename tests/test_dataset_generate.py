@@ -195,6 +195,10 @@ def test_corrupted_generated_shard(clean: Path, tmp_path: Path) -> None:
     assert info_main([str(root)]) == 1
     with pytest.raises(ChecksumError, match="frames/shard-00002.parquet"):
         SceneDataset(root)
+    from scenegym.envs import ScenePredictionEnv
+
+    with pytest.raises(ChecksumError, match="frames/shard-00002.parquet"):
+        ScenePredictionEnv(dataset=root)
 
 
 def test_env_on_generated_dataset(clean: Path) -> None:
