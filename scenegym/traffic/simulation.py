@@ -574,14 +574,17 @@ class TrafficSimulation:
         if len(cross) == 0:
             return
         ci, cj = ii[cross], jj[cross]
-        # m[p, a, b]: i's predicted box at time a overlaps j's at time b.
+        # m[p, a, b]: i's predicted box at time a overlaps j's at time b. Bounding circles
+        # select the candidates; the separating-axis test decides.
         corners = box_corners(paths)  # [n, K, 4, 2]
-        m = corners_overlap(
-            corners[ci][:, :, None],
-            corners[cj][:, None, :],
-            paths[ci, :, 4][:, :, None],
-            paths[cj, :, 4][:, None, :],
-        )
+        gap = np.linalg.norm(paths[ci][:, :, None, :2] - paths[cj][:, None, :, :2], axis=-1)
+        cand = gap < (rad[ci] + rad[cj])[:, None, None]
+        m = np.zeros(cand.shape, dtype=bool)
+        pi, ai, bi = np.nonzero(cand)
+        if len(pi):
+            m[pi, ai, bi] = corners_overlap(
+                corners[ci[pi], ai], corners[cj[pi], bi], paths[ci[pi], ai, 4], paths[cj[pi], bi, 4]
+            )
         lag = np.abs(np.arange(k_n)[:, None] - np.arange(k_n)[None, :]) <= SYNC_LAG
         sync = (m & lag).any((1, 2))
         # Blocking: a path runs into the other's current box (without the safety margins,
