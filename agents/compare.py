@@ -126,7 +126,7 @@ class _Runner:
         self.cfg = cfg
         self.work = Path(cfg.work)
         self.work.mkdir(parents=True, exist_ok=True)
-        self.train_set = CachedDataset(open_dataset(cfg.data, "train"))
+        self.train_set = CachedDataset(open_dataset(cfg.data, "train")).fill()
         self.val_set = self._limit(CachedDataset(open_dataset(cfg.data, "val")))
         if cfg.test_data:
             self.test_set = self._limit(CachedDataset(open_dataset(cfg.test_data, "all")))

@@ -83,7 +83,11 @@ def open_dataset(path: str | os.PathLike[str], split: str) -> Dataset:
 
 
 class CachedDataset(Dataset):
-    """Keeps samples in memory after their first read; binary rasters are stored as uint8."""
+    """Keeps samples in memory after their first read; binary rasters are stored as uint8.
+
+    :meth:`fill` reads every sample once in index order: a ``SceneDataset`` keeps only a few
+    decoded scenes, so reading in a shuffled order would decode a scene for almost every sample.
+    """
 
     def __init__(self, base: Dataset) -> None:
         self.base = base
@@ -92,7 +96,7 @@ class CachedDataset(Dataset):
     def __len__(self) -> int:
         return len(self.base)  # type: ignore[arg-type]
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def _load(self, index: int) -> dict[str, torch.Tensor]:
         item = self.cache.get(index)
         if item is None:
             sample = self.base[index]
@@ -101,6 +105,21 @@ class CachedDataset(Dataset):
                 for k, v in sample.items()
             }
             self.cache[index] = item
+        return item
+
+    def fill(self, progress: bool = True) -> CachedDataset:
+        """Read (featurize) every sample once, in order; returns self."""
+        from tqdm import tqdm
+
+        for i in tqdm(range(len(self)), desc="featurize", disable=not progress, dynamic_ncols=True):
+            self._load(i)
+        return self
+
+    def scene(self, index: int) -> Any:
+        return self.base.scene(index)  # type: ignore[attr-defined]
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        item = self._load(index)
         return {k: (v.float() if k in _BINARY_KEYS else v) for k, v in item.items()}
 
 
@@ -323,7 +342,7 @@ def train(
     if dataset is None:
         dataset = open_dataset(cfg.data, cfg.split)
         if cfg.cache and cfg.workers == 0:
-            dataset = CachedDataset(dataset)
+            dataset = CachedDataset(dataset).fill(progress and rank == 0)
     model_cfg = _resolve_model_config(cfg, dataset[0])
     cfg = dataclasses.replace(cfg, model=model_cfg)
     model = build_model(model_cfg, cfg.loss_config, device, cfg.channels_last)

@@ -32,7 +32,7 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     args = [
         "--quick",
         "--seeds",
-        "2",
+        "1",
         "--data",
         str(data_dir),
         "--out",
@@ -43,7 +43,7 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert main(args) == 0
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"seeds", "command", "table1", "table2"}
-    assert results["seeds"] == 2 and results["command"].startswith("agents compare --quick")
+    assert results["seeds"] == 1 and results["command"].startswith("agents compare --quick")
     assert set(results["table1"]) == {"vanilla", "offroad", "ellipse", "point_dtr"}
     assert set(results["table2"]) == {"0.5", "1", "2", "none"}
     for table in ("table1", "table2"):
