@@ -426,27 +426,15 @@ def test_colormap_packed_matches_rgb() -> None:
     assert tuple(colormap(np.array([-9.0]), 0, 1)[0]) != tuple(colormap(np.array([9.0]), 0, 1)[0])
 
 
-@pytest.fixture
-def stored_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """A two-scene dataset written by scenegym.dataset from hand-made scenes.
-
-    ``scenegym.world`` is replaced by a stub module so that the test does not depend on the map
-    and traffic generators (and stays fast).
-    """
-    import dataclasses
-    import types
-
+@pytest.fixture(scope="module")
+def stored_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A two-scene dataset written by ``scenegym.dataset`` from real generated scenes (4 s each)."""
     from scenegym.dataset import GenerateConfig, generate_dataset
 
-    def generate_scene(scenario: str, seed: int = 0, preset: str = "cpu", **kwargs: object):
-        # 40 frames: enough for one env episode (T_h + T_f + 1 = 36 at the cpu preset).
-        return dataclasses.replace(make_scene(n_frames=40), scenario=scenario, seed=seed)
-
-    world = types.ModuleType("scenegym.world")
-    world.generate_scene = generate_scene  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "scenegym.world", world)
-    root = tmp_path / "ds"
-    generate_dataset(root, GenerateConfig("urban", scenes=2, seed=3), progress=False)
+    root = tmp_path_factory.mktemp("viz") / "ds"
+    # 4 s = 40 frames: enough for one env episode (T_h + T_f + 1 = 36 at the cpu preset).
+    config = GenerateConfig("roundabout", scenes=2, seed=3, duration_s=4.0)
+    generate_dataset(root, config, progress=False)
     return root
 
 
@@ -462,7 +450,7 @@ def test_replay_cli_from_dataset(stored_dataset: Path, tmp_path: Path) -> None:
     for entity in ("/world/ego", "/world/lidar", "/world/actors/gt", "/world/actors/gt_future"):
         assert rows[entity]["rows"] == scene.n_frames, entity
     recs = RrdReader(out).recordings()
-    assert recs[0].recording_id == f"urban-{scene.seed}-scene1"
+    assert recs[0].recording_id == f"roundabout-{scene.seed}-scene1"
     # Through the top-level dispatcher too.
     from scenegym.cli import main
 
