@@ -142,7 +142,8 @@ class _Runner:
             map_channels=0,
         )
         self.trained = 0
-        self.train_seconds: list[float] = []
+        self.train_seconds: list[float] = []  # per model, as measured when it was trained
+        self.seen: set[str] = set()
 
     def _limit(self, ds: Any) -> Any:
         n = self.cfg.eval_samples or (4 if self.cfg.quick else 0)
@@ -186,6 +187,10 @@ class _Runner:
         if split == "test" and self.test_set is self.val_set:
             split = "val"  # the same samples: one evaluation serves both
         result_path = out / f"eval_{split}.json"
+        summary_path = out / "train_summary.json"
+        if summary_path.exists() and out.name not in self.seen:
+            self.seen.add(out.name)
+            self.train_seconds.append(json.loads(summary_path.read_text())["seconds"])
         if result_path.exists():
             return json.loads(result_path.read_text())
         ckpt = out / "checkpoint.pt"
@@ -198,12 +203,15 @@ class _Runner:
                 dataclasses.replace(tcfg, resume=True), dataset=self.train_set, progress=False
             )
             self.trained += 1
-            self.train_seconds.append(summary["seconds"])
+            write_json_atomic(out / "train_summary.json", summary)
             print(
                 f"  trained {out.name}: {summary['seconds']:.1f} s, last total "
                 f"{summary['last'].get('total', float('nan')):.3f}",
                 flush=True,
             )
+        if summary_path.exists() and out.name not in self.seen:
+            self.seen.add(out.name)
+            self.train_seconds.append(json.loads(summary_path.read_text())["seconds"])
         model, _ = load_model(str(ckpt), torch.device(self.cfg.device))
         dataset = self.val_set if split == "val" else self.test_set
         result = evaluate_model(model, dataset, device=self.cfg.device, progress=False)
@@ -283,19 +291,26 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     return results
 
 
-def _cell(key: str, ms: dict[str, float | None]) -> str:
+def _cell(key: str, ms: dict[str, float | None], n: int | None = None, seeds: int = 0) -> str:
     if ms["mean"] is None:
         return "n/a"
     k = 100.0 if key in PERCENT else 1.0
-    return f"{k * ms['mean']:.3f} ± {k * (ms['std'] or 0.0):.3f}"
+    text = f"{k * ms['mean']:.3f} ± {k * (ms['std'] or 0.0):.3f}"
+    return text + (f" (n={n})" if n is not None and n < seeds else "")
 
 
-def _table(rows: dict[str, Any], label: str) -> list[str]:
+def _table(
+    rows: dict[str, Any], label: str, runs: dict[str, list[dict[str, Any]]], seeds: int
+) -> list[str]:
+    """A markdown table; ``(n=k)`` marks a mean over fewer seeds than run (the others never
+    reached 0.8 recall, so they have no prediction metrics)."""
     head = f"| {label} | " + " | ".join(METRIC_KEYS.values()) + " |"
     sep = "|" + "---|" * (len(METRIC_KEYS) + 1)
     lines = [head, sep]
     for name, metrics in rows.items():
-        lines.append(f"| {name} | " + " | ".join(_cell(k, metrics[k]) for k in METRIC_KEYS) + " |")
+        n = {k: sum(r.get(k) is not None for r in runs[name]) for k in METRIC_KEYS}
+        cells = [_cell(k, metrics[k], n[k], seeds) for k in METRIC_KEYS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -339,11 +354,23 @@ def _markdown(cfg, runner, results, chosen, selection, per_seed, vanilla_val, wa
         f"- Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs visible, torch {torch.__version__} with {torch.get_num_threads()} "
         f"threads, device {cfg.device}.",
-        f"- Runs trained in this invocation: {runner.trained}"
+        f"- Runs trained in this invocation: {runner.trained} (complete runs under --work are reused)."
         + (
-            f", mean training time {np.mean(runner.train_seconds) / 60:.2f} min per model."
+            f" Training time of the {len(runner.train_seconds)} models, as measured when each was "
+            f"trained: mean {np.mean(runner.train_seconds) / 60:.2f} min, total "
+            f"{np.sum(runner.train_seconds) / 60:.1f} min."
             if runner.train_seconds
-            else "."
+            else ""
+        ),
+        *(
+            [
+                "",
+                f"**Reduced budget**: {runner.steps} training steps per model, below the default "
+                f"{TrainConfig().steps}; the models are under-trained (see the per-seed recall "
+                "below), so these numbers exercise the harness rather than measure the effect.",
+            ]
+            if runner.steps < TrainConfig().steps and not cfg.quick
+            else []
         ),
         "",
         "Metrics (paper protocol): detection AP at BEV IoU 0.5; the score threshold where each model "
@@ -354,7 +381,8 @@ def _markdown(cfg, runner, results, chosen, selection, per_seed, vanilla_val, wa
         "",
         "## lambda selection (validation split)",
         "",
-        f"vanilla validation l2 Avg: {vanilla_val.get('l2_avg')}",
+        f"vanilla validation l2 Avg: {vanilla_val.get('l2_avg')}"
+        + ("" if cfg.lambda_grid else " (no grid searched: --no-lambda-grid, the default lambdas)"),
         "",
         "| loss | lambda | val l2 Avg [m] | val BoxORFP Avg [%] | chosen |",
         "|---|---|---|---|---|",
@@ -375,9 +403,19 @@ def _markdown(cfg, runner, results, chosen, selection, per_seed, vanilla_val, wa
         "ellipse": f"Ellipse-Loss, truncation 1 (lambda {chosen['ellipse']})",
         "point_dtr": f"Point DTR (lambda {chosen['point_dtr']})",
     }
-    lines += _table({names[k]: v for k, v in results["table1"].items()}, "model")
+    lines += _table(
+        {names[k]: v for k, v in results["table1"].items()},
+        "model",
+        {names[k]: per_seed[k] for k in results["table1"]},
+        cfg.seeds,
+    )
     lines += ["", "## Table 2: ellipse-loss truncation", ""]
-    lines += _table({f"truncation {k}": v for k, v in results["table2"].items()}, "truncation")
+    lines += _table(
+        {f"truncation {k}": v for k, v in results["table2"].items()},
+        "truncation",
+        {f"truncation {k}": per_seed[f"ellipse_t{k}"] for k in results["table2"]},
+        cfg.seeds,
+    )
     lines += [
         "",
         "## Ellipse vs vanilla (the paper: BoxORFP@3s 0.57x, CtrORFP@3s 0.46x, l2@3s 1.012x)",
