@@ -78,6 +78,8 @@ class CompareConfig:
     """Choose lambda on the validation split from a small grid; False uses the defaults."""
     l2_tolerance: float = 0.03
     """lambda selection: allowed relative l2 Avg increase over vanilla on the validation split."""
+    stride: int = 1
+    """Every this many frames of a training scene is a sample (evaluation uses every frame)."""
     eval_samples: int = 0
     """Evaluate on at most this many samples per split; 0 = all (quick: 4)."""
     device: str = "cpu"
@@ -126,7 +128,7 @@ class _Runner:
         self.cfg = cfg
         self.work = Path(cfg.work)
         self.work.mkdir(parents=True, exist_ok=True)
-        self.train_set = CachedDataset(open_dataset(cfg.data, "train")).fill()
+        self.train_set = CachedDataset(open_dataset(cfg.data, "train", cfg.stride)).fill()
         self.val_set = self._limit(CachedDataset(open_dataset(cfg.data, "val")))
         if cfg.test_data:
             self.test_set = self._limit(CachedDataset(open_dataset(cfg.test_data, "all")))
@@ -158,7 +160,10 @@ class _Runner:
     def train_config(self, kind: str, truncation: str, lam: float | None, seed: int) -> TrainConfig:
         lam_s = "default" if lam is None else f"{lam:g}"
         tag = "_quick" if self.cfg.quick else ""
-        name = f"{kind}_t{truncation}_l{lam_s}_s{seed}_n{self.steps}_b{self.batch_size}{tag}"
+        stride = f"_r{self.cfg.stride}" if self.cfg.stride != 1 else ""
+        name = (
+            f"{kind}_t{truncation}_l{lam_s}_s{seed}_n{self.steps}_b{self.batch_size}{stride}{tag}"
+        )
         return TrainConfig(
             data=self.cfg.data,
             out=str(self.work / name),
@@ -169,6 +174,7 @@ class _Runner:
             device=self.cfg.device,  # type: ignore[arg-type]
             steps=self.steps,
             batch_size=self.batch_size,
+            stride=self.cfg.stride,
             warmup=min(TrainConfig().warmup, max(0, self.steps // 10)),
             bf16=self.cfg.bf16,
             ckpt_every=max(self.steps // 2, 1),

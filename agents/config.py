@@ -218,6 +218,9 @@ class TrainConfig:
     """Dataset split to train on."""
     steps: int = 600
     """Optimizer steps."""
+    stride: int = 1
+    """Take every this many frames of a scene as a training sample (10 Hz frames are close to
+    duplicates; a stride > 1 saves memory and featurization time)."""
     batch_size: int = 4
     """Samples per step (per process under DDP)."""
     lr: float = 2e-3
@@ -261,7 +264,7 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.device must be one of ['cpu', 'cuda'], got {self.device!r}"
             )
-        for name in ("steps", "batch_size", "ckpt_every", "log_every"):
+        for name in ("steps", "batch_size", "stride", "ckpt_every", "log_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.workers < 0 or self.warmup < 0 or self.threads < 0:

@@ -56,8 +56,8 @@ class NonFiniteLossError(RuntimeError):
 
 
 # -- data --------------------------------------------------------------------------------------
-def open_dataset(path: str | os.PathLike[str], split: str) -> Dataset:
-    """Open a scenegym dataset directory.
+def open_dataset(path: str | os.PathLike[str], split: str, stride: int = 1) -> Dataset:
+    """Open a scenegym dataset directory (every ``stride``-th frame of each scene is a sample).
 
     Raises:
         FileNotFoundError: the directory (or its manifest) does not exist.
@@ -72,7 +72,7 @@ def open_dataset(path: str | os.PathLike[str], split: str) -> Dataset:
     from scenegym.dataset import SceneDataset
 
     try:
-        ds = SceneDataset(root, split=split)
+        ds = SceneDataset(root, split=split, stride=stride)
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{root} is not a scenegym dataset: {e}") from e
     except (OSError, KeyError, json.JSONDecodeError) as e:
@@ -340,7 +340,7 @@ def train(
     metrics_path = out / METRICS
 
     if dataset is None:
-        dataset = open_dataset(cfg.data, cfg.split)
+        dataset = open_dataset(cfg.data, cfg.split, cfg.stride)
         if cfg.cache and cfg.workers == 0:
             dataset = CachedDataset(dataset).fill(progress and rank == 0)
     model_cfg = _resolve_model_config(cfg, dataset[0])
