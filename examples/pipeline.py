@@ -23,14 +23,15 @@ import time
 from pathlib import Path
 
 MODELS = {"vanilla": ["--loss", "vanilla"], "ellipse": ["--loss", "ellipse", "--truncation", "1"]}
+# (key in the evaluation JSON, label, scale): AP and ORFP are fractions there, shown in percent.
 ROWS = [
-    ("ap", "AP@0.5"),
-    ("l2_avg", "l2 Avg [m]"),
-    ("l2_3s", "l2 @3s [m]"),
-    ("ctr_orfp_avg", "CtrORFP Avg"),
-    ("ctr_orfp_3s", "CtrORFP @3s"),
-    ("box_orfp_avg", "BoxORFP Avg"),
-    ("box_orfp_3s", "BoxORFP @3s"),
+    ("ap", "AP@0.5 [%]", 100.0),
+    ("l2_avg", "l2 Avg [m]", 1.0),
+    ("l2_3s", "l2 @3s [m]", 1.0),
+    ("ctr_orfp_avg", "CtrORFP Avg [%]", 100.0),
+    ("ctr_orfp_3s", "CtrORFP @3s [%]", 100.0),
+    ("box_orfp_avg", "BoxORFP Avg [%]", 100.0),
+    ("box_orfp_3s", "BoxORFP @3s [%]", 100.0),
 ]
 
 
@@ -44,8 +45,8 @@ def run(cmd: list[str]) -> None:
     print(f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
 
 
-def fmt(value: object) -> str:
-    return "n/a" if value is None else f"{float(value):.4f}"  # type: ignore[arg-type]
+def fmt(value: object, scale: float) -> str:
+    return "n/a" if value is None else f"{float(value) * scale:.3f}"  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = out / "runs" / name
         if not (run_dir / "checkpoint.pt").exists() or not (run_dir / "DONE").exists():
             run([py, "-m", "agents.cli", "train", "--data", str(data), "--out", str(run_dir),
-                 "--steps", str(args.steps), "--seed", str(args.seed), "--resume", *flags])  # fmt: skip
+                 "--steps", str(args.steps), "--seed", str(args.seed), "--stride", "2", "--resume",
+                 *flags])  # fmt: skip
             (run_dir / "DONE").write_text("ok\n")
         metrics_path = out / f"eval_{name}.json"
         rrd = out / f"predictions_{name}.rrd"
@@ -92,11 +94,11 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\nEllipse loss vs vanilla (validation split, true positives at 0.8 recall)\n")
     names = list(results)
-    print(f"| {'metric':<12} | " + " | ".join(f"{n:>9}" for n in names) + " |")
-    print(f"|{'-' * 14}|" + "|".join("-" * 11 for _ in names) + "|")
-    for key, label in ROWS:
-        cells = " | ".join(f"{fmt(results[n].get(key)):>9}" for n in names)
-        print(f"| {label:<12} | {cells} |")
+    print(f"| {'metric':<16} | " + " | ".join(f"{n:>9}" for n in names) + " |")
+    print(f"|{'-' * 18}|" + "|".join("-" * 11 for _ in names) + "|")
+    for key, label, scale in ROWS:
+        cells = " | ".join(f"{fmt(results[n].get(key), scale):>9}" for n in names)
+        print(f"| {label:<16} | {cells} |")
     for n in names:
         if not results[n].get("reached_recall", True):
             print(f"note: {n} never reached 0.8 recall (max {results[n].get('max_recall')})")
