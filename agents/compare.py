@@ -38,14 +38,26 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.utils.data import Subset
 
-from agents.config import DEFAULT_LAMBDA, ModelConfig, TrainConfig
-from agents.evaluate import METRIC_KEYS, PERCENT, write_json_atomic
+from agents.config import (
+    DEFAULT_LAMBDA,
+    DEVICES,
+    LOSS_KINDS,
+    TRUNCATIONS,
+    LossConfig,
+    ModelConfig,
+    TrainConfig,
+)
+from agents.evaluate import METRIC_KEYS, PERCENT, evaluate_model, load_model, write_json_atomic
+from agents.train import CachedDataset, open_dataset, train
+from scenegym import cli_support
+from scenegym.dataset import read_manifest
 
 __all__ = ["CompareConfig", "compare", "main", "summarize"]
 
-TABLE1 = ("vanilla", "offroad", "ellipse", "point_dtr")
-TABLE2 = ("0.5", "1", "2", "none")
+TABLE1 = LOSS_KINDS
+TABLE2 = TRUNCATIONS
 LAMBDA_GRID: dict[str, tuple[float, ...]] = {
     "offroad": (2.0, 5.0, 10.0),
     "ellipse": (0.3, 1.0, 3.0),
@@ -92,9 +104,9 @@ class CompareConfig:
     def __post_init__(self) -> None:
         if self.seeds < 1:
             raise ValueError(f"CompareConfig.seeds must be >= 1, got {self.seeds}")
-        if self.device not in ("cpu", "cuda"):
+        if self.device not in DEVICES:
             raise ValueError(
-                f"CompareConfig.device must be one of ['cpu', 'cuda'], got {self.device!r}"
+                f"CompareConfig.device must be one of {list(DEVICES)}, got {self.device!r}"
             )
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"CompareConfig.steps must be >= 1, got {self.steps}")
@@ -123,8 +135,6 @@ class _Runner:
     """Trains and evaluates runs, sharing one in-memory copy of each dataset split."""
 
     def __init__(self, cfg: CompareConfig) -> None:
-        from agents.train import CachedDataset, open_dataset
-
         self.cfg = cfg
         self.work = Path(cfg.work)
         self.work.mkdir(parents=True, exist_ok=True)
@@ -150,8 +160,6 @@ class _Runner:
     def _limit(self, ds: Any) -> Any:
         n = self.cfg.eval_samples or (4 if self.cfg.quick else 0)
         if n and len(ds) > n:
-            from torch.utils.data import Subset
-
             # Spread over the split rather than the first frames of one scene.
             idx = np.linspace(0, len(ds) - 1, n).round().astype(int).tolist()
             return Subset(ds, idx)
@@ -167,9 +175,7 @@ class _Runner:
         return TrainConfig(
             data=self.cfg.data,
             out=str(self.work / name),
-            loss=kind,  # type: ignore[arg-type]
-            truncation=truncation,  # type: ignore[arg-type]
-            lam=lam,
+            loss_config=LossConfig(kind=kind, truncation=truncation, lam=lam),  # type: ignore[arg-type]
             seed=seed,
             device=self.cfg.device,  # type: ignore[arg-type]
             steps=self.steps,
@@ -185,9 +191,6 @@ class _Runner:
         self, kind: str, truncation: str, lam: float | None, seed: int, split: str
     ) -> dict[str, Any]:
         """Train (or reuse) one model and evaluate it on ``split`` ('val' or 'test')."""
-        from agents.evaluate import evaluate_model, load_model
-        from agents.train import train
-
         tcfg = self.train_config(kind, truncation, lam, seed)
         out = Path(tcfg.out)
         if split == "test" and self.test_set is self.val_set:
@@ -270,7 +273,7 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     vanilla_val = runner.run("vanilla", "1", None, 0, "val")
     chosen: dict[str, float | None] = {"vanilla": None}
     selection: dict[str, list[dict[str, Any]]] = {}
-    for kind in ("offroad", "ellipse", "point_dtr"):
+    for kind in LAMBDA_GRID:
         chosen[kind], selection[kind] = _select_lambda(runner, kind, "1", vanilla_val.get("l2_avg"))
         print(f"  lambda[{kind}] = {chosen[kind]}", flush=True)
 
@@ -330,8 +333,6 @@ def _ratio(results: dict[str, Any], key: str) -> str:
 
 def _dataset_line(path: str) -> str:
     try:
-        from scenegym.dataset import read_manifest
-
         m = read_manifest(path)
         c = m.get("config", {})
         return f"`{path}`: " + ", ".join(f"{k}={v}" for k, v in c.items())
@@ -443,23 +444,13 @@ def _markdown(cfg, runner, results, chosen, selection, per_seed, vanilla_val, wa
     return "\n".join(lines)
 
 
+@cli_support.returns_exit_code
 def main(argv: list[str] | None = None) -> int:
     """``agents compare``: 0 on success, 2 on bad input."""
-    import tyro
-
     args = list(sys.argv[1:] if argv is None else argv)
-    try:
-        cfg = tyro.cli(
-            CompareConfig,
-            args=args,
-            prog="agents compare",
-            description=(__doc__ or "").split("\n\n")[0],
-        )
-    except SystemExit as e:
-        return int(e.code or 0) if not isinstance(e.code, str) else 2
-    except ValueError as e:
-        print(f"agents compare: error: {e}", file=sys.stderr)
-        return 2
+    cfg = cli_support.parse(
+        CompareConfig, args, prog="agents compare", description=(__doc__ or "").split("\n\n")[0]
+    )
     command = "agents compare " + " ".join(shlex.quote(a) for a in args)
     try:
         compare(cfg, command)

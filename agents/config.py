@@ -2,44 +2,68 @@
 
 Every field has a docstring: ``agents train --help`` shows them (tyro reads field docstrings).
 Configurations are validated at construction (``__post_init__``) and raise ``ValueError`` naming
-the field and the allowed values.
+the field and the allowed values. :class:`TrainConfig` holds a :class:`ModelConfig` and a
+:class:`LossConfig`; the loss fields keep their flat flags (``--loss``, ``--truncation``,
+``--lambda``) and their flat keys in ``config.json`` (:meth:`TrainConfig.to_dict`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Literal
+import typing
+from typing import Annotated, Any, Literal
 
 import tyro
 
+from scenegym.bev import BEV_MAP_LAYERS
 from scenegym.presets import PRESETS, get_preset
 
 __all__ = [
+    "DEFAULT_LAMBDA",
+    "DEVICES",
     "LOSS_KINDS",
     "TRUNCATIONS",
-    "DEFAULT_LAMBDA",
-    "ModelConfig",
+    "Device",
     "LossConfig",
+    "LossKind",
+    "ModelConfig",
     "TrainConfig",
-    "truncation_value",
+    "Truncation",
     "default_map_channels",
+    "is_resumable",
+    "resume_mismatch",
+    "truncation_value",
 ]
 
-#: Scene-compliance terms added to the vanilla trajectory loss (``vanilla`` adds none).
-LOSS_KINDS: tuple[str, ...] = ("vanilla", "offroad", "ellipse", "point_dtr")
-#: Truncation of the ellipse loss at this Mahalanobis distance; ``none`` means no truncation.
-TRUNCATIONS: tuple[str, ...] = ("0.5", "1", "2", "none")
-#: Default weight of the scene-compliance term per loss kind. For ``offroad`` it is the upweight
-#: factor of the x, y terms of off-road false-positive waypoints (Niedoba et al.: 5). For the
-#: ellipse loss the paper's 0.03 at 0.16 m cells corresponds to about 1.17 with mass-normalised
-#: rasters (DESIGN.md section 6).
+LossKind = Literal["vanilla", "offroad", "ellipse", "point_dtr"]
+"""Scene-compliance terms added to the vanilla trajectory loss (``vanilla`` adds none)."""
+LOSS_KINDS: tuple[str, ...] = typing.get_args(LossKind)
+
+Truncation = Literal["0.5", "1", "2", "none"]
+"""Truncation of the ellipse loss at this Mahalanobis distance; ``none`` means no truncation."""
+TRUNCATIONS: tuple[str, ...] = typing.get_args(Truncation)
+
+Device = Literal["cpu", "cuda"]
+"""Devices a run can train on."""
+DEVICES: tuple[str, ...] = typing.get_args(Device)
+
+OutputStride = Literal[2, 4]
+_OUTPUT_STRIDES: tuple[int, ...] = typing.get_args(OutputStride)
+
+#: Default lambda (weight of the scene-compliance term) per loss kind. For ``offroad`` it is the
+#: upweight factor of the x, y terms of off-road false-positive waypoints (Niedoba et al.: 5).
+#: For the ellipse loss the paper's 0.03 at 0.16 m cells corresponds to about 1.17 with
+#: mass-normalised rasters (DESIGN.md section 6).
 DEFAULT_LAMBDA: dict[str, float] = {
     "vanilla": 0.0,
     "offroad": 5.0,
     "ellipse": 1.0,
     "point_dtr": 1.0,
 }
+
+_RESUMABLE = "resumable"
+"""Field-metadata key: the field may differ between a checkpoint and the ``--resume`` run."""
 
 
 def truncation_value(name: str) -> float | None:
@@ -50,20 +74,38 @@ def truncation_value(name: str) -> float | None:
 
 
 def default_map_channels() -> int:
-    """``M``: the number of BEV map layers (``scenegym.bev.BEV_MAP_LAYERS`` when it exists)."""
-    try:
-        from scenegym.bev import BEV_MAP_LAYERS
-
-        return len(BEV_MAP_LAYERS)
-    except ImportError:
-        from scenegym.scene import MAP_LAYERS
-
-        return len(MAP_LAYERS)
+    """``M``: the number of BEV map layers, ``len(scenegym.bev.BEV_MAP_LAYERS)``."""
+    return len(BEV_MAP_LAYERS)
 
 
 def _positive(cls: str, name: str, value: float) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"{cls}.{name} must be a positive number, got {value!r}")
+
+
+def _resumable(default: Any) -> Any:
+    """A field that may differ on ``--resume`` (how long, where and how verbosely to run)."""
+    return dataclasses.field(default=default, metadata={_RESUMABLE: True})
+
+
+def is_resumable(field: dataclasses.Field) -> bool:
+    """Whether ``field`` may differ between a checkpoint's config and the resuming run's."""
+    return bool(field.metadata.get(_RESUMABLE, False))
+
+
+def resume_mismatch(saved: Any, current: Any, prefix: str = "") -> list[str]:
+    """Dotted names of the fields, not marked resumable, in which two configs differ
+    (nested configs are compared field by field)."""
+    out = []
+    for f in dataclasses.fields(saved):
+        if is_resumable(f):
+            continue
+        a, b = getattr(saved, f.name), getattr(current, f.name)
+        if dataclasses.is_dataclass(a) and type(a) is type(b):
+            out += resume_mismatch(a, b, f"{prefix}{f.name}.")
+        elif a != b:
+            out.append(prefix + f.name)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +124,7 @@ class ModelConfig:
     """Residual blocks per backbone stage."""
     fpn_channels: int = 48
     """Channels of the feature-pyramid output."""
-    output_stride: Literal[2, 4] = 4
+    output_stride: OutputStride = 4
     """Stride of the detection feature map relative to the BEV grid."""
     roi_samples: tuple[int, int] = (10, 8)
     """Rotated RoI samples (along the heading, across it)."""
@@ -129,9 +171,10 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.widths must be 3 positive ints, got {self.widths}")
         if len(self.blocks) != 3 or min(self.blocks) < 0:
             raise ValueError(f"ModelConfig.blocks must be 3 non-negative ints, got {self.blocks}")
-        if self.output_stride not in (2, 4):
+        if self.output_stride not in _OUTPUT_STRIDES:
             raise ValueError(
-                f"ModelConfig.output_stride must be one of [2, 4], got {self.output_stride}"
+                f"ModelConfig.output_stride must be one of {list(_OUTPUT_STRIDES)}, "
+                f"got {self.output_stride}"
             )
         if len(self.roi_samples) != 2 or min(self.roi_samples) < 2:
             raise ValueError(f"ModelConfig.roi_samples must be 2 ints >= 2, got {self.roi_samples}")
@@ -174,49 +217,61 @@ class ModelConfig:
 class LossConfig:
     """The second-stage loss: vanilla smooth-L1 plus lambda times a scene-compliance term."""
 
-    kind: Literal["vanilla", "offroad", "ellipse", "point_dtr"] = "ellipse"
-    """Scene-compliance term."""
-    truncation: Literal["0.5", "1", "2", "none"] = "1"
+    kind: Annotated[LossKind, tyro.conf.arg(name="loss")] = "ellipse"
+    """Scene-compliance term added to the vanilla trajectory loss."""
+    truncation: Truncation = "1"
     """Ellipse-loss truncation (Mahalanobis radius); 'none' = untruncated."""
-    lam: float | None = None
-    """Weight of the scene-compliance term; None = the per-loss default."""
+    lam: Annotated[float | None, tyro.conf.arg(name="lambda")] = None
+    """Weight lambda of the scene-compliance term; None = per-loss default (offroad 5, ellipse 1, point_dtr 1)."""
 
     def __post_init__(self) -> None:
         if self.kind not in LOSS_KINDS:
             raise ValueError(
-                f"LossConfig.kind must be one of {list(LOSS_KINDS)}, got {self.kind!r}"
+                f"LossConfig.kind (--loss) must be one of {list(LOSS_KINDS)}, got {self.kind!r}"
             )
-        truncation_value(self.truncation)
-        if self.lam is not None and not (math.isfinite(self.lam) and self.lam >= 0):
-            raise ValueError(f"LossConfig.lam (--lambda) must be >= 0, got {self.lam!r}")
+        if self.truncation not in TRUNCATIONS:
+            raise ValueError(
+                f"LossConfig.truncation (--truncation) must be one of {list(TRUNCATIONS)}, "
+                f"got {self.truncation!r}"
+            )
+        if self.lam is not None and not (
+            isinstance(self.lam, (int, float)) and math.isfinite(self.lam) and self.lam >= 0
+        ):
+            raise ValueError(f"LossConfig.lam (--lambda) must be >= 0 or None, got {self.lam!r}")
 
     @property
-    def weight(self) -> float:
-        """The effective lambda."""
+    def lam_effective(self) -> float:
+        """lambda: ``lam``, or ``DEFAULT_LAMBDA[kind]`` when ``lam`` is None."""
         return DEFAULT_LAMBDA[self.kind] if self.lam is None else float(self.lam)
+
+
+#: ``TrainConfig.to_dict`` keys of the ``LossConfig`` fields (the flat keys of ``config.json``).
+_LOSS_KEYS = {"kind": "loss", "truncation": "truncation", "lam": "lam"}
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Train the joint detection + prediction model (``agents train``)."""
+    """Train the joint detection + prediction model (``agents train``).
+
+    Fields marked resumable (:func:`is_resumable`) may differ between a checkpoint and the run
+    that continues it with ``--resume``; every other field must match.
+    """
 
     data: str = "data/urban"
     """Dataset directory written by 'scenegym generate'."""
-    out: str = "runs/train"
+    out: str = _resumable("runs/train")
     """Output directory: checkpoints, metrics.jsonl, config.json."""
-    loss: Literal["vanilla", "offroad", "ellipse", "point_dtr"] = "ellipse"
-    """Scene-compliance term added to the vanilla trajectory loss."""
-    truncation: Literal["0.5", "1", "2", "none"] = "1"
-    """Ellipse-loss truncation (Mahalanobis radius); 'none' = untruncated."""
-    lam: Annotated[float | None, tyro.conf.arg(name="lambda")] = None
-    """Weight lambda of the scene-compliance term; None = per-loss default (offroad 5, ellipse 1, point_dtr 1)."""
+    loss_config: Annotated[LossConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(
+        default_factory=LossConfig
+    )
+    """The second-stage loss."""
     seed: int = 0
     """Seed of torch, numpy, the data order and the DataLoader workers."""
-    device: Literal["cpu", "cuda"] = "cpu"
+    device: Device = "cpu"
     """Device to train on."""
     split: str = "train"
     """Dataset split to train on."""
-    steps: int = 600
+    steps: int = _resumable(600)
     """Optimizer steps."""
     stride: int = 1
     """Take every this many frames of a scene as a training sample (10 Hz frames are close to
@@ -231,7 +286,7 @@ class TrainConfig:
     """Linear warm-up steps."""
     grad_clip: float = 10.0
     """Gradient-norm clip; 0 disables."""
-    workers: int = 0
+    workers: int = _resumable(0)
     """DataLoader worker processes."""
     cache: bool = True
     """Keep featurized samples in memory after the first epoch (the BEV is recomputed otherwise)."""
@@ -241,28 +296,27 @@ class TrainConfig:
     """channels_last memory format for the convolutions."""
     deterministic: bool = True
     """torch.use_deterministic_algorithms (warn-only where an op has none)."""
-    threads: int = 0
+    threads: int = _resumable(0)
     """torch intra-op threads; 0 = leave torch's default."""
-    ckpt_every: int = 100
+    ckpt_every: int = _resumable(100)
     """Write a checkpoint every this many steps (and at the end)."""
-    log_every: int = 10
+    log_every: int = _resumable(10)
     """Write a metrics.jsonl line every this many steps."""
-    resume: bool = False
+    resume: bool = _resumable(False)
     """Continue from OUT/checkpoint.pt if it exists."""
-    rrd: str | None = None
+    rrd: str | None = _resumable(None)
     """Also log the loss terms to this Rerun file (scenegym.viz.ScalarLogger)."""
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     """The network."""
 
     def __post_init__(self) -> None:
-        if self.loss not in LOSS_KINDS:
+        if not isinstance(self.loss_config, LossConfig):
             raise ValueError(
-                f"TrainConfig.loss must be one of {list(LOSS_KINDS)}, got {self.loss!r}"
+                f"TrainConfig.loss_config must be a LossConfig, got {self.loss_config!r}"
             )
-        truncation_value(self.truncation)
-        if self.device not in ("cpu", "cuda"):
+        if self.device not in DEVICES:
             raise ValueError(
-                f"TrainConfig.device must be one of ['cpu', 'cuda'], got {self.device!r}"
+                f"TrainConfig.device must be one of {list(DEVICES)}, got {self.device!r}"
             )
         for name in ("steps", "batch_size", "stride", "ckpt_every", "log_every"):
             if int(getattr(self, name)) < 1:
@@ -272,9 +326,28 @@ class TrainConfig:
         _positive("TrainConfig", "lr", self.lr)
         if self.weight_decay < 0 or self.grad_clip < 0:
             raise ValueError("TrainConfig.weight_decay and grad_clip must be >= 0")
-        if self.lam is not None and not (math.isfinite(self.lam) and self.lam >= 0):
-            raise ValueError(f"TrainConfig.lam (--lambda) must be >= 0, got {self.lam!r}")
 
-    @property
-    def loss_config(self) -> LossConfig:
-        return LossConfig(kind=self.loss, truncation=self.truncation, lam=self.lam)
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (``config.json``, checkpoints): ``dataclasses.asdict`` with the loss
+        fields flat, under the keys ``loss``, ``truncation`` and ``lam``."""
+        out: dict[str, Any] = {}
+        for key, value in dataclasses.asdict(self).items():
+            if key == "loss_config":
+                out.update({_LOSS_KEYS[k]: v for k, v in value.items()})
+            else:
+                out[key] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict` (lists become tuples); also reads the nested form of
+        ``dataclasses.asdict``."""
+        d = dict(d)
+        model: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in d.pop("model").items()
+        }
+        if "loss_config" in d:
+            loss = LossConfig(**d.pop("loss_config"))
+        else:
+            loss = LossConfig(**{k: d.pop(key) for k, key in _LOSS_KEYS.items() if key in d})
+        return cls(**d, loss_config=loss, model=ModelConfig(**model))

@@ -21,7 +21,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from agents.config import LossConfig
+from agents.model import MultiXNet
+from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
+from scenegym import cli_support
+from scenegym.metrics import Evaluator, match_detections, orfp
+from scenegym.viz import log_predictions, new_recording
 
 __all__ = ["EvalConfig", "evaluate", "evaluate_model", "format_table", "main", "METRIC_KEYS"]
 
@@ -81,15 +85,11 @@ def _ckpt_path(path: str) -> Path:
     return p / "checkpoint.pt" if p.is_dir() else p
 
 
-def load_model(ckpt: str, device: torch.device) -> tuple[torch.nn.Module, dict[str, Any]]:
+def load_model(ckpt: str, device: torch.device) -> tuple[MultiXNet, dict[str, Any]]:
     """Rebuild the trained model from a checkpoint (eval mode)."""
-    from agents.train import build_model, config_from_dict, load_checkpoint
-
     state = load_checkpoint(_ckpt_path(ckpt), map_location=device)
     cfg = config_from_dict(state["config"])
-    model = build_model(
-        cfg.model, LossConfig(cfg.loss, cfg.truncation, cfg.lam), device, cfg.channels_last
-    )
+    model = build_model(cfg.model, cfg.loss_config, device, cfg.channels_last)
     model.load_state_dict(state["model"])
     model.eval()
     return model, state
@@ -97,7 +97,7 @@ def load_model(ckpt: str, device: torch.device) -> tuple[torch.nn.Module, dict[s
 
 @torch.no_grad()
 def evaluate_model(
-    model: torch.nn.Module,
+    model: MultiXNet,
     dataset: Any,
     *,
     batch_size: int = 4,
@@ -120,8 +120,6 @@ def evaluate_model(
     """
     from tqdm import tqdm
 
-    from agents.metrics import Evaluator
-
     device = torch.device(device)
     model.eval()
     grid = model.grid
@@ -129,8 +127,6 @@ def evaluate_model(
     evaluator = Evaluator(grid, iou_threshold=iou, target_recall=target_recall, horizon=horizon)
     rec = None
     if rrd:
-        from scenegym.viz import new_recording
-
         rec = new_recording("agents-evaluate", rrd)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     t0 = time.perf_counter()
@@ -161,9 +157,6 @@ def evaluate_model(
 
 def _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid) -> None:
     """One frame to Rerun, in the world frame of the stored scene (the ego pose comes from it)."""
-    from agents.metrics import match_detections, orfp
-    from scenegym.viz import log_predictions
-
     boxes, scores, traj = (det[k].cpu() for k in ("boxes", "scores", "trajectories"))
     frame = int(batch["frame"][i])
     pose = [0.0, 0.0, 0.0]
@@ -233,8 +226,6 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
 
 def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any]:
     """Evaluate ``cfg.ckpt`` on ``cfg.data``/``cfg.split``; writes ``cfg.out`` if given."""
-    from agents.train import open_dataset
-
     if cfg.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
     device = torch.device(cfg.device)
@@ -267,22 +258,12 @@ def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any]:
     return result
 
 
+@cli_support.returns_exit_code
 def main(argv: list[str] | None = None) -> int:
     """``agents evaluate``: 0 on success, 2 on bad input."""
-    import tyro
-
-    try:
-        cfg = tyro.cli(
-            EvalConfig,
-            args=list(sys.argv[1:] if argv is None else argv),
-            prog="agents evaluate",
-            description=(__doc__ or "").split("\n\n")[0],
-        )
-    except SystemExit as e:
-        return int(e.code or 0) if not isinstance(e.code, str) else 2
-    except ValueError as e:
-        print(f"agents evaluate: error: {e}", file=sys.stderr)
-        return 2
+    cfg = cli_support.parse(
+        EvalConfig, argv, prog="agents evaluate", description=(__doc__ or "").split("\n\n")[0]
+    )
     try:
         result = evaluate(cfg)
     except (FileNotFoundError, ValueError) as e:

@@ -32,7 +32,11 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from agents.config import ModelConfig, TrainConfig
+from agents.config import LossConfig, ModelConfig, TrainConfig, resume_mismatch
+from agents.model import MultiXNet
+from scenegym import cli_support
+from scenegym.dataset import SceneDataset
+from scenegym.viz import ScalarLogger
 
 __all__ = [
     "NonFiniteLossError",
@@ -55,8 +59,7 @@ class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or infinite."""
 
 
-# -- data --------------------------------------------------------------------------------------
-def open_dataset(path: str | os.PathLike[str], split: str, stride: int = 1) -> Dataset:
+def open_dataset(path: str | os.PathLike[str], split: str, stride: int = 1) -> SceneDataset:
     """Open a scenegym dataset directory (every ``stride``-th frame of each scene is a sample).
 
     Raises:
@@ -69,8 +72,6 @@ def open_dataset(path: str | os.PathLike[str], split: str, stride: int = 1) -> D
             f"dataset directory {str(root)!r} does not exist; create one with "
             f"'scenegym generate --scenario urban --scenes N --seed 0 --out {root}'"
         )
-    from scenegym.dataset import SceneDataset
-
     try:
         ds = SceneDataset(root, split=split, stride=stride)
     except FileNotFoundError as e:
@@ -180,7 +181,6 @@ def _worker_init(worker_id: int) -> None:
     random.seed(seed)
 
 
-# -- model, seeding, checkpoints ----------------------------------------------------------------
 def seed_everything(seed: int) -> None:
     """Seed python, numpy and torch (CPU and CUDA)."""
     random.seed(seed)
@@ -189,13 +189,11 @@ def seed_everything(seed: int) -> None:
 
 
 def build_model(
-    model_cfg: ModelConfig, loss_cfg: Any, device: torch.device, channels_last: bool
-) -> torch.nn.Module:
-    from agents.model import MultiXNet
-
+    model_cfg: ModelConfig, loss_cfg: LossConfig, device: torch.device, channels_last: bool
+) -> MultiXNet:
     model = MultiXNet(model_cfg, loss_cfg).to(device)
     if channels_last:
-        model = model.to(memory_format=torch.channels_last)
+        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     return model
 
 
@@ -223,11 +221,8 @@ def load_checkpoint(
 
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
-    """Rebuild a ``TrainConfig`` from ``dataclasses.asdict`` output."""
-    d = dict(d)
-    model = d.pop("model")
-    model = {k: tuple(v) if isinstance(v, list) else v for k, v in model.items()}
-    return TrainConfig(**d, model=ModelConfig(**model))
+    """Rebuild a ``TrainConfig`` from a checkpoint's ``config`` (``TrainConfig.to_dict``)."""
+    return TrainConfig.from_dict(d)
 
 
 def _rng_state() -> dict[str, Any]:
@@ -284,13 +279,12 @@ def _truncate_metrics(path: Path, step: int) -> None:
     os.replace(tmp, path)
 
 
-# -- the run -----------------------------------------------------------------------------------
 def train(
     cfg: TrainConfig,
     *,
     callback: Callable[[int, dict[str, float]], None] | None = None,
     progress: bool = True,
-    dataset: Dataset | None = None,
+    dataset: Any = None,
 ) -> dict[str, Any]:
     """Run one training job.
 
@@ -353,22 +347,7 @@ def train(
     if cfg.resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, map_location=device)
         saved = config_from_dict(state["config"])
-        mismatch = [
-            f.name
-            for f in dataclasses.fields(TrainConfig)
-            if f.name
-            not in (
-                "steps",
-                "resume",
-                "out",
-                "rrd",
-                "workers",
-                "ckpt_every",
-                "log_every",
-                "threads",
-            )
-            and getattr(saved, f.name) != getattr(cfg, f.name)
-        ]
+        mismatch = resume_mismatch(saved, cfg)
         if mismatch:
             raise ValueError(f"--resume: the checkpoint was written with different {mismatch}")
         model.load_state_dict(state["model"])
@@ -381,7 +360,7 @@ def train(
     elif rank == 0 and metrics_path.exists():
         metrics_path.unlink()
     if rank == 0:
-        (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
 
     train_model: torch.nn.Module = model
     if distributed:
@@ -402,10 +381,6 @@ def train(
 
     scalars = None
     if cfg.rrd and rank == 0:
-        try:
-            from scenegym.viz import ScalarLogger
-        except ImportError as e:
-            raise ValueError(f"--rrd needs scenegym.viz.ScalarLogger: {e}") from e
         scalars = ScalarLogger(cfg.rrd)
 
     model.train()
@@ -459,7 +434,7 @@ def train(
                         ckpt_path,
                         {
                             "step": step,
-                            "config": dataclasses.asdict(cfg),
+                            "config": cfg.to_dict(),
                             "model": model.state_dict(),
                             "optimizer": optimizer.state_dict(),
                             "scheduler": scheduler.state_dict(),
@@ -489,27 +464,12 @@ def train(
     }
 
 
-def parse(argv: list[str] | None) -> TrainConfig:
-    """Parse ``agents train`` arguments (``--help`` lists every field with its docstring)."""
-    import tyro
-
-    return tyro.cli(
-        TrainConfig,
-        args=argv,
-        prog="agents train",
-        description=(__doc__ or "").split("\n\n")[0],
-    )
-
-
+@cli_support.returns_exit_code
 def main(argv: list[str] | None = None) -> int:
     """``agents train``: returns 0 on success, 1 on a non-finite loss, 2 on bad input."""
-    try:
-        cfg = parse(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as e:  # --help, or an argument error already printed by tyro
-        return int(e.code or 0) if not isinstance(e.code, str) else 2
-    except ValueError as e:
-        print(f"agents train: error: {e}", file=sys.stderr)
-        return 2
+    cfg = cli_support.parse(
+        TrainConfig, argv, prog="agents train", description=(__doc__ or "").split("\n\n")[0]
+    )
     try:
         result = train(cfg)
     except NonFiniteLossError as e:

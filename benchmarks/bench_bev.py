@@ -52,9 +52,6 @@ __all__ = ["run_raster_bench", "run_featurize_bench", "synthetic_city_scene"]
 RASTER_LAYERS: tuple[str, ...] = ("drivable", *BEV_MAP_LAYERS)
 
 
-# --------------------------------------------------------------------------- scenes
-
-
 def synthetic_city_scene(preset: str, n_frames: int = 12, seed: int = 0) -> Scene:
     """A synthetic urban scene: a 5 x 5 block grid with a curved ring road, 2 lanes per
     direction, junctions, parking lots, sidewalks, buildings, 48 actors and the SDV driving
@@ -181,9 +178,6 @@ def bench_scene(preset: str) -> tuple[Scene, str]:
         return scene, "generate_scene('urban', seed=0, duration_s=1.5)"
     except (ImportError, AttributeError, NotImplementedError, ModuleNotFoundError):
         return synthetic_city_scene(preset), "synthetic city (world generator unavailable)"
-
-
-# --------------------------------------------------------------------------- timing
 
 
 def _time(

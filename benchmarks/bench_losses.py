@@ -22,6 +22,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import platform
@@ -32,11 +33,13 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-import agents.losses.ellipse as ellipse_module
 from agents.losses import ellipse_loss, ellipse_loss_dense
 from agents.losses.ellipse import window_cells
 from scenegym.geometry import Grid
 from scenegym.presets import get_preset
+
+#: The fast version on its torch-op backend, as used on GPUs.
+ellipse_loss_torch = functools.partial(ellipse_loss, backend="torch")
 
 
 def make_inputs(
@@ -134,12 +137,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     wp, mask = make_inputs(paper, 16, 30, torch.float32, device=args.device)
     fast_t = time_call(ellipse_loss, wp, mask, paper, 1.0, args.repeats)
-    use_numba = ellipse_module.USE_NUMBA
-    ellipse_module.USE_NUMBA = False  # the torch-op path, as used on GPUs
-    try:
-        torch_t = time_call(ellipse_loss, wp, mask, paper, 1.0, max(3, args.repeats // 4))
-    finally:
-        ellipse_module.USE_NUMBA = use_numba
+    torch_t = time_call(ellipse_loss_torch, wp, mask, paper, 1.0, max(3, args.repeats // 4))
     dense_t = time_call(ellipse_loss_dense, wp, mask, paper, 1.0, args.dense_repeats, warmup=0)
     with torch.no_grad():
         err = float(
@@ -166,13 +164,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         reps = args.repeats if trunc is not None else max(3, args.repeats // 4)  # ~20x the cells
         t = time_call(ellipse_loss, wp, mask, grid, trunc, reps)
         mem = peak_memory(ellipse_loss, wp, mask, grid, trunc)
-        use_numba = ellipse_module.USE_NUMBA
-        ellipse_module.USE_NUMBA = False  # the torch-op path, as used on GPUs
-        try:
-            t_torch = time_call(ellipse_loss, wp, mask, grid, trunc, max(3, args.repeats // 4))
-            mem_torch = peak_memory(ellipse_loss, wp, mask, grid, trunc)
-        finally:
-            ellipse_module.USE_NUMBA = use_numba
+        t_torch = time_call(ellipse_loss_torch, wp, mask, grid, trunc, max(3, args.repeats // 4))
+        mem_torch = peak_memory(ellipse_loss_torch, wp, mask, grid, trunc)
         rows.append(
             {
                 "grid": name,

@@ -1,6 +1,6 @@
 """Rerun replay size and logging time for a 20 s scene at the cpu preset.
 
-Targets (issue 7): a 20 s replay in <= 50 MB, logged in <= 2 s (10 ms per frame).
+Targets: a 20 s replay in <= 50 MB, logged in <= 2 s (10 ms per frame).
 
 Variants, all on the same scene, in the same run:
 
@@ -30,127 +30,25 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import shapely
 
 from scenegym.presets import get_preset
-from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+from scenegym.scene import Scene
 from scenegym.viz import DEFAULT_LIDAR_VOXEL, log_scene, log_scene_static, new_recording
-from scenegym.viz.log import CLASS_COLORS, SweepProjector, _boxes3d, _log_lidar
+from scenegym.viz.palette import CLASS_COLORS
+from scenegym.viz.points import log_lidar
 from scenegym.viz.recording import set_frame
+from scenegym.viz.shapes import boxes3d
+from scenegym.world import generate_scene
 
 TARGET_MB = 50.0
 TARGET_S = 2.0
 
 
-def synthetic_scene(seconds: float, seed: int = 0) -> Scene:
-    """A hand-built grid of roads with traffic and the real sensor (when the world is absent)."""
-    rng = np.random.default_rng(seed)
-    roads = [shapely.box(-300, y - 7, 300, y + 7) for y in (-100, 0, 100)]
-    roads += [shapely.box(x - 7, -300, x + 7, 300) for x in (-150, 0, 150)]
-    drivable = shapely.union_all(roads)
-    lines = [shapely.LineString([(-300, y), (300, y)]) for y in (-100, 0, 100)]
-    lines += [shapely.LineString([(x, -300), (x, 300)]) for x in (-150, 0, 150)]
-    layers = {name: shapely.GeometryCollection() for name in MAP_LAYERS}
-    layers.update(
-        drivable=drivable,
-        lane_surfaces=drivable,
-        lane_boundaries=drivable.boundary,
-        markings=shapely.MultiLineString(lines),
-        centerlines=shapely.MultiLineString(lines),
-        sidewalks=shapely.difference(drivable.buffer(3.0), drivable),
-    )
-    n_s = 60
-    sx = rng.uniform(-280, 280, n_s)
-    sy = rng.choice([-50.0, 50.0, -150.0, 150.0], n_s) + rng.uniform(-20, 20, n_s)
-    structures = Structures(
-        np.stack([sx, sy, rng.uniform(8, 20, n_s), rng.uniform(8, 20, n_s), np.zeros(n_s)], 1),
-        np.stack([np.zeros(n_s), rng.uniform(4, 15, n_s)], 1),
-        np.full(n_s, 5, dtype=np.int64),
-    )
-    f = int(round(seconds / 0.1))
-    a = 48
-    t = np.arange(f) * 0.1
-    boxes = np.full((f, a, 5), np.nan)
-    for i in range(a):
-        v = rng.uniform(5, 14) * rng.choice([-1, 1]) if i else 10.0
-        lane = rng.choice([-3.5, 3.5]) if i else -3.5
-        if i % 2 == 0:  # along x
-            y0 = (0.0 if i < 16 else rng.choice([-100.0, 100.0])) + lane
-            x0 = -150.0 if i == 0 else rng.uniform(-250, 250)
-            boxes[:, i, 0], boxes[:, i, 1], boxes[:, i, 4] = x0 + v * t, y0, 0.0 if v > 0 else np.pi
-        else:  # along y
-            x0 = rng.choice([-150.0, 0.0, 150.0]) + lane
-            y0 = rng.uniform(-250, 250)
-            th = np.pi / 2 if v > 0 else -np.pi / 2
-            boxes[:, i, 0], boxes[:, i, 1], boxes[:, i, 4] = x0, y0 + v * t, th
-        boxes[:, i, 2:4] = (4.6, 1.9)
-    valid = np.all(np.abs(boxes[..., :2]) < 300, axis=-1)
-    valid[:, 0] = True
-    boxes[~valid] = np.nan
-    classes = rng.integers(0, 4, a).astype(np.int64)
-    classes[0] = 0
-    z = np.stack([np.zeros(a), np.where(classes >= 2, 3.2, 1.6)], 1)
-    speeds = np.where(valid, 9.0, np.nan)
-    scene_map = MapLayers(layers=layers, structures=structures)
-    lidar_cfg = get_preset("cpu").lidar
-    try:
-        from scenegym.sensors import make_lidar_source
-
-        source = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar_cfg, seed)
-    except ImportError:  # no sensor either: flat ground
-        el = lidar_cfg.beam_angles()
-        ground = np.where(el < -0.01, lidar_cfg.mount_height / np.sin(-np.minimum(el, -1e-3)), 0)
-        rng_img = np.broadcast_to(ground[:, None], (el.size, lidar_cfg.n_azimuth)).copy()
-        rng_img[rng_img > lidar_cfg.max_range] = 0
-
-        def source(frame: int) -> tuple[np.ndarray, np.ndarray]:
-            noise = np.random.default_rng((seed, frame)).normal(0, 0.02, rng_img.shape)
-            r = np.where(rng_img > 0, rng_img + noise, 0).astype(np.float32)
-            return r, np.full(r.shape, 80, np.uint8)
-
-    return Scene(
-        scenario="synthetic-grid",
-        seed=seed,
-        preset="cpu",
-        map=scene_map,
-        boxes=boxes,
-        valid=valid,
-        parked=np.zeros(a, bool),
-        z=z,
-        classes=classes,
-        actor_ids=np.arange(a, dtype=np.int64),
-        speeds=speeds,
-        ego_index=0,
-        lidar_source=source,
-        beam_angles=lidar_cfg.beam_angles(),
-        azimuths=lidar_cfg.azimuths(),
-        sensor_offset=np.array([lidar_cfg.mount_x, 0.0, lidar_cfg.mount_height]),
-    )
-
-
 def load_scene(scenario: str, seconds: float, seed: int) -> tuple[Scene, str]:
-    """A generated scene cut to ``seconds`` (or the synthetic one when the world is missing)."""
-    try:
-        import scenegym
-
-        scene = scenegym.generate_scene(scenario, seed=seed, preset="cpu", duration_s=seconds)
-        source = f"generate_scene({scenario!r}, seed={seed}, preset='cpu', duration_s={seconds})"
-    except (ImportError, NotImplementedError) as exc:
-        print(f"[bench_rerun] world unavailable ({exc}); using a synthetic scene", file=sys.stderr)
-        return synthetic_scene(seconds, seed), "synthetic grid + sensors.make_lidar_source"
-    f = int(round(seconds / scene.dt))
-    if scene.n_frames < f:
-        print(f"[bench_rerun] scene has {scene.n_frames} frames < {f}", file=sys.stderr)
-        f = scene.n_frames
-    return (
-        dataclasses.replace(
-            scene,
-            boxes=scene.boxes[:f],
-            valid=scene.valid[:f],
-            speeds=scene.speeds[:f],
-        ),
-        source,
-    )
+    """A generated scene of ``seconds`` at the cpu preset, and how it was made."""
+    scene = generate_scene(scenario, seed=seed, preset="cpu", duration_s=seconds)
+    source = f"generate_scene({scenario!r}, seed={seed}, preset='cpu', duration_s={seconds})"
+    return scene, source
 
 
 def cached(scene: Scene) -> Scene:
@@ -174,8 +72,7 @@ def log_naive(rec: rr.RecordingStream, scene: Scene, t_future: int) -> None:
                 rotation_axis_angle=rr.RotationAxisAngle(axis=[0, 0, 1], radians=pose[2]),
             ),
         )
-        pts = SweepProjector.for_scene(scene)(*scene.range_image(f))
-        _log_lidar(rec, pts, pose, color_by="height", lidar_voxel=None)
+        log_lidar(rec, scene.lidar(f), pose, color_by="height", lidar_voxel=None)
         stop = min(f + t_future + 1, scene.n_frames)
         for a in np.flatnonzero(scene.valid[f]):
             if a == scene.ego_index:
@@ -183,7 +80,7 @@ def log_naive(rec: rr.RecordingStream, scene: Scene, t_future: int) -> None:
             aid = int(scene.actor_ids[a])
             rec.log(
                 f"world/actors/gt/{aid}",
-                _boxes3d(
+                boxes3d(
                     scene.boxes[f, a : a + 1],
                     scene.z[a : a + 1],
                     colors=[CLASS_COLORS[int(scene.classes[a])]],

@@ -3,7 +3,7 @@
 Variants, each timed in this run: fp32 contiguous (the baseline), fp32 channels_last, bf16
 autocast + channels_last; and the loss kinds (vanilla, ellipse t=1, ellipse untruncated) at the
 fastest layout. Inputs are random tensors of the training-sample shapes of the cpu preset
-(docs/HELPERS.md) with a realistic number of actors. Prints a table; with ``--json`` the last
+with a realistic number of actors. Prints a table; with ``--json`` the last
 line is one JSON object with seconds per step and ratios against the baseline. Also reports the
 minutes one default training (``TrainConfig().steps``) takes at the measured rate.
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import shapely
+
+from scenegym.sweeps import SweepProjector
 
 __all__ = [
     "ACTOR_CLASSES",
@@ -206,23 +209,17 @@ class Scene:
     def lidar(self, frame: int) -> np.ndarray:
         """The sweep at ``frame``: float32 ``[P, 4]`` ``(x, y, z, intensity)`` in that frame's ego frame.
 
-        Intensity is in [0, 1].
+        Intensity is in [0, 1]; points are the range image's returns in row-major order.
         """
         rng, inten = self.range_image(frame)
-        assert self.beam_angles is not None and self.azimuths is not None
-        assert self.sensor_offset is not None
-        hit = rng > 0
-        b_idx, a_idx = np.nonzero(hit)
-        r = rng[b_idx, a_idx].astype(np.float64)
-        el = self.beam_angles[b_idx]
-        az = self.azimuths[a_idx]
-        ce = np.cos(el)
-        pts = np.empty((r.shape[0], 4), dtype=np.float32)
-        pts[:, 0] = self.sensor_offset[0] + r * ce * np.cos(az)
-        pts[:, 1] = self.sensor_offset[1] + r * ce * np.sin(az)
-        pts[:, 2] = self.sensor_offset[2] + r * np.sin(el)
-        pts[:, 3] = inten[b_idx, a_idx].astype(np.float32) / 255.0
-        return pts
+        return self.projector(rng, inten)
+
+    @functools.cached_property
+    def projector(self) -> SweepProjector:
+        """The range-image-to-points projector of this scene's sensor."""
+        if self.beam_angles is None or self.azimuths is None or self.sensor_offset is None:
+            raise ValueError("scene has no sensor tables (beam_angles, azimuths, sensor_offset)")
+        return SweepProjector(self.beam_angles, self.azimuths, self.sensor_offset)
 
     def _check_frame(self, frame: int) -> None:
         if not 0 <= int(frame) < self.n_frames:

@@ -12,6 +12,7 @@ from scenegym.maps.generate import RoadMap, build_map
 from scenegym.presets import get_preset
 from scenegym.scenario import Scenario, load_scenario
 from scenegym.scene import Scene
+from scenegym.sensors import make_lidar_source
 from scenegym.traffic.simulation import (
     CollisionError,
     TrafficLog,
@@ -128,11 +129,8 @@ def generate_scene(
     z[:, 1] = log.heights
     ego_index = 0
     lidar_source = beam_angles = azimuths = sensor_offset = None
-    # --- sensor attachment ---
-    # The LiDAR (scenegym.sensors): a lazy, picklable frame -> (range, intensity) source, noise
-    # seeded by (seed, frame); the SDV's own box is excluded from the hits.
-    from scenegym.sensors import make_lidar_source
-
+    # The LiDAR: a lazy, picklable frame -> (range, intensity) source, noise seeded by
+    # (seed, frame); the SDV's own box is excluded from the hits.
     lidar = preset_obj.lidar
     lidar_source = make_lidar_source(
         road_map.layers, log.boxes, log.valid, z, log.classes, ego_index, lidar, seed

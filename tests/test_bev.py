@@ -1,4 +1,5 @@
-"""BEV: exact rasters, occupancy voxels, sweep history and featurize (issue 3, BEV part)."""
+"""BEV: occupancy voxels, sweep history, map rasters and featurize (rasterization itself is in
+tests/test_raster.py)."""
 
 from __future__ import annotations
 
@@ -24,50 +25,15 @@ from scenegym.bev import (
 )
 from scenegym.geometry import Grid, box_corners, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS
-from scenegym.raster import (
-    BAND_EPS,
-    _scanline_fill,
-    _to_cells,
-    cell_centres_world,
-    polygonal,
-    prepare_geometry,
-    rasterize,
-    rasterize_reference,
-)
+from scenegym.raster import cell_centres_world, polygonal, rasterize, rasterize_reference
 from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
 
 CPU = PRESETS["cpu"]
 PAPER = PRESETS["paper"]
 
 
-# --------------------------------------------------------------------------- helpers
-
-
-def random_map_polygon(rng: np.random.Generator, extent: float = 90.0) -> shapely.Geometry:
-    """A road-like region: union of buffered random polylines (many holes), plus a square
-    with holes and a separate island."""
-    lines = [LineString(rng.uniform(-extent, extent, (4, 2))) for _ in range(14)]
-    roads = shapely.union_all(
-        [ln.buffer(rng.uniform(0.05, 6.0), quad_segs=int(rng.integers(1, 6))) for ln in lines]
-    )
-    c = rng.uniform(-30, 30, 2)
-    holes = [
-        [(c[0] + 2, c[1] + 2), (c[0] + 5, c[1] + 2.5), (c[0] + 4, c[1] + 6)],
-        [(c[0] - 6, c[1] - 6), (c[0] - 2, c[1] - 6.3), (c[0] - 3, c[1] - 1)],
-    ]
-    sq = Polygon(
-        [(c[0] - 9, c[1] - 9), (c[0] + 9, c[1] - 9), (c[0] + 9, c[1] + 9), (c[0] - 9, c[1] + 9)],
-        holes,
-    )
-    return shapely.union_all([roads, sq])
-
-
-def random_pose(rng: np.random.Generator) -> np.ndarray:
-    return np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-math.pi, math.pi)])
-
-
-def make_map(rng: np.random.Generator) -> MapLayers:
-    drivable = random_map_polygon(rng)
+def make_map(drivable: shapely.Geometry) -> MapLayers:
+    """A map of every layer around a given drivable region."""
     xs = np.linspace(-80, 80, 9)
     boundaries = MultiLineString(
         [[(x, -80), (x + 3, 0), (x, 80)] for x in xs] + [[(-80, y), (80, y)] for y in xs[::2]]
@@ -87,130 +53,6 @@ def make_map(rng: np.random.Generator) -> MapLayers:
     }
     assert set(layers) == set(MAP_LAYERS)
     return MapLayers(layers=layers, structures=Structures.empty())
-
-
-# --------------------------------------------------------------------------- rasterization
-
-
-@pytest.mark.parametrize("preset", ["cpu", "paper"])
-def test_raster_equals_contains_xy_random_polygons_rotated_poses(preset):
-    grid = PRESETS[preset].grid
-    rng = np.random.default_rng(3 if preset == "cpu" else 4)
-    trials = 8 if preset == "cpu" else 2
-    for _ in range(trials):
-        geom = random_map_polygon(rng)
-        assert shapely.is_valid(geom) and sum(len(p.interiors) for p in shapely.get_parts(geom))
-        pose = random_pose(rng)
-        fast = rasterize(geom, pose, grid)
-        ref = rasterize_reference(geom, pose, grid)
-        assert fast.dtype == np.uint8 and fast.shape == grid.shape
-        assert 0.05 * fast.size < int(ref.sum()) < fast.size  # a real, partial coverage
-        assert int((fast != ref).sum()) == 0
-
-
-def test_raster_exact_where_edges_run_through_cell_centres():
-    # Edges exactly on cell centres (x = -10.2, y = 5.4 are centres on the cpu grid): the
-    # boundary band is re-tested with shapely, so on-boundary centres are 0 like contains_xy.
-    grid = CPU.grid
-    geom = shapely.union_all(
-        [
-            shapely.box(-10.2, -5.0, 10.2, 5.4),
-            Polygon([(-30.2, -30.2), (-20.2, -30.2), (-20.2, -20.2)]),  # diagonal through centres
-        ]
-    )
-    rg = prepare_geometry(geom)
-    for theta in (0.0, math.pi / 2, math.pi, -math.pi / 2):
-        pose = np.array([0.0, 0.0, theta])
-        fast = rasterize(rg, pose, grid)
-        ref = rasterize_reference(geom, pose, grid)
-        assert int((fast != ref).sum()) == 0
-    # The band really is where the scanline alone would be ambiguous.
-    u, v = _to_cells(rg.coords, 0.0, 0.0, 1.0, 0.0, grid.x_min, grid.y_min, grid.cell)
-    out = np.zeros(grid.shape, np.uint8)
-    band = np.zeros(grid.shape, np.uint8)
-    keep = np.ones(rg.n_rings, dtype=bool)
-    idx = np.empty(grid.n_x * grid.n_y, np.int64)
-    n_band = _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band, idx)
-    assert n_band == int(band.sum()) > 100
-    assert (np.sort(idx[:n_band]) == np.flatnonzero(band)).all()
-    xw, yw = cell_centres_world(grid, None)
-    on_boundary = shapely.intersects_xy(shapely.boundary(geom), xw, yw)
-    assert (band[on_boundary] == 1).all()
-
-
-def test_raster_generic_geometry_has_empty_band():
-    grid = CPU.grid
-    rg = prepare_geometry(random_map_polygon(np.random.default_rng(8)))
-    c, s = math.cos(0.3), math.sin(0.3)
-    u, v = _to_cells(rg.coords, 1.1, -2.3, c, s, grid.x_min, grid.y_min, grid.cell)
-    band = np.zeros(grid.shape, np.uint8)
-    keep = np.ones(rg.n_rings, dtype=bool)
-    out = np.zeros(grid.shape, np.uint8)
-    idx = np.empty(grid.n_x * grid.n_y, np.int64)
-    assert _scanline_fill(u, v, rg.ring_offsets, keep, *grid.shape, BAND_EPS, out, band, idx) == 0
-
-
-def test_raster_culls_far_rings_and_handles_empty():
-    grid = Grid(-5.0, 5.0, -4.0, 4.0, 0.25)
-    far = shapely.box(1000, 1000, 1010, 1010)
-    near = shapely.box(-2.1, -1.3, 3.3, 2.2)
-    geom = shapely.MultiPolygon([far, near])
-    pose = np.array([0.5, -0.2, 0.4])
-    assert (rasterize(geom, pose, grid) == rasterize_reference(geom, pose, grid)).all()
-    assert rasterize(far, pose, grid).sum() == 0
-    assert rasterize(shapely.Polygon(), pose, grid).sum() == 0
-    assert rasterize(None, pose, grid).shape == grid.shape
-    # The whole grid inside one big polygon: every cell set.
-    assert rasterize(shapely.box(-100, -100, 100, 100), pose, grid).all()
-
-
-def test_raster_invalid_multipolygon_is_unioned():
-    grid = Grid(-5.0, 5.0, -5.0, 5.0, 0.2)
-    a, b = shapely.box(-3, -3, 1, 1), shapely.box(-1, -1, 3, 3)
-    overlapping = shapely.MultiPolygon([a, b])
-    assert not shapely.is_valid(overlapping)
-    fast = rasterize(overlapping, None, grid)
-    assert (fast == rasterize_reference(shapely.union(a, b), None, grid)).all()
-    assert fast[25, 25] == 1  # the overlap is inside (not even-odd cancelled)
-
-
-@pytest.mark.parametrize("half_width", [None, 0.25])
-def test_line_layers_equal_contains_xy_of_buffered_lines(half_width):
-    grid = CPU.grid
-    rng = np.random.default_rng(11)
-    lines = MultiLineString([rng.uniform(-45, 45, (5, 2)) for _ in range(12)])
-    hw = default_half_width(grid) if half_width is None else half_width
-    buffered = polygonal(lines, hw)
-    assert buffered.geom_type in ("Polygon", "MultiPolygon") and shapely.is_valid(buffered)
-    for _ in range(4):
-        pose = random_pose(rng)
-        fast = rasterize(lines, pose, grid, half_width=hw)
-        ref = rasterize_reference(buffered, pose, grid)
-        assert int((fast != ref).sum()) == 0
-        assert fast.sum() > 500  # the strokes are there
-    # A straight axis-aligned line: a 1-cell-wide stroke at the default half-width.
-    stroke = rasterize(LineString([(-20.0, 3.1), (20.0, 3.1)]), None, grid, half_width=hw)
-    if half_width is None:
-        assert (stroke.sum(axis=1)[60:140] == 1).all()
-
-
-def test_raster_bad_input():
-    grid = CPU.grid
-    with pytest.raises(ValueError, match="pose"):
-        rasterize(shapely.box(0, 0, 1, 1), (0.0, 0.0), grid)
-    with pytest.raises(ValueError, match="pose"):
-        rasterize(shapely.box(0, 0, 1, 1), (0.0, np.nan, 0.0), grid)
-    with pytest.raises(ValueError, match="half_width"):
-        rasterize(LineString([(0, 0), (1, 1)]), None, grid)
-    with pytest.raises(ValueError, match="grid"):
-        rasterize(shapely.box(0, 0, 1, 1), None, (0, 1, 0, 1, 0.1))
-    with pytest.raises(ValueError, match="geometry"):
-        rasterize([(0, 0), (1, 1)], None, grid)
-    with pytest.raises(ValueError, match="out"):
-        rasterize(shapely.box(0, 0, 1, 1), None, grid, out=np.zeros((3, 3), np.uint8))
-
-
-# --------------------------------------------------------------------------- voxels
 
 
 def random_points(rng: np.random.Generator, n: int, dtype=np.float32) -> np.ndarray:
@@ -278,7 +120,7 @@ def test_voxelize_bad_input():
         voxelize_history([None] * 3, np.zeros((3, 3)), CPU)
 
 
-def test_relative_pose_composes_frames():
+def test_relative_pose_composes_frames(random_pose):
     rng = np.random.default_rng(7)
     a, b = random_pose(rng), random_pose(rng)
     rel = relative_pose(a, b)
@@ -333,76 +175,71 @@ def test_history_places_past_static_points_at_their_current_position():
     assert (dense.reshape(hist.shape) == voxelize_history(noisy, poses, CPU)).all()
 
 
-# --------------------------------------------------------------------------- featurize
-
 WALL_X = 18.0  # world x of a static wall [m]
 WALL_Y = (-25.0, 25.0)
 WALL_H = 3.0
 
 
-def synthetic_scene(n_frames: int = 7, beams: int = 24, n_az: int = 540) -> Scene:
-    """A scene with a flat ground, one static wall and an SDV driving and turning."""
-    rng = np.random.default_rng(1)
-    f, a = n_frames, 2
-    boxes = np.full((f, a, 5), np.nan)
-    t = np.arange(f)
-    boxes[:, 0] = np.stack(
-        [-6.0 + 1.4 * t, 2.0 + 0.3 * t, np.full(f, 4.6), np.full(f, 1.9), 0.1 + 0.06 * t], -1
-    )
-    boxes[:, 1] = [30.0, 10.0, 4.5, 1.8, 0.0]
-    valid = np.ones((f, a), dtype=bool)
-    beam_angles = np.deg2rad(np.linspace(2.0, -24.8, beams))
-    azimuths = np.arange(n_az) * (2 * np.pi / n_az) - np.pi
-    offset = np.array([0.0, 0.0, 1.8])
+@pytest.fixture
+def synthetic_scene(scene_factory):
+    """``synthetic_scene(n_frames=7, beams=24, n_az=540)``: a flat ground, one static wall and an
+    SDV driving and turning; an analytic LiDAR."""
 
-    def source(frame: int) -> tuple[np.ndarray, np.ndarray]:
-        x0, y0, th = boxes[frame, 0, 0], boxes[frame, 0, 1], boxes[frame, 0, 4]
-        el = beam_angles[:, None]
-        az = azimuths[None, :] + th  # world azimuth
-        dx, dy, dz = np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) + 0 * az
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r_ground = np.where(dz < 0, -offset[2] / dz, np.inf)
-            r_wall = np.where(dx > 1e-9, (WALL_X - x0) / dx, np.inf)
-        hy = y0 + r_wall * dy
-        hz = offset[2] + r_wall * dz
-        r_wall = np.where(
-            (hy > WALL_Y[0]) & (hy < WALL_Y[1]) & (hz > 0) & (hz < WALL_H), r_wall, np.inf
+    def make(n_frames: int = 7, beams: int = 24, n_az: int = 540) -> Scene:
+        rng = np.random.default_rng(1)
+        f, a = n_frames, 2
+        boxes = np.full((f, a, 5), np.nan)
+        t = np.arange(f)
+        boxes[:, 0] = np.stack(
+            [-6.0 + 1.4 * t, 2.0 + 0.3 * t, np.full(f, 4.6), np.full(f, 1.9), 0.1 + 0.06 * t], -1
         )
-        r = np.minimum(r_ground, r_wall)
-        r = np.where(r < 80.0, r, 0.0).astype(np.float32)
-        inten = rng.integers(0, 255, r.shape).astype(np.uint8)
-        return r, inten
+        boxes[:, 1] = [30.0, 10.0, 4.5, 1.8, 0.0]
+        beam_angles = np.deg2rad(np.linspace(2.0, -24.8, beams))
+        azimuths = np.arange(n_az) * (2 * np.pi / n_az) - np.pi
+        offset = np.array([0.0, 0.0, 1.8])
 
-    layers = {
-        "drivable": shapely.box(-70, -8, 70, 8)
-        .union(shapely.box(-6, -70, 6, 70))
-        .difference(shapely.box(-2, -2, 2, 2)),
-        "lane_surfaces": shapely.box(-70, -7.5, 70, 7.5),
-        "lane_boundaries": MultiLineString([[(-70, y), (70, y)] for y in (-8.0, 0.0, 8.0)]),
-        "markings": LineString([(-5, -7), (-5, 7)]),
-        "centerlines": MultiLineString([[(-70, -4.0), (70, -4.0)], [(-70, 4.0), (70, 4.0)]]),
-        "junctions": shapely.box(-8, -8, 8, 8),
-        "parking": shapely.box(10, 9, 22, 14),
-        "sidewalks": shapely.box(-70, 8, 70, 10.5).union(shapely.box(-70, -10.5, 70, -8)),
-    }
-    return Scene(
-        scenario="synthetic",
-        seed=0,
-        preset="cpu",
-        map=MapLayers(layers=layers, structures=Structures.empty()),
-        boxes=boxes,
-        valid=valid,
-        parked=np.zeros(a, dtype=bool),
-        z=np.tile([0.0, 1.6], (a, 1)),
-        classes=np.zeros(a, dtype=np.int64),
-        actor_ids=np.arange(a, dtype=np.int64),
-        speeds=np.ones((f, a)),
-        ego_index=0,
-        lidar_source=source,
-        beam_angles=beam_angles,
-        azimuths=azimuths,
-        sensor_offset=offset,
-    )
+        def source(frame: int) -> tuple[np.ndarray, np.ndarray]:
+            x0, y0, th = boxes[frame, 0, 0], boxes[frame, 0, 1], boxes[frame, 0, 4]
+            el = beam_angles[:, None]
+            az = azimuths[None, :] + th  # world azimuth
+            dx, dy, dz = np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) + 0 * az
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r_ground = np.where(dz < 0, -offset[2] / dz, np.inf)
+                r_wall = np.where(dx > 1e-9, (WALL_X - x0) / dx, np.inf)
+            hy = y0 + r_wall * dy
+            hz = offset[2] + r_wall * dz
+            r_wall = np.where(
+                (hy > WALL_Y[0]) & (hy < WALL_Y[1]) & (hz > 0) & (hz < WALL_H), r_wall, np.inf
+            )
+            r = np.minimum(r_ground, r_wall)
+            r = np.where(r < 80.0, r, 0.0).astype(np.float32)
+            inten = rng.integers(0, 255, r.shape).astype(np.uint8)
+            return r, inten
+
+        layers = {
+            "drivable": shapely.box(-70, -8, 70, 8)
+            .union(shapely.box(-6, -70, 6, 70))
+            .difference(shapely.box(-2, -2, 2, 2)),
+            "lane_surfaces": shapely.box(-70, -7.5, 70, 7.5),
+            "lane_boundaries": MultiLineString([[(-70, y), (70, y)] for y in (-8.0, 0.0, 8.0)]),
+            "markings": LineString([(-5, -7), (-5, 7)]),
+            "centerlines": MultiLineString([[(-70, -4.0), (70, -4.0)], [(-70, 4.0), (70, 4.0)]]),
+            "junctions": shapely.box(-8, -8, 8, 8),
+            "parking": shapely.box(10, 9, 22, 14),
+            "sidewalks": shapely.box(-70, 8, 70, 10.5).union(shapely.box(-70, -10.5, 70, -8)),
+        }
+        return scene_factory(
+            boxes,
+            layers=layers,
+            lidar=source,
+            beam_angles=beam_angles,
+            azimuths=azimuths,
+            sensor_offset=offset,
+            speeds=1.0,
+            scenario="synthetic",
+        )
+
+    return make
 
 
 def wall_distance(block: np.ndarray, pose: np.ndarray, grid: Grid) -> np.ndarray:
@@ -413,7 +250,7 @@ def wall_distance(block: np.ndarray, pose: np.ndarray, grid: Grid) -> np.ndarray
     return np.abs(xw - WALL_X)
 
 
-def test_featurize_past_sweeps_land_where_ego_motion_says():
+def test_featurize_past_sweeps_land_where_ego_motion_says(synthetic_scene):
     scene = synthetic_scene()
     frame = 5
     s = featurize(scene, frame, CPU)
@@ -432,7 +269,7 @@ def test_featurize_past_sweeps_land_where_ego_motion_says():
     assert wall_distance(raw, pose, g).max() > 2.0
 
 
-def test_featurize_frames_before_zero_are_empty_and_maps_are_exact():
+def test_featurize_frames_before_zero_are_empty_and_maps_are_exact(synthetic_scene):
     scene = synthetic_scene()
     s = featurize(scene, 1, CPU)
     v = CPU.n_z
@@ -452,7 +289,7 @@ def test_featurize_frames_before_zero_are_empty_and_maps_are_exact():
     assert featurize(scene, 1, CPU, sweeps=empty).lidar.sum() == 0
 
 
-def test_featurize_paper_preset_shapes_and_drivable():
+def test_featurize_paper_preset_shapes_and_drivable(synthetic_scene):
     scene = synthetic_scene(n_frames=3, beams=8, n_az=180)
     s = featurize(scene, 2, "paper")
     assert PAPER.grid.shape == (938, 625)
@@ -463,9 +300,9 @@ def test_featurize_paper_preset_shapes_and_drivable():
     assert int((s.drivable != ref).sum()) == 0
 
 
-def test_drivable_mask_and_map_raster_on_random_map_rotated():
+def test_drivable_mask_and_map_raster_on_random_map_rotated(random_map_polygon, random_pose):
     rng = np.random.default_rng(12)
-    m = make_map(rng)
+    m = make_map(random_map_polygon(rng))
     hw = default_half_width(CPU.grid)
     for _ in range(3):
         pose = random_pose(rng)
@@ -478,7 +315,7 @@ def test_drivable_mask_and_map_raster_on_random_map_rotated():
             assert (r[c] == ref).all(), name
 
 
-def test_featurize_bad_input():
+def test_featurize_bad_input(synthetic_scene):
     scene = synthetic_scene(n_frames=3)
     for bad in (-1, 3, 1.5, True):
         with pytest.raises(ValueError, match="frame"):
@@ -496,7 +333,7 @@ def test_featurize_bad_input():
         BevSample(good.lidar, good.map.astype(np.float32), good.drivable, 0, good.pose)
 
 
-def test_featurize_into_reused_and_float32_buffers():
+def test_featurize_into_reused_and_float32_buffers(synthetic_scene):
     scene = synthetic_scene(n_frames=4)
     ref = featurize(scene, 3, CPU)
     shape = ref.lidar.shape
@@ -512,15 +349,11 @@ def test_featurize_into_reused_and_float32_buffers():
         featurize(scene, 3, CPU, lidar_out=np.zeros(shape[::-1], np.uint8).T)
 
 
-# --------------------------------------------------------------------------- real sensor / world
-
-
-def sensor_scene(n_frames: int = 6) -> Scene:
+@pytest.fixture
+def sensor_scene(scene_factory) -> Scene:
     """A street lined with buildings, parked and moving cars, the SDV at 10 m/s turning
     slightly; LiDAR from the real sensor (``scenegym.sensors.make_lidar_source``)."""
-    from scenegym.sensors import make_lidar_source
-
-    f = n_frames
+    f = 6
     t = np.arange(f) * 0.1
     a = 4
     boxes = np.full((f, a, 5), np.nan)
@@ -532,11 +365,9 @@ def sensor_scene(n_frames: int = 6) -> Scene:
     )
     boxes[:, 2] = [20.0, -7.5, 4.4, 1.8, 0.0]  # parked
     boxes[:, 3] = [-20.0, 1.75, 4.4, 1.8, math.pi]
-    valid = np.ones((f, a), dtype=bool)
     xs = np.arange(-40.0, 45.0, 14.0)
     sb = np.array([[x, side * 16.0, 10.0, 6.0, 0.0] for x in xs for side in (-1, 1)])
     sz = np.tile([0.0, 8.0], (len(sb), 1))
-    structures = Structures(sb, sz, np.full(len(sb), 5, dtype=np.int64))
     layers = {
         "drivable": shapely.box(-60, -9, 60, 9),
         "lane_surfaces": shapely.box(-60, -7, 60, 7),
@@ -547,32 +378,19 @@ def sensor_scene(n_frames: int = 6) -> Scene:
         "parking": shapely.box(15, -9, 30, -6),
         "sidewalks": shapely.box(-60, 9, 60, 12).union(shapely.box(-60, -12, 60, -9)),
     }
-    scene_map = MapLayers(layers=layers, structures=structures)
-    z = np.tile([0.0, 1.6], (a, 1))
-    classes = np.zeros(a, dtype=np.int64)
-    lidar = CPU.lidar
-    return Scene(
+    return scene_factory(
+        boxes,
+        layers=layers,
+        structures=Structures(sb, sz, np.full(len(sb), 5, dtype=np.int64)),
+        lidar=CPU.lidar,
+        parked=[False, False, True, False],
+        speeds=5.0,
         scenario="street",
-        seed=0,
-        preset="cpu",
-        map=scene_map,
-        boxes=boxes,
-        valid=valid,
-        parked=np.array([False, False, True, False]),
-        z=z,
-        classes=classes,
-        actor_ids=np.arange(a, dtype=np.int64),
-        speeds=np.full((f, a), 5.0),
-        ego_index=0,
-        lidar_source=make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, 0),
-        beam_angles=lidar.beam_angles(),
-        azimuths=lidar.azimuths(),
-        sensor_offset=np.array([lidar.mount_x, 0.0, lidar.mount_height]),
     )
 
 
 def check_scene_bev(scene: Scene, frame: int) -> None:
-    """The issue's acceptance checks on one frame of a scene with a LiDAR (cpu preset)."""
+    """The acceptance checks of the BEV on one frame of a scene with a LiDAR (cpu preset)."""
     pr, g = CPU, CPU.grid
     v, th = pr.n_z, pr.t_history
     sweeps = {f: scene.lidar(f) for f in range(max(frame - th + 1, 0), frame + 1)}
@@ -623,15 +441,11 @@ def check_scene_bev(scene: Scene, frame: int) -> None:
         assert (raw & near_now).sum() < 0.8 * max(raw.sum(), 1)
 
 
-def test_acceptance_on_real_sensor_street_scene():
-    check_scene_bev(sensor_scene(), 5)
+def test_acceptance_on_real_sensor_street_scene(sensor_scene):
+    check_scene_bev(sensor_scene, 5)
 
 
 def test_acceptance_on_generated_urban_scene():
-    try:
-        import scenegym.world  # noqa: F401
-    except ImportError:
-        pytest.skip("scenegym.world (the world generator) is not available yet")
     import scenegym
 
     scene = scenegym.generate_scene("urban", seed=0, preset="cpu", duration_s=1.0)
@@ -642,28 +456,3 @@ def test_acceptance_on_generated_urban_scene():
     assert paper.map.shape == (len(BEV_MAP_LAYERS), 938, 625)
     ref = rasterize_reference(scene.drivable, scene.ego_pose(0), PAPER.grid)
     assert int((paper.drivable != ref).sum()) == 0
-
-
-def test_raster_exact_on_lattice_polygons_with_degeneracies():
-    # Vertices on a lattice of half cells: edges and vertices run exactly through cell centres
-    # and cell corners, in poses rotated by multiples of 90 degrees and offset by half cells.
-    grid = Grid(-4.0, 4.0, -3.0, 3.0, 0.5)
-    rng = np.random.default_rng(21)
-    checked = 0
-    for _ in range(200):
-        pts = rng.integers(-10, 11, (int(rng.integers(3, 8)), 2)) * 0.25
-        parts = shapely.get_parts(shapely.make_valid(Polygon(pts)))
-        polys = [p for p in parts if p.geom_type in ("Polygon", "MultiPolygon")]
-        if not polys:
-            continue
-        geom = shapely.union_all(polys)
-        pose = np.array(
-            [
-                rng.integers(-4, 5) * 0.25,
-                rng.integers(-4, 5) * 0.25,
-                rng.integers(0, 4) * math.pi / 2,
-            ]
-        )
-        assert (rasterize(geom, pose, grid) == rasterize_reference(geom, pose, grid)).all()
-        checked += 1
-    assert checked > 150

@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 import pytest
-from agents_data import cached_tiny
 
 from agents.compare import main, summarize
 
@@ -15,8 +14,8 @@ METRICS = {"l2_avg", "l2_3s", "ctr_orfp_avg", "ctr_orfp_3s", "box_orfp_avg", "bo
 
 
 @pytest.fixture(scope="module")
-def data_dir(request) -> Path:
-    return cached_tiny(request.config)
+def data_dir(tiny_data: Path) -> Path:
+    return tiny_data
 
 
 def test_summarize_mean_and_sample_std():

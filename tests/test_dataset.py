@@ -1,8 +1,8 @@
 """Dataset storage: Parquet round trips, manifest, checksums, errors, readers, training samples.
 
-These tests build scenes by hand (real shapely maps, the real LiDAR of ``scenegym.sensors``) so
-that storage is tested independently of the world generator; tests/test_dataset_generate.py
-covers ``scenegym generate`` on generated scenes.
+These tests store scenes built by hand (the ``hand_scene`` fixture of conftest.py: real shapely
+maps, the real LiDAR of ``scenegym.sensors``) so that storage is tested independently of the
+world generator; tests/test_dataset_generate.py covers ``scenegym generate`` on generated scenes.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,129 +30,29 @@ from scenegym.dataset import (
     scene_seed,
 )
 from scenegym.dataset.cli import info_main
-from scenegym.dataset.manifest import MANIFEST_NAME, dumps, shard_paths, write_atomic
+from scenegym.dataset.manifest import MANIFEST_NAME
 from scenegym.dataset.schema import (
     ROW_GROUP_FRAMES,
     decode_range_image,
     encode_range_image,
 )
-from scenegym.dataset.targets import make_targets, sample_frames
-from scenegym.dataset.writer import _build_manifest
 from scenegym.geometry import box_corners, boxes_world_to_frame
 from scenegym.presets import get_preset
-from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
-from scenegym.sensors import make_lidar_source
-
-
-class CachedLidar:
-    """Memoizes a LiDAR source so that tests reading a sweep twice cast it once."""
-
-    def __init__(self, source) -> None:
-        self.source, self.cache = source, {}
-
-    def __call__(self, frame: int):
-        if frame not in self.cache:
-            self.cache[frame] = self.source(frame)
-        rng, inten = self.cache[frame]
-        return rng.copy(), inten.copy()
-
-
-def hand_scene(seed: int = 0, n_frames: int = 45, n_actors: int = 6) -> Scene:
-    """A straight two-way road with a parking strip, moving cars, one parked car, two buildings."""
-    rng = np.random.default_rng(seed)
-    road = shapely.box(-200, -7, 200, 7)
-    parking = shapely.box(-200, 7, 200, 10)
-    layers = {name: shapely.GeometryCollection() for name in MAP_LAYERS}
-    layers["drivable"] = road
-    layers["lane_surfaces"] = shapely.MultiPolygon(
-        [shapely.box(-200, -7, 200, 0), shapely.box(-200, 0, 200, 7)]
-    )
-    layers["centerlines"] = shapely.MultiLineString(
-        [[(-200, -3.5), (200, -3.5)], [(200, 3.5), (-200, 3.5)]]
-    )
-    layers["lane_boundaries"] = shapely.MultiLineString(
-        [[(-200, -7), (200, -7)], [(-200, 7), (200, 7)]]
-    )
-    layers["markings"] = shapely.LineString([(-200, 0), (200, 0)])
-    layers["parking"] = parking
-    layers["sidewalks"] = shapely.box(-200, 10, 200, 13)
-    structures = Structures(
-        np.array([[5.0, 20.0, 12.0, 8.0, 0.1], [-15.0, -18.0, 6.0, 6.0, 0.0]]),
-        np.array([[0.0, 9.0], [0.0, 4.0]]),
-        np.array([5, 6], dtype=np.int64),
-    )
-    scene_map = MapLayers(layers, structures)
-    f, a = n_frames, n_actors
-    t = np.arange(f) * 0.1
-    boxes = np.zeros((f, a, 5))
-    speeds = np.zeros((f, a))
-    for k in range(a):
-        lane_y = -3.5 if k % 2 == 0 else 3.5
-        v = rng.uniform(5, 12) * (1 if k % 2 == 0 else -1)
-        boxes[:, k, 0] = -20 + 9 * k + v * t
-        boxes[:, k, 1] = lane_y
-        boxes[:, k, 4] = 0.0 if v > 0 else np.pi
-        speeds[:, k] = abs(v)
-    boxes[:, 0, 0] = 8.0 * t  # the SDV
-    boxes[:, 0, 1] = -3.5
-    boxes[:, 0, 4] = 0.0
-    speeds[:, 0] = 8.0
-    parked = np.zeros(a, bool)
-    parked[a - 1] = True  # parked on the strip, off-road by design
-    boxes[:, a - 1] = [12.0, 8.5, 4.5, 1.9, 0.0]
-    speeds[:, a - 1] = 0.0
-    boxes[:, :, 2] = 4.5
-    boxes[:, :, 3] = 1.9
-    valid = np.ones((f, a), bool)
-    valid[:3, 1] = False  # appears late
-    valid[30:, 2] = False  # leaves early
-    boxes[~valid] = np.nan
-    speeds[~valid] = np.nan
-    z = np.tile([0.0, 1.6], (a, 1))
-    classes = np.arange(a, dtype=np.int64) % 4
-    lidar_cfg = get_preset("cpu").lidar
-    source = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar_cfg, seed)
-    return Scene(
-        scenario="urban",
-        seed=seed,
-        preset="cpu",
-        map=scene_map,
-        boxes=boxes,
-        valid=valid,
-        parked=parked,
-        z=z,
-        classes=classes,
-        actor_ids=np.arange(a, dtype=np.int64) + 100 * seed,
-        speeds=speeds,
-        ego_index=0,
-        lidar_source=CachedLidar(source),
-        beam_angles=lidar_cfg.beam_angles(),
-        azimuths=lidar_cfg.azimuths(),
-        sensor_offset=np.array([lidar_cfg.mount_x, 0.0, lidar_cfg.mount_height]),
-        metadata={"note": "hand-built", "n": seed},
-    )
-
-
-def write_hand_dataset(root: Path, scenes: list[Scene], scenes_per_shard: int = 2) -> Path:
-    """Write scenes as a dataset directory the way ``generate`` does (shards, then manifest)."""
-    config = GenerateConfig("urban", len(scenes), 0, "cpu", scenes_per_shard, 4.5)
-    for k in range(config.n_shards):
-        ids = config.shard_scenes(k)
-        frames_bytes, maps_bytes = encode_shard([(i, scenes[i]) for i in ids])
-        frames_path, maps_path = shard_paths(root, k)
-        write_atomic(maps_path, maps_bytes)
-        write_atomic(frames_path, frames_bytes)
-    write_atomic(root / MANIFEST_NAME, dumps(_build_manifest(root, config)))
-    return root
+from scenegym.scene import MAP_LAYERS, Scene
+from scenegym.targets import make_targets, sample_frames
 
 
 @pytest.fixture(scope="module")
-def scenes() -> list[Scene]:
+def scenes(hand_scene: Callable[..., Scene]) -> list[Scene]:
     return [hand_scene(0), hand_scene(1, n_frames=41, n_actors=4), hand_scene(2)]
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tmp_path_factory: pytest.TempPathFactory, scenes: list[Scene]) -> Path:
+def dataset_dir(
+    tmp_path_factory: pytest.TempPathFactory,
+    scenes: list[Scene],
+    write_hand_dataset: Callable[..., Path],
+) -> Path:
     return write_hand_dataset(tmp_path_factory.mktemp("hand") / "ds", scenes)
 
 
@@ -160,11 +61,6 @@ def copy_dataset(src: Path, dst: Path) -> Path:
 
     shutil.copytree(src, dst)
     return dst
-
-
-# ---------------------------------------------------------------------------------------------
-# Encoding
-# ---------------------------------------------------------------------------------------------
 
 
 def test_range_image_quantization() -> None:
@@ -237,11 +133,6 @@ def test_maps_table_is_geoparquet(dataset_dir: Path, scenes: list[Scene]) -> Non
     assert shapely.equals_exact(geoms[0], scenes[0].map.layers["drivable"], tolerance=0)
     footprint = geoms[len(MAP_LAYERS)]
     assert footprint.geom_type == "MultiPolygon" and len(footprint.geoms) == 2
-
-
-# ---------------------------------------------------------------------------------------------
-# Reading back
-# ---------------------------------------------------------------------------------------------
 
 
 def test_scene_round_trip(dataset_dir: Path, scenes: list[Scene]) -> None:
@@ -370,11 +261,6 @@ def test_generate_config_validation() -> None:
         GenerateConfig("urban", 1, -1)
 
 
-# ---------------------------------------------------------------------------------------------
-# Other readers
-# ---------------------------------------------------------------------------------------------
-
-
 def test_huggingface_datasets_reads_frames(
     dataset_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -398,11 +284,6 @@ def test_huggingface_datasets_reads_frames(
         cache_dir=str(tmp_path / "hf"),
     )
     assert shapely.from_wkb(maps[0]["geometry"]).equals(shapely.box(-200, -7, 200, 7))
-
-
-# ---------------------------------------------------------------------------------------------
-# Training samples
-# ---------------------------------------------------------------------------------------------
 
 
 def targets_reference(scene: Scene, frame: int, grid, t_future: int, drivable: np.ndarray):
@@ -444,22 +325,22 @@ def test_make_targets_matches_reference(scenes: list[Scene]) -> None:
             got = make_targets(scene, frame, preset.grid, preset.t_future, drivable)
             ref = targets_reference(scene, frame, preset.grid, preset.t_future, drivable)
             n = len(ref)
-            assert int(got["gt_valid"].sum()) == n and got["gt_valid"][:n].all()
+            assert int(got.valid.sum()) == n and got.valid[:n].all()
             for slot, (a, box, fut, fut_valid, ins) in enumerate(ref):
-                assert got["gt_ids"][slot] == scene.actor_ids[a]
-                assert got["gt_classes"][slot] == scene.classes[a]
-                assert got["gt_parked"][slot] == scene.parked[a]
-                np.testing.assert_allclose(got["gt_boxes"][slot], box, atol=1e-4)
-                np.testing.assert_array_equal(got["gt_future_valid"][slot], fut_valid)
-                np.testing.assert_allclose(got["gt_future"][slot], fut, atol=1e-4)
-                np.testing.assert_array_equal(got["gt_inside"][slot], ins)
-            assert not got["gt_future_valid"][n:].any() and not got["gt_boxes"][n:].any()
+                assert got.ids[slot] == scene.actor_ids[a]
+                assert got.classes[slot] == scene.classes[a]
+                assert got.parked[slot] == scene.parked[a]
+                np.testing.assert_allclose(got.boxes[slot], box, atol=1e-4)
+                np.testing.assert_array_equal(got.future_valid[slot], fut_valid)
+                np.testing.assert_allclose(got.future[slot], fut, atol=1e-4)
+                np.testing.assert_array_equal(got.inside[slot], ins)
+            assert not got.future_valid[n:].any() and not got.boxes[n:].any()
     # the parked car is off-road: never inside; a moving car in its lane: inside
     drivable = drivable_mask(scenes[0].map, scenes[0].ego_pose(4), preset.grid)
     got = make_targets(scenes[0], 4, preset.grid, preset.t_future, drivable)
-    slot_parked = int(np.flatnonzero(got["gt_parked"])[0])
-    assert not got["gt_inside"][slot_parked].any()
-    assert got["gt_inside"][0, 0] == 1.0
+    slot_parked = int(np.flatnonzero(got.parked)[0])
+    assert not got.inside[slot_parked].any()
+    assert got.inside[0, 0] == 1.0
 
 
 def test_make_targets_truncates_to_nearest(scenes: list[Scene]) -> None:
@@ -470,10 +351,10 @@ def test_make_targets_truncates_to_nearest(scenes: list[Scene]) -> None:
     drivable = drivable_mask(scene.map, scene.ego_pose(10), preset.grid)
     full = make_targets(scene, 10, preset.grid, 30, drivable)
     got = make_targets(scene, 10, preset.grid, 30, drivable, a_max=2)
-    assert got["gt_valid"].tolist() == [True, True] and int(got["n_actors"]) == full["n_actors"]
-    dist = np.hypot(full["gt_boxes"][:, 0], full["gt_boxes"][:, 1])[full["gt_valid"]]
-    nearest = set(full["gt_ids"][full["gt_valid"]][np.argsort(dist)[:2]].tolist())
-    assert set(got["gt_ids"].tolist()) == nearest
+    assert got.valid.tolist() == [True, True] and got.n_actors == full.n_actors
+    dist = np.hypot(full.boxes[:, 0], full.boxes[:, 1])[full.valid]
+    nearest = set(full.ids[full.valid][np.argsort(dist)[:2]].tolist())
+    assert set(got.ids.tolist()) == nearest
 
 
 def test_sample_frames() -> None:

@@ -4,24 +4,30 @@ from __future__ import annotations
 
 import pickle
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
-from test_dataset import hand_scene, write_hand_dataset
+from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import scenegym  # noqa: F401  (registers the env)
 from scenegym.envs import ScenePredictionEnv
 from scenegym.envs.prediction import clear_scene_cache
 from scenegym.envs.reward import RewardConfig
+from scenegym.scenario import scenario_names
+from scenegym.scene import Scene
 
 ENV_ID = "scenegym/ScenePrediction-v0"
 
 
 @pytest.fixture(scope="module")
-def stored_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def stored_dir(
+    tmp_path_factory: pytest.TempPathFactory,
+    hand_scene: Callable[..., Scene],
+    write_hand_dataset: Callable[..., Path],
+) -> Path:
     scenes = [hand_scene(0), hand_scene(1, n_frames=41, n_actors=4)]
     return write_hand_dataset(tmp_path_factory.mktemp("envds") / "ds", scenes)
 
@@ -42,6 +48,16 @@ def perfect_action(env: ScenePredictionEnv, info: dict) -> dict[str, np.ndarray]
     fut = np.where(gt["future_valid"][idx][..., None], gt["future"][idx], gt["boxes"][idx][:, None])
     action["trajectories"][:n] = fut
     return action
+
+
+def assert_same_rollout(a: list[tuple], b: list[tuple]) -> None:
+    """Two rollouts (lists of ``reset`` / ``step`` results) are equal exactly, entry by entry:
+    observations, rewards, terminated / truncated and infos."""
+    assert len(a) == len(b)
+    for t, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert len(x) == len(y), f"entry {t}"
+        for k, (u, v) in enumerate(zip(x, y, strict=True)):
+            assert data_equivalence(u, v, exact=True), f"entry {t}, field {k} differs"
 
 
 def test_check_env_stored(stored_dir: Path) -> None:
@@ -148,11 +164,7 @@ def test_pickle_and_render(stored_dir: Path) -> None:
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 3  # road, LiDAR, boxes
     clone = pickle.loads(pickle.dumps(env))
     action = env.action_space.sample()
-    a = env.step(action)
-    b = clone.step(action)
-    for key in a[0]:
-        np.testing.assert_array_equal(a[0][key], b[0][key])
-    assert a[1] == b[1]
+    assert_same_rollout([env.step(action)], [clone.step(action)])
 
 
 def test_two_envs_same_rollout_stored(stored_dir: Path) -> None:
@@ -160,27 +172,21 @@ def test_two_envs_same_rollout_stored(stored_dir: Path) -> None:
     for _ in range(2):
         env = ScenePredictionEnv(dataset=stored_dir, max_detections=4)
         env.action_space.seed(5)
-        obs, _ = env.reset(seed=11)
-        trace = [obs["lidar"].sum()]
+        trace = [env.reset(seed=11)]
         for _ in range(25):
-            obs, r, term, trunc, info = env.step(env.action_space.sample())
-            trace += [r, obs["lidar"].sum(), info["scene_index"], info["frame"]]
-            if term:
-                obs, _ = env.reset()
+            trace.append(env.step(env.action_space.sample()))
+            if trace[-1][2]:
+                trace.append(env.reset())
         rollouts.append(trace)
-    assert rollouts[0] == rollouts[1]
+    assert_same_rollout(*rollouts)
 
 
-# ---------------------------------------------------------------------------------------------
-# Procedural source (scenes generated on the fly by scenegym.world)
-# ---------------------------------------------------------------------------------------------
-
-SCENARIOS = ["urban", "highway", "roundabout", "intersection", "parking_merge"]
 SHORT_S = 3.6  # 36 frames: T_h + T_f + 1, two steps per episode
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("scenario", scenario_names())
 def test_check_env_procedural(scenario: str) -> None:
+    """The procedural source (scenes generated on the fly) passes check_env, every scenario."""
     env = gymnasium.make(ENV_ID, scenario=scenario, duration_s=SHORT_S, max_detections=8)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -196,18 +202,14 @@ def test_two_envs_same_50_step_rollout() -> None:
         clear_scene_cache()  # each env generates its own scenes
         env = gymnasium.make(ENV_ID, scenario="urban", duration_s=6.0, max_detections=4)
         env.action_space.seed(3)
-        obs, info = env.reset(seed=42)
-        trace = [int(obs["lidar"].sum()), info["scene_seed"]]
+        trace = [env.reset(seed=42)]
         for _ in range(50):
-            obs, r, term, trunc, info = env.step(env.action_space.sample())
-            trace += [r, int(obs["lidar"].sum()), int(obs["map"].sum()), info["frame"]]
-            trace += [info["gt"]["boxes"].tobytes()]
-            if term or trunc:
-                obs, info = env.reset()
-                trace += [info["scene_seed"]]
+            trace.append(env.step(env.action_space.sample()))
+            if trace[-1][2] or trace[-1][3]:
+                trace.append(env.reset())
         rollouts.append(trace)
         env.close()
-    assert rollouts[0] == rollouts[1]
+    assert_same_rollout(*rollouts)
 
 
 def test_procedural_options_and_pickle() -> None:
@@ -222,10 +224,7 @@ def test_procedural_options_and_pickle() -> None:
     assert info["scenario"] == "urban"
     action = env.action_space.sample()
     clone = pickle.loads(pickle.dumps(env))
-    a, b = env.step(action), clone.step(action)
-    for key in a[0]:
-        np.testing.assert_array_equal(a[0][key], b[0][key])
-    assert a[1] == b[1] and a[4]["frame"] == b[4]["frame"]
+    assert_same_rollout([env.step(action)], [clone.step(action)])
 
 
 def test_async_vector_env_shared_memory() -> None:

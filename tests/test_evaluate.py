@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from agents_data import TINY_ARGS, cached_tiny
 
 from agents.evaluate import evaluate_model, format_table, main
 from agents.train import main as train_main
@@ -16,15 +15,15 @@ from scenegym.presets import get_preset
 
 
 @pytest.fixture(scope="module")
-def data_dir(request) -> Path:
-    return cached_tiny(request.config)
+def data_dir(tiny_data: Path) -> Path:
+    return tiny_data
 
 
 @pytest.fixture(scope="module")
-def ckpt(data_dir, tmp_path_factory) -> Path:
+def ckpt(data_dir, tmp_path_factory, tiny_model_args) -> Path:
     out = tmp_path_factory.mktemp("agents_eval_run")
     args = ["--data", str(data_dir), "--out", str(out), "--steps", "4", "--batch-size", "2"]
-    assert train_main(args + ["--loss", "vanilla"] + TINY_ARGS) == 0
+    assert train_main(args + ["--loss", "vanilla"] + tiny_model_args) == 0
     return out / "checkpoint.pt"
 
 

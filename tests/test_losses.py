@@ -3,14 +3,18 @@ vanilla and off-road regression losses."""
 
 from __future__ import annotations
 
+import functools
 import math
+import re
 
 import pytest
 import torch
 
-import agents.losses.ellipse as ellipse_module
+from agents.config import LOSS_KINDS
 from agents.losses import (
+    BACKENDS,
     K_SIGMA,
+    SCENE_TERMS,
     SIGMA_MIN_CELLS,
     TRUNCATION_SLACK,
     ellipse_loss,
@@ -19,16 +23,23 @@ from agents.losses import (
     point_dtr,
     vanilla,
 )
+from agents.losses.ellipse import window_cells
 from scenegym.geometry import Grid
+from scenegym.presets import get_preset
 
 GRID = Grid(-6.0, 6.0, -4.0, 5.0, 0.25)  # 48 x 36 cells
 
 
 @pytest.fixture(params=["numba", "torch"])
-def path(request, monkeypatch):
-    """Run a test with the fused CPU kernel and with the torch path (used on other devices)."""
-    monkeypatch.setattr(ellipse_module, "USE_NUMBA", request.param == "numba")
+def path(request):
+    """The backend of the fast version: the fused CPU kernel, and the torch path (used on other
+    devices)."""
     return request.param
+
+
+def _on(fn, backend):
+    """``fn`` with ``backend=`` bound (the dense reference has a single implementation)."""
+    return fn if fn is ellipse_loss_dense else functools.partial(fn, backend=backend)
 
 
 def _random_waypoints(n, t, seed, grid=GRID, dtype=torch.float64, spread=1.2):
@@ -103,7 +114,7 @@ def _grads(fn, wp, *args, **kwargs):
 def test_fast_dense_loop_agree(truncation, path):
     wp = _random_waypoints(3, 4, seed=1)
     mask = _random_mask(GRID.shape, seed=2)
-    fast, g_fast = _grads(ellipse_loss, wp, mask, GRID, truncation=truncation)
+    fast, g_fast = _grads(_on(ellipse_loss, path), wp, mask, GRID, truncation=truncation)
     dense, g_dense = _grads(ellipse_loss_dense, wp, mask, GRID, truncation=truncation)
     loop, g_loop = _grads(_loop_reference, wp, mask, GRID, truncation)
     tol = 1e-6 if truncation is not None else 1e-3
@@ -154,6 +165,7 @@ def test_gradcheck(fn, truncation, path):
     if truncation is not None:
         assert _min_boundary_gap(wp, grid, truncation) > 1e-4  # no cell on the truncation edge
     sizes = wp[..., 2:4].clone()
+    fn = _on(fn, path)
 
     def f(xyt):
         full = torch.cat([xyt[..., :2], sizes, xyt[..., 2:]], dim=-1)
@@ -178,7 +190,8 @@ def test_batch_index_and_gt_inside(path):
     masks = _random_mask((3, *GRID.shape), seed=10)
     index = torch.tensor([2, 0, 2, 1])
     inside = torch.tensor([[1, 0, 1], [1, 1, 1], [0, 0, 1], [1, 1, 0]], dtype=torch.float64)
-    for fn in (ellipse_loss, ellipse_loss_dense):
+    fast = _on(ellipse_loss, path)
+    for fn in (fast, ellipse_loss_dense):
         got = fn(wp, masks, GRID, batch_index=index, gt_inside=inside)
         for a in range(4):
             want = fn(wp[a : a + 1], masks[index[a]], GRID) * inside[a]
@@ -188,10 +201,10 @@ def test_batch_index_and_gt_inside(path):
         assert (other - fn(wp, masks, GRID, batch_index=index)).abs().max() > 1e-3
     loop = _loop_reference(wp, masks, GRID, 1.0, gt_inside=inside, batch_index=index)
     torch.testing.assert_close(
-        ellipse_loss(wp, masks, GRID, batch_index=index, gt_inside=inside), loop, atol=1e-9, rtol=0
+        fast(wp, masks, GRID, batch_index=index, gt_inside=inside), loop, atol=1e-9, rtol=0
     )
     # A [1, n_x, n_y] mask needs no batch_index.
-    torch.testing.assert_close(ellipse_loss(wp, masks[:1], GRID), ellipse_loss(wp, masks[0], GRID))
+    torch.testing.assert_close(fast(wp, masks[:1], GRID), fast(wp, masks[0], GRID))
 
 
 def test_degenerate_inputs_finite_and_equal(path):
@@ -214,7 +227,7 @@ def test_degenerate_inputs_finite_and_equal(path):
     mask[:, :] = 1.0
     mask[:20] = 0.0  # x < -1 m is off-road
     for truncation in (1.0, None):
-        fast, g_fast = _grads(ellipse_loss, wp, mask, GRID, truncation=truncation)
+        fast, g_fast = _grads(_on(ellipse_loss, path), wp, mask, GRID, truncation=truncation)
         dense, g_dense = _grads(ellipse_loss_dense, wp, mask, GRID, truncation=truncation)
         assert torch.isfinite(fast).all() and torch.isfinite(g_fast).all()
         assert torch.isfinite(dense).all() and torch.isfinite(g_dense).all()
@@ -232,7 +245,7 @@ def test_degenerate_inputs_finite_and_equal(path):
 @pytest.mark.parametrize("fn", [ellipse_loss, ellipse_loss_dense, point_dtr])
 def test_empty(fn, path):
     wp = torch.zeros(0, 30, 5, requires_grad=True)
-    out = fn(wp, torch.zeros(GRID.shape), GRID)
+    out = _on(fn, path)(wp, torch.zeros(GRID.shape), GRID)
     assert out.shape == (0, 30)
     out.sum().backward()
     assert wp.grad.shape == (0, 30, 5)
@@ -241,15 +254,16 @@ def test_empty(fn, path):
 def test_low_precision_dtypes(path):
     wp64 = _random_waypoints(3, 5, seed=12)
     mask = _random_mask(GRID.shape, seed=13)
-    ref = ellipse_loss(wp64, mask, GRID)
+    fast = _on(ellipse_loss, path)
+    ref = fast(wp64, mask, GRID)
     for dtype, tol in ((torch.float32, 1e-5), (torch.bfloat16, 3e-2)):
         wp = wp64.to(dtype).requires_grad_(True)
-        out = ellipse_loss(wp, mask.to(torch.uint8), GRID)
+        out = fast(wp, mask.to(torch.uint8), GRID)
         assert out.dtype == dtype
         out.sum().backward()
         assert wp.grad.dtype == dtype and torch.isfinite(wp.grad.float()).all()
         torch.testing.assert_close(out.double(), ref, atol=tol, rtol=tol)
-    boolmask = ellipse_loss(wp64, mask.bool(), GRID)
+    boolmask = fast(wp64, mask.bool(), GRID)
     torch.testing.assert_close(boolmask, ref)
 
 
@@ -298,11 +312,6 @@ def test_bad_inputs():
             fn(wp, masks, GRID, batch_index=torch.tensor([0.0, 1.0]))
         with pytest.raises(ValueError, match="batch_index"):
             fn(wp, mask, GRID, batch_index=torch.tensor([0, 0]))  # 2-D mask
-
-
-# --------------------------------------------------------------------------------------------
-# Regression losses
-# --------------------------------------------------------------------------------------------
 
 
 def _sl1(d, beta=1.0):
@@ -368,7 +377,7 @@ def test_elongated_tilted_boxes(truncation, path):
         dim=-1,
     )[None]
     mask = _random_mask(grid.shape, seed=21)
-    fast, g_fast = _grads(ellipse_loss, wp, mask, grid, truncation=truncation)
+    fast, g_fast = _grads(_on(ellipse_loss, path), wp, mask, grid, truncation=truncation)
     dense, g_dense = _grads(ellipse_loss_dense, wp, mask, grid, truncation=truncation)
     tol = 1e-6 if truncation is not None else 1e-3
     torch.testing.assert_close(fast, dense, atol=tol, rtol=0)
@@ -377,9 +386,6 @@ def test_elongated_tilted_boxes(truncation, path):
 
 
 def test_window_is_local():
-    from agents.losses.ellipse import window_cells
-    from scenegym.presets import get_preset
-
     grid = get_preset("paper").grid
     wp = _random_waypoints(4, 5, seed=22, grid=grid)
     wp[..., 2], wp[..., 3] = 4.5, 2.0
@@ -388,16 +394,38 @@ def test_window_is_local():
     assert window_cells(wp[:0], grid) == 0.0
 
 
-def test_numba_and_torch_paths_agree(monkeypatch):
+def test_numba_and_torch_paths_agree():
     wp = _random_waypoints(5, 6, seed=23)
     masks = _random_mask((2, *GRID.shape), seed=24)
     index = torch.tensor([0, 1, 1, 0, 1])
     out = {}
-    for flag in (True, False):
-        monkeypatch.setattr(ellipse_module, "USE_NUMBA", flag)
-        out[flag] = _grads(ellipse_loss, wp, masks, GRID, batch_index=index, truncation=1.5)
-    torch.testing.assert_close(out[True][0], out[False][0], atol=1e-12, rtol=1e-10)
-    torch.testing.assert_close(out[True][1], out[False][1], atol=1e-12, rtol=1e-10)
+    for backend in ("numba", "torch"):
+        out[backend] = _grads(
+            ellipse_loss, wp, masks, GRID, batch_index=index, truncation=1.5, backend=backend
+        )
+    torch.testing.assert_close(out["numba"][0], out["torch"][0], atol=1e-12, rtol=1e-10)
+    torch.testing.assert_close(out["numba"][1], out["torch"][1], atol=1e-12, rtol=1e-10)
+
+
+def test_backend_keyword():
+    wp = _random_waypoints(2, 3, seed=25)
+    mask = _random_mask(GRID.shape, seed=26)
+    assert BACKENDS == ("auto", "numba", "torch")
+    for fn in (ellipse_loss, point_dtr):
+        auto = fn(wp, mask, GRID)  # CPU tensors: the numba kernel
+        assert torch.equal(auto, fn(wp, mask, GRID, backend="numba"))
+        torch.testing.assert_close(auto, fn(wp, mask, GRID, backend="torch"))
+        allowed = re.escape("backend must be one of ['auto', 'numba', 'torch'], got 'cuda'")
+        with pytest.raises(ValueError, match=allowed):
+            fn(wp, mask, GRID, backend="cuda")
+        with pytest.raises(ValueError, match="backend 'numba' needs CPU tensors"):
+            fn(wp.to("meta"), mask, GRID, backend="numba")
+
+
+def test_every_loss_kind_has_one_scene_term():
+    assert set(SCENE_TERMS) == set(LOSS_KINDS)
+    assert SCENE_TERMS["vanilla"] is None
+    assert all(callable(SCENE_TERMS[k]) for k in LOSS_KINDS if k != "vanilla")
 
 
 @pytest.mark.parametrize("truncation", [1.0, 0.5, 2.0])
@@ -408,7 +436,7 @@ def test_cells_exactly_on_the_truncation_ellipse(truncation, path):
     xs, _ = grid.cell_centers()
     mask = torch.as_tensor(xs[:, None] <= 0.0).double().expand(grid.shape).contiguous()
     wp = torch.tensor([[[-0.6, 0.0, 4.5, 2.0, math.pi / 4]]], dtype=torch.float64)
-    fast = ellipse_loss(wp, mask, grid, truncation=truncation)
+    fast = ellipse_loss(wp, mask, grid, truncation=truncation, backend=path)
     dense = ellipse_loss_dense(wp, mask, grid, truncation=truncation)
     loop = _loop_reference(wp, mask, grid, truncation)
     torch.testing.assert_close(fast, dense, atol=1e-12, rtol=0)

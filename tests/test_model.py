@@ -179,57 +179,10 @@ def test_actor_to_ego():
     torch.testing.assert_close(out[0], expected, atol=1e-6, rtol=1e-6)
 
 
-TINY = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
-
-
-def synthetic_batch(b: int = 2, n_actors: int = 6, seed: int = 0, m: int | None = None) -> dict:
-    """A batch with the training-sample shapes whose LiDAR shows the actors' boxes."""
-    cfg = TINY
-    grid = get_preset(cfg.preset).grid
-    g = torch.Generator().manual_seed(seed)
-    a_max = 64
-    boxes = torch.zeros(b, a_max, 5)
-    boxes[:, :n_actors, 0] = torch.rand(b, n_actors, generator=g) * 50 - 25
-    boxes[:, :n_actors, 1] = torch.rand(b, n_actors, generator=g) * 50 - 25
-    boxes[:, :n_actors, 2] = 4.5
-    boxes[:, :n_actors, 3] = 2.0
-    boxes[:, :n_actors, 4] = torch.rand(b, n_actors, generator=g) * 6 - 3
-    valid = torch.zeros(b, a_max, dtype=torch.bool)
-    valid[:, :n_actors] = True
-    steps = torch.arange(1, T_F + 1, dtype=torch.float32)
-    speed = torch.rand(b, a_max, 1, generator=g) * 1.0
-    future = boxes[:, :, None].repeat(1, 1, T_F, 1)
-    future[..., 0] += boxes[:, :, None, 4].cos() * speed * steps
-    future[..., 1] += boxes[:, :, None, 4].sin() * speed * steps
-    xs, ys = grid.cell_centers()
-    cx = torch.tensor(xs, dtype=torch.float32)[:, None]
-    cy = torch.tensor(ys, dtype=torch.float32)[None, :]
-    occ = torch.zeros(b, *grid.shape)
-    for i in range(b):
-        for a in range(n_actors):
-            x, y, l, w, th = boxes[i, a].tolist()
-            u = math.cos(th) * (cx - x) + math.sin(th) * (cy - y)
-            v = -math.sin(th) * (cx - x) + math.cos(th) * (cy - y)
-            occ[i] = torch.maximum(occ[i], ((u.abs() <= l / 2) & (v.abs() <= w / 2)).float())
-    lidar = occ[:, None].repeat(1, cfg.lidar_channels, 1, 1)
-    raster = torch.zeros(b, cfg.map_channels if m is None else m, *grid.shape)
-    raster[:, 0] = 1.0
-    return {
-        "lidar": lidar,
-        "map": raster,
-        "drivable": torch.ones(b, *grid.shape),
-        "gt_boxes": boxes,
-        "gt_valid": valid,
-        "gt_future": future,
-        "gt_future_valid": valid[:, :, None].repeat(1, 1, T_F),
-        "gt_inside": torch.ones(b, a_max, T_F),
-    }
-
-
 @pytest.mark.parametrize("kind", ["vanilla", "offroad", "ellipse", "point_dtr"])
-def test_training_forward_returns_named_finite_terms(kind):
+def test_training_forward_returns_named_finite_terms(tiny_model, synthetic_batch, kind):
     torch.manual_seed(0)
-    model = MultiXNet(TINY, LossConfig(kind=kind)).train()
+    model = MultiXNet(tiny_model, LossConfig(kind=kind)).train()
     batch = synthetic_batch()
     batch["drivable"][:, :, :100] = 0.0  # half the grid is off-road
     terms = model(batch)
@@ -241,9 +194,9 @@ def test_training_forward_returns_named_finite_terms(kind):
     assert not missing
 
 
-def test_eval_forward_shapes_and_channels_last():
+def test_eval_forward_shapes_and_channels_last(tiny_model, synthetic_batch):
     torch.manual_seed(0)
-    model = MultiXNet(TINY).to(memory_format=torch.channels_last).eval()
+    model = MultiXNet(tiny_model).to(memory_format=torch.channels_last).eval()
     out = model(synthetic_batch(b=3))
     assert len(out) == 3
     for det in out:
@@ -258,8 +211,8 @@ def test_eval_forward_shapes_and_channels_last():
             )
 
 
-def test_bad_input_shapes_raise():
-    model = MultiXNet(TINY).eval()
+def test_bad_input_shapes_raise(tiny_model, synthetic_batch):
+    model = MultiXNet(tiny_model).eval()
     batch = synthetic_batch(b=1)
     batch["lidar"] = batch["lidar"][:, :3]
     with pytest.raises(ValueError, match="lidar"):
@@ -270,9 +223,9 @@ def test_bad_input_shapes_raise():
         LossConfig(kind="l2")  # type: ignore[arg-type]
 
 
-def test_overfit_one_batch_lowers_total_loss_90_percent():
+def test_overfit_one_batch_lowers_total_loss_90_percent(tiny_model, synthetic_batch):
     torch.manual_seed(0)
-    model = MultiXNet(TINY, LossConfig(kind="ellipse")).train()
+    model = MultiXNet(tiny_model, LossConfig(kind="ellipse")).train()
     batch = synthetic_batch(b=2, n_actors=4)
     batch["drivable"][:, :, :40] = 0.0
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)

@@ -154,31 +154,6 @@ def test_sweep_finish_matches_reference(noise):
     np.testing.assert_array_equal(fast.owner == Sweep.GROUND_OWNER, ref.owner == Sweep.GROUND_OWNER)
 
 
-def make_scene(boxes, z, classes, lidar, *, structures=None, seed=0) -> Scene:
-    f, a = boxes.shape[:2]
-    valid = np.isfinite(boxes).all(axis=-1)
-    scene_map = cross_map(structures)
-    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, lidar, seed)
-    return Scene(
-        scenario="test",
-        seed=seed,
-        preset="cpu",
-        map=scene_map,
-        boxes=boxes,
-        valid=valid,
-        parked=np.zeros(a, dtype=bool),
-        z=z,
-        classes=np.asarray(classes, dtype=np.int64),
-        actor_ids=np.arange(a, dtype=np.int64),
-        speeds=np.zeros((f, a)),
-        ego_index=0,
-        lidar_source=src,
-        beam_angles=lidar.beam_angles(),
-        azimuths=lidar.azimuths(),
-        sensor_offset=np.array([lidar.mount_x, 0.0, lidar.mount_height]),
-    )
-
-
 def labelled_points(scene: Scene, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """``scene.lidar(frame)`` and the owner of each point (same order: row-major hits)."""
     src = scene.lidar_source
@@ -213,9 +188,11 @@ CLASSES = np.array([0, 0, 3, 1, 0])
 
 
 @pytest.mark.parametrize("heading", [0.0, 2.4, -1.1])
-def test_visible_actor_points_inside_its_box(heading):
+def test_visible_actor_points_inside_its_box(heading, scene_factory):
     lidar = dataclasses.replace(QUIET, mount_x=0.8)
-    scene = make_scene(three_actor_boxes(heading), Z, CLASSES, lidar)
+    scene = scene_factory(
+        three_actor_boxes(heading), z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar
+    )
     pts, owner = labelled_points(scene, 0)
     assert pts.dtype == np.float32 and pts.shape[1] == 4
     ego_box = scene.boxes[0, 0]
@@ -232,8 +209,15 @@ def test_visible_actor_points_inside_its_box(heading):
     assert not (owner == 0).any(), "the SDV's own box must not be hit"
 
 
-def test_noisy_points_near_their_box():
-    scene = make_scene(three_actor_boxes(0.3), Z, CLASSES, PRESETS["cpu"].lidar, seed=3)
+def test_noisy_points_near_their_box(scene_factory):
+    scene = scene_factory(
+        three_actor_boxes(0.3),
+        z=Z,
+        classes=CLASSES,
+        layers=cross_map(),
+        lidar=PRESETS["cpu"].lidar,
+        seed=3,
+    )
     pts, owner = labelled_points(scene, 0)
     mine = pts[owner == 1]
     b = boxes_world_to_frame(scene.boxes[0, 1], scene.ego_pose(0))
@@ -244,27 +228,27 @@ def test_noisy_points_near_their_box():
     assert (np.abs(local[:, 1]) <= b[3] / 2 + tol).all()
 
 
-def test_hidden_actor_gets_no_points():
+def test_hidden_actor_gets_no_points(scene_factory):
     boxes = three_actor_boxes(0.7)
-    scene = make_scene(boxes, Z, CLASSES, QUIET)
+    scene = scene_factory(boxes, z=Z, classes=CLASSES, layers=cross_map(), lidar=QUIET)
     _, owner = labelled_points(scene, 0)
     assert (owner == 2).sum() > 50
     assert not (owner == 3).any(), "the car behind the bus must be occluded"
     # Without the bus the same car is seen: the test can fail.
     boxes_no_bus = boxes.copy()
     boxes_no_bus[:, 2] = np.nan
-    scene = make_scene(boxes_no_bus, Z, CLASSES, QUIET)
+    scene = scene_factory(boxes_no_bus, z=Z, classes=CLASSES, layers=cross_map(), lidar=QUIET)
     _, owner = labelled_points(scene, 0)
     assert (owner == 3).sum() > 10
 
 
-def test_structures_occlude_and_are_hit():
+def test_structures_occlude_and_are_hit(scene_factory):
     boxes = three_actor_boxes(0.0)
     # A building wall between the ego and the car ahead.
     wall = Structures(
         np.array([[11.0, -3.5, 0.5, 8.0, 0.0]]), np.array([[0.0, 6.0]]), np.array([5])
     )
-    scene = make_scene(boxes, Z, CLASSES, QUIET, structures=wall)
+    scene = scene_factory(boxes, z=Z, classes=CLASSES, layers=cross_map(wall), lidar=QUIET)
     pts, owner = labelled_points(scene, 0)
     assert not (owner == 1).any()
     wall_pts = pts[owner == -1]
@@ -273,9 +257,11 @@ def test_structures_occlude_and_are_hit():
 
 
 @pytest.mark.parametrize("heading", [0.0, 1.9])
-def test_ground_points_at_zero_height(heading):
+def test_ground_points_at_zero_height(heading, scene_factory):
     lidar = dataclasses.replace(QUIET, mount_x=1.2, mount_height=1.9)
-    scene = make_scene(three_actor_boxes(heading), Z, CLASSES, lidar)
+    scene = scene_factory(
+        three_actor_boxes(heading), z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar
+    )
     pts, owner = labelled_points(scene, 0)
     ground = pts[owner == Sweep.GROUND_OWNER]
     assert len(ground) > 0.5 * len(pts)
@@ -286,10 +272,12 @@ def test_ground_points_at_zero_height(heading):
     assert horiz.min() == pytest.approx(expected, rel=1e-3)
 
 
-def test_scene_lidar_matches_independent_projection():
+def test_scene_lidar_matches_independent_projection(scene_factory):
     """``Scene.lidar`` (ego frame) equals world hit points from the reference, transformed."""
     lidar = dataclasses.replace(QUIET, mount_x=0.5)
-    scene = make_scene(three_actor_boxes(2.0), Z, CLASSES, lidar)
+    scene = scene_factory(
+        three_actor_boxes(2.0), z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar
+    )
     src = scene.lidar_source
     ref, _ = src.cast(1, method="reference")
     origin, heading = src.sensor_pose(1)
@@ -307,8 +295,10 @@ def test_scene_lidar_matches_independent_projection():
     assert (pts[:, 3] >= 0).all() and (pts[:, 3] <= 1).all()
 
 
-def test_ground_materials_follow_the_map():
-    scene = make_scene(three_actor_boxes(0.0), Z, CLASSES, QUIET)
+def test_ground_materials_follow_the_map(scene_factory):
+    scene = scene_factory(
+        three_actor_boxes(0.0), z=Z, classes=CLASSES, layers=cross_map(), lidar=QUIET
+    )
     src = scene.lidar_source
     sweep = src.sweep(0)
     ground = sweep.owner == Sweep.GROUND_OWNER
@@ -386,9 +376,11 @@ def test_deterministic_and_seeded_per_frame():
     assert (r0[r0 > 0] <= lidar.max_range).all() and (r0[r0 > 0] >= lidar.min_range - 0.2).all()
 
 
-def test_max_range_limits_returns():
+def test_max_range_limits_returns(scene_factory):
     lidar = dataclasses.replace(QUIET, max_range=20.0, min_range=0.5)
-    scene = make_scene(three_actor_boxes(0.0), Z, CLASSES, lidar)
+    scene = scene_factory(
+        three_actor_boxes(0.0), z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar
+    )
     rng, _ = scene.range_image(0)
     assert rng.max() <= 20.0 and (rng > 0).any()
     assert not (labelled_points(scene, 0)[1] == 4).any(), "the car 30 m behind is out of range"
@@ -483,9 +475,6 @@ def test_bad_source_arguments_name_the_argument():
         src(2)
     with pytest.raises(ValueError, match="method"):
         src.cast(0, method="embree")
-
-
-# --------------------------------------------------------------------------- a generated scene
 
 
 @pytest.fixture(scope="module")

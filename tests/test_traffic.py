@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
 
+from scenegym.geometry import box_corners
 from scenegym.scenario import load_scenario
 from scenegym.scene import ACTOR_CLASSES
 from scenegym.traffic import (
@@ -19,6 +23,7 @@ from scenegym.traffic import (
     sample_size,
 )
 from scenegym.traffic.conflicts import corners_overlap
+from scenegym.traffic.pullouts import PullOutPlan
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle, lane_hits
 from scenegym.world import build_scene_map
 
@@ -48,8 +53,6 @@ def test_boxes_overlap_matches_shapely():
 
 
 def test_corners_overlap_matches_boxes_overlap():
-    from scenegym.geometry import box_corners
-
     rng = np.random.default_rng(1)
     a, b = _random_boxes(rng, 300), _random_boxes(rng, 300)
     got = corners_overlap(box_corners(a), box_corners(b), a[:, 4], b[:, 4])
@@ -138,8 +141,6 @@ def test_local_lane_tracking_agrees_with_global_search(urban_sim):
 
 
 def test_vehicles_are_highway_env_idm_with_consistent_sizes(urban_sim):
-    from highway_env.vehicle.behavior import IDMVehicle
-
     vs = [v for v in urban_sim.road.vehicles if not isinstance(v, PullOutVehicle)]
     assert vs and all(isinstance(v, (SceneVehicle, IDMVehicle)) for v in vs)
     for v in vs:
@@ -200,3 +201,54 @@ def test_ramp_vehicles_merge_into_the_main_road():
             elif aid in on_acc and not m.lanes[v.lane_index].ending:
                 merged.add(aid)
     assert merged, "vehicles from the on-ramp change into the through lanes"
+
+
+def test_pullout_plan_validates_its_fields():
+    ok = {
+        "actor": 3,
+        "lane": ("a", "b", 0),
+        "p0": np.zeros(2),
+        "h0": 0.0,
+        "p3": np.ones(2),
+        "h3": 0.5,
+        "t_start": 1.0,
+    }
+    PullOutPlan(**ok).validate()
+    bad = [
+        ("actor", -1),
+        ("lane", ("a", "b")),
+        ("p0", np.zeros(3)),
+        ("p3", np.array([0.0, np.nan])),
+        ("h3", math.nan),
+        ("t_start", -1.0),
+    ]
+    for field, value in bad:
+        with pytest.raises(ValueError, match=f"PullOutPlan.{field}"):
+            PullOutPlan(**{**ok, field: value})
+
+
+def test_traffic_modules_import_no_circle():
+    """vehicles and routing never import the simulation; no module imports one importing it."""
+    root = Path(__file__).resolve().parents[1] / "scenegym" / "traffic"
+    deps = {}
+    for path in root.glob("*.py"):
+        if path.stem == "__init__":
+            continue
+        mods = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "scenegym.traffic."
+            ):
+                mods.add(node.module.rsplit(".", 1)[1])
+        deps[path.stem] = mods
+    assert "simulation" not in deps["vehicles"] | deps["routing"]
+
+    def reach(mod, seen):
+        for d in deps.get(mod, ()):
+            if d not in seen:
+                seen.add(d)
+                reach(d, seen)
+        return seen
+
+    for mod in deps:
+        assert mod not in reach(mod, set()), mod

@@ -3,32 +3,33 @@ losses, DDP with two gloo processes, bf16 and clear errors on missing or corrupt
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import torch
-from agents_data import REPO, TINY, TINY_ARGS, cached_tiny
+import tyro
 
-from agents.config import TrainConfig
-from agents.train import NonFiniteLossError, StepSampler, main, train
+import agents.model.multixnet as mx
+from agents.config import LossConfig, ModelConfig, TrainConfig, is_resumable, resume_mismatch
+from agents.train import NonFiniteLossError, StepSampler, config_from_dict, main, train
 
 
 @pytest.fixture(scope="module")
-def data_dir(request) -> Path:
-    return cached_tiny(request.config)
+def data_dir(tiny_data: Path) -> Path:
+    return tiny_data
 
 
 class SyntheticSamples(torch.utils.data.Dataset):
     """Training samples with the documented shapes (no scene generation): fast loop tests."""
 
-    def __init__(self, n: int = 6) -> None:
-        from test_model import synthetic_batch
-
+    def __init__(self, synthetic_batch: Callable[..., dict], n: int = 6) -> None:
         self.items = []
         for i in range(n):
             b = synthetic_batch(b=1, seed=i)
@@ -41,12 +42,24 @@ class SyntheticSamples(torch.utils.data.Dataset):
         return self.items[i]
 
 
-def _cfg(out: Path, **kw) -> TrainConfig:
-    base = dict(
-        out=str(out), steps=4, batch_size=2, ckpt_every=2, log_every=1, warmup=1, model=TINY
-    )
-    base.update(kw)
-    return TrainConfig(**base)
+@pytest.fixture
+def make_cfg(tiny_model: ModelConfig) -> Callable[..., TrainConfig]:
+    """``make_cfg(out, **fields)``: a short training run of the tiny model."""
+
+    def make(out: Path, **kw) -> TrainConfig:
+        base = dict(
+            out=str(out),
+            steps=4,
+            batch_size=2,
+            ckpt_every=2,
+            log_every=1,
+            warmup=1,
+            model=tiny_model,
+        )
+        base.update(kw)
+        return TrainConfig(**base)
+
+    return make
 
 
 def test_help_lists_the_options(capsys):
@@ -63,7 +76,43 @@ def test_bad_arguments_are_rejected(capsys):
     with pytest.raises(ValueError, match="steps"):
         TrainConfig(steps=0)
     with pytest.raises(ValueError, match="lambda"):
-        TrainConfig(lam=-1.0)
+        TrainConfig(loss_config=LossConfig(lam=-1.0))
+
+
+def test_loss_flags_fill_the_nested_loss_config():
+    args = ["--loss", "offroad", "--truncation", "none", "--lambda", "0.5"]
+    cfg = tyro.cli(TrainConfig, args=args)
+    assert cfg.loss_config == LossConfig(kind="offroad", truncation="none", lam=0.5)
+    assert tyro.cli(TrainConfig, args=[]).loss_config == LossConfig()
+    assert LossConfig(kind="offroad").lam_effective == 5.0
+    assert LossConfig(kind="ellipse", lam=0.5).lam_effective == 0.5
+
+
+def test_config_dict_keeps_flat_loss_keys_and_round_trips(tiny_model):
+    cfg = TrainConfig(
+        loss_config=LossConfig(kind="point_dtr", truncation="2", lam=3.0), model=tiny_model
+    )
+    d = json.loads(json.dumps(cfg.to_dict()))
+    assert (d["loss"], d["truncation"], d["lam"]) == ("point_dtr", "2", 3.0)
+    assert "loss_config" not in d
+    assert config_from_dict(d) == cfg
+    assert config_from_dict(dataclasses.asdict(cfg)) == cfg  # the nested form reads too
+
+
+def test_resumable_fields_are_marked_in_the_field_metadata(tiny_model):
+    marked = {f.name for f in dataclasses.fields(TrainConfig) if is_resumable(f)}
+    resumable = {"steps", "resume", "out", "rrd", "workers", "ckpt_every", "log_every", "threads"}
+    assert marked == resumable
+    cfg = TrainConfig(model=tiny_model)
+    longer = dataclasses.replace(cfg, steps=9, out="elsewhere", threads=2, resume=True)
+    assert resume_mismatch(cfg, longer) == []
+    other = dataclasses.replace(
+        cfg,
+        seed=1,
+        loss_config=LossConfig(kind="vanilla"),
+        model=dataclasses.replace(tiny_model, fpn_channels=8),
+    )
+    assert resume_mismatch(cfg, other) == ["loss_config.kind", "seed", "model.fpn_channels"]
 
 
 def test_missing_and_corrupt_dataset_give_clear_errors(tmp_path, data_dir, capsys):
@@ -83,11 +132,11 @@ def test_missing_and_corrupt_dataset_give_clear_errors(tmp_path, data_dir, capsy
     assert shard.name in err
 
 
-def test_smoke_training_on_generated_data(tmp_path, data_dir):
+def test_smoke_training_on_generated_data(tiny_model_args, tmp_path, data_dir):
     out = tmp_path / "run"
     args = ["--data", str(data_dir), "--out", str(out), "--steps", "50", "--batch-size", "1"]
     args += ["--loss", "ellipse", "--log-every", "5", "--ckpt-every", "25", "--warmup", "5"]
-    assert main(args + TINY_ARGS) == 0
+    assert main(args + tiny_model_args) == 0
     lines = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lines] == list(range(5, 51, 5))
     assert {"total", "detection", "box", "trajectory", "ellipse", "lr"} <= set(lines[0])
@@ -97,9 +146,9 @@ def test_smoke_training_on_generated_data(tmp_path, data_dir):
     assert not list(out.glob(".*tmp*"))  # atomic writes leave no temporaries
 
 
-def test_kill_and_resume_is_identical(tmp_path):
-    data = SyntheticSamples(4)
-    straight = train(_cfg(tmp_path / "a"), dataset=data, progress=False)
+def test_kill_and_resume_is_identical(make_cfg, synthetic_batch, tmp_path):
+    data = SyntheticSamples(synthetic_batch, 4)
+    straight = train(make_cfg(tmp_path / "a"), dataset=data, progress=False)
 
     class Killed(Exception):
         pass
@@ -109,9 +158,9 @@ def test_kill_and_resume_is_identical(tmp_path):
             raise Killed
 
     with pytest.raises(Killed):
-        train(_cfg(tmp_path / "b"), dataset=data, progress=False, callback=kill_at_3)
+        train(make_cfg(tmp_path / "b"), dataset=data, progress=False, callback=kill_at_3)
     assert len((tmp_path / "b" / "metrics.jsonl").read_text().splitlines()) == 3
-    resumed = train(_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
+    resumed = train(make_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
     assert resumed["last"] == straight["last"]
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
@@ -122,23 +171,23 @@ def test_kill_and_resume_is_identical(tmp_path):
         tmp_path / "b" / "metrics.jsonl"
     ).read_text()
     # a different seed gives different weights (the comparison above can fail)
-    other = train(_cfg(tmp_path / "c", seed=1, steps=2), dataset=data, progress=False)
+    other = train(make_cfg(tmp_path / "c", seed=1, steps=2), dataset=data, progress=False)
     first = json.loads((tmp_path / "a" / "metrics.jsonl").read_text().splitlines()[1])
     assert {k: v for k, v in other["last"].items()} != {k: first[k] for k in other["last"]}
 
 
-def test_resume_refuses_a_different_config(tmp_path):
-    data = SyntheticSamples(2)
-    train(_cfg(tmp_path / "a", steps=2), dataset=data, progress=False)
+def test_resume_refuses_a_different_config(make_cfg, synthetic_batch, tmp_path):
+    data = SyntheticSamples(synthetic_batch, 2)
+    train(make_cfg(tmp_path / "a", steps=2), dataset=data, progress=False)
     with pytest.raises(ValueError, match="loss"):
         train(
-            _cfg(tmp_path / "a", steps=4, loss="vanilla", resume=True), dataset=data, progress=False
+            make_cfg(tmp_path / "a", steps=4, loss_config=LossConfig(kind="vanilla"), resume=True),
+            dataset=data,
+            progress=False,
         )
 
 
-def test_non_finite_loss_stops_naming_the_term(tmp_path, monkeypatch):
-    import agents.model.multixnet as mx
-
+def test_non_finite_loss_stops_naming_the_term(make_cfg, synthetic_batch, tmp_path, monkeypatch):
     real = mx.trajectory_terms
 
     def poisoned(*args, **kwargs):
@@ -148,12 +197,16 @@ def test_non_finite_loss_stops_naming_the_term(tmp_path, monkeypatch):
 
     monkeypatch.setattr(mx, "trajectory_terms", poisoned)
     with pytest.raises(NonFiniteLossError, match="'ellipse'"):
-        train(_cfg(tmp_path / "nan"), dataset=SyntheticSamples(2), progress=False)
+        train(
+            make_cfg(tmp_path / "nan"), dataset=SyntheticSamples(synthetic_batch, 2), progress=False
+        )
 
 
-def test_bf16_autocast_runs(tmp_path):
+def test_bf16_autocast_runs(make_cfg, synthetic_batch, tmp_path):
     r = train(
-        _cfg(tmp_path / "bf16", steps=2, bf16=True), dataset=SyntheticSamples(2), progress=False
+        make_cfg(tmp_path / "bf16", steps=2, bf16=True),
+        dataset=SyntheticSamples(synthetic_batch, 2),
+        progress=False,
     )
     assert all(torch.isfinite(torch.tensor(v)) for v in r["last"].values())
 
@@ -169,13 +222,13 @@ def test_step_sampler_is_a_function_of_the_step():
     assert not set(r0.batch(0)) & set(r1.batch(0))
 
 
-def test_ddp_two_gloo_processes(tmp_path, data_dir):
+def test_ddp_two_gloo_processes(tiny_model_args, repo_root, tmp_path, data_dir):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
     cmd += ["-m", "agents.train", "--data", str(data_dir), "--out", str(out), "--steps", "3"]
-    cmd += ["--batch-size", "1", "--log-every", "1", "--threads", "1"] + TINY_ARGS
-    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
+    cmd += ["--batch-size", "1", "--log-every", "1", "--threads", "1"] + tiny_model_args
+    env = dict(os.environ, PYTHONPATH=str(repo_root), OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=repo_root, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     state = torch.load(out / "checkpoint.pt", weights_only=False)
     assert state["step"] == 3

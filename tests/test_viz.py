@@ -3,19 +3,30 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import rerun as rr
 import shapely
+from gymnasium import spaces
 from rerun.chunk import RrdReader
 
-from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+import scenegym
+from scenegym.cli import main as scenegym_main
+from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset
+from scenegym.geometry import frame_to_world
+from scenegym.presets import get_preset
+from scenegym.scene import MAP_LAYERS, Scene, Structures
+from scenegym.sweeps import points_from_range_image_reference
 from scenegym.viz import (
+    RerunRecorder,
     ScalarLogger,
     lidar_to_world,
     log_bev,
@@ -27,6 +38,9 @@ from scenegym.viz import (
     voxel_downsample_reference,
 )
 from scenegym.viz.cli import replay_main
+from scenegym.viz.palette import colormap
+from scenegym.viz.shapes import future_strips, future_strips_reference
+from scenegym.world import generate_scene
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -35,10 +49,6 @@ RERUN = Path(sys.executable).with_name("rerun")
 def _strict() -> None:
     # Rerun logs bad archetype data as a warning by default; make it raise in tests.
     rr.set_strict_mode(True)
-
-
-# ---------------------------------------------------------------------------------------------
-# A small hand-built scene: a cross junction, five actors, a flat-ground LiDAR.
 
 
 def _lidar_source(n_beams: int, n_az: int, mount: float):
@@ -57,66 +67,68 @@ def _lidar_source(n_beams: int, n_az: int, mount: float):
     return source, beams, az
 
 
-def make_scene(n_frames: int = 12, n_beams: int = 8, n_az: int = 64) -> Scene:
-    road_x = shapely.box(-100, -4, 100, 4)
-    road_y = shapely.box(-4, -100, 4, 100)
-    drivable = shapely.union(road_x, road_y)
-    junction = shapely.box(-4, -4, 4, 4)
-    layers = {
-        "drivable": drivable,
-        "lane_surfaces": drivable,
-        "lane_boundaries": drivable.boundary,
-        "markings": shapely.MultiLineString([[(-100, 0), (-4, 0)], [(4, 0), (100, 0)]]),
-        "centerlines": shapely.MultiLineString([[(-100, -2), (100, -2)], [(2, -100), (2, 100)]]),
-        "junctions": junction,
-        "parking": shapely.box(10, 4, 30, 7),
-        "sidewalks": shapely.difference(drivable.buffer(2.0), drivable),
-    }
-    structures = Structures(
-        np.array([[20.0, 15.0, 10.0, 8.0, 0.0], [-15.0, -12.0, 0.3, 0.3, 0.0]]),
-        np.array([[0.0, 9.0], [0.0, 5.0]]),
-        np.array([5, 6], dtype=np.int64),
-    )
-    a = 5
-    boxes = np.full((n_frames, a, 5), np.nan)
-    valid = np.zeros((n_frames, a), bool)
-    t = np.arange(n_frames) * 0.1
-    for i, (x0, y0, vx, vy) in enumerate(
-        [(-30, -2, 10, 0), (-10, -2, 8, 0), (20, 2, -9, 0), (2, -40, 0, 7), (15, 5.5, 0, 0)]
-    ):
-        boxes[:, i, 0] = x0 + vx * t
-        boxes[:, i, 1] = y0 + vy * t
-        boxes[:, i, 2:4] = (4.5, 1.9)
-        boxes[:, i, 4] = math.atan2(vy, vx) if (vx or vy) else 0.0
-        valid[:, i] = True
-    # Actor 2 enters at frame 3 and leaves after frame 8.
-    valid[:3, 2] = False
-    valid[9:, 2] = False
-    boxes[~valid] = np.nan
-    speeds = np.where(valid, 8.0, np.nan)
-    source, beams, az = _lidar_source(n_beams, n_az, 1.8)
-    return Scene(
-        scenario="handmade",
-        seed=7,
-        preset="cpu",
-        map=MapLayers(layers=layers, structures=structures),
-        boxes=boxes,
-        valid=valid,
-        parked=np.array([False, False, False, False, True]),
-        z=np.tile([[0.0, 1.6]], (a, 1)),
-        classes=np.array([0, 1, 2, 3, 0], dtype=np.int64),
-        actor_ids=np.arange(100, 100 + a, dtype=np.int64),
-        speeds=speeds,
-        ego_index=0,
-        lidar_source=source,
-        beam_angles=beams,
-        azimuths=az,
-        sensor_offset=np.array([0.0, 0.0, 1.8]),
-    )
+@pytest.fixture(scope="session")
+def make_scene(scene_factory: Callable[..., Scene]) -> Callable[..., Scene]:
+    """``make_scene(n_frames=12, n_beams=8, n_az=64)``: a cross junction, five actors, flat-ground LiDAR."""
 
+    def make(n_frames: int = 12, n_beams: int = 8, n_az: int = 64) -> Scene:
+        road_x = shapely.box(-100, -4, 100, 4)
+        road_y = shapely.box(-4, -100, 4, 100)
+        drivable = shapely.union(road_x, road_y)
+        junction = shapely.box(-4, -4, 4, 4)
+        layers = {
+            "drivable": drivable,
+            "lane_surfaces": drivable,
+            "lane_boundaries": drivable.boundary,
+            "markings": shapely.MultiLineString([[(-100, 0), (-4, 0)], [(4, 0), (100, 0)]]),
+            "centerlines": shapely.MultiLineString(
+                [[(-100, -2), (100, -2)], [(2, -100), (2, 100)]]
+            ),
+            "junctions": junction,
+            "parking": shapely.box(10, 4, 30, 7),
+            "sidewalks": shapely.difference(drivable.buffer(2.0), drivable),
+        }
+        structures = Structures(
+            np.array([[20.0, 15.0, 10.0, 8.0, 0.0], [-15.0, -12.0, 0.3, 0.3, 0.0]]),
+            np.array([[0.0, 9.0], [0.0, 5.0]]),
+            np.array([5, 6], dtype=np.int64),
+        )
+        a = 5
+        boxes = np.full((n_frames, a, 5), np.nan)
+        valid = np.zeros((n_frames, a), bool)
+        t = np.arange(n_frames) * 0.1
+        for i, (x0, y0, vx, vy) in enumerate(
+            [(-30, -2, 10, 0), (-10, -2, 8, 0), (20, 2, -9, 0), (2, -40, 0, 7), (15, 5.5, 0, 0)]
+        ):
+            boxes[:, i, 0] = x0 + vx * t
+            boxes[:, i, 1] = y0 + vy * t
+            boxes[:, i, 2:4] = (4.5, 1.9)
+            boxes[:, i, 4] = math.atan2(vy, vx) if (vx or vy) else 0.0
+            valid[:, i] = True
+        # Actor 2 enters at frame 3 and leaves after frame 8.
+        valid[:3, 2] = False
+        valid[9:, 2] = False
+        boxes[~valid] = np.nan
+        speeds = np.where(valid, 8.0, np.nan)
+        source, beams, az = _lidar_source(n_beams, n_az, 1.8)
+        return scene_factory(
+            boxes,
+            valid=valid,
+            layers=layers,
+            structures=structures,
+            lidar=source,
+            beam_angles=beams,
+            azimuths=az,
+            sensor_offset=np.array([0.0, 0.0, 1.8]),
+            parked=np.array([False, False, False, False, True]),
+            classes=np.array([0, 1, 2, 3, 0], dtype=np.int64),
+            actor_ids=np.arange(100, 100 + a, dtype=np.int64),
+            speeds=speeds,
+            scenario="handmade",
+            seed=7,
+        )
 
-# ---------------------------------------------------------------------------------------------
-# Reading files back
+    return make
 
 
 def verify(path: Path) -> None:
@@ -140,11 +152,9 @@ def read_rows(path: Path) -> dict[str, dict[str, object]]:
     return dict(rows)
 
 
-# ---------------------------------------------------------------------------------------------
-# Tests
-
-
-def test_scene_replay_entities_timelines_rows(tmp_path: Path) -> None:
+def test_scene_replay_entities_timelines_rows(
+    make_scene: Callable[..., Scene], tmp_path: Path
+) -> None:
     scene = make_scene()
     out = replay_scene_to_rrd(scene, tmp_path / "scene.rrd")
     assert out == tmp_path / "scene.rrd" and out.exists()
@@ -194,7 +204,9 @@ def _column(path: Path, entity: str, component: str) -> list:
     return [v for _, v in sorted(values, key=lambda fv: fv[0])]
 
 
-def test_gt_boxes_batched_with_labels_and_world_lidar(tmp_path: Path) -> None:
+def test_gt_boxes_batched_with_labels_and_world_lidar(
+    make_scene: Callable[..., Scene], tmp_path: Path
+) -> None:
     scene = make_scene()
     out = replay_scene_to_rrd(scene, tmp_path / "s.rrd", lidar_voxel=None)
     labels = _column(out, "/world/actors/gt", "Boxes3D:labels")
@@ -216,8 +228,6 @@ def test_gt_boxes_batched_with_labels_and_world_lidar(tmp_path: Path) -> None:
 
 
 def test_lidar_to_world_matches_geometry() -> None:
-    from scenegym.geometry import frame_to_world
-
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(50, 4)).astype(np.float32)
     pose = np.array([3.0, -2.0, 2.5])
@@ -238,7 +248,7 @@ def test_voxel_downsample_matches_reference(voxel: float) -> None:
         voxel_downsample(pts, 0.0)
 
 
-def test_frames_subset_and_intensity(tmp_path: Path) -> None:
+def test_frames_subset_and_intensity(make_scene: Callable[..., Scene], tmp_path: Path) -> None:
     scene = make_scene()
     with new_recording("t", tmp_path / "sub.rrd") as rec:
         n = log_scene(rec, scene, frames=[2, 5, 7], color_by="intensity")
@@ -252,9 +262,7 @@ def test_frames_subset_and_intensity(tmp_path: Path) -> None:
         log_scene(new_recording("t", tmp_path / "bad2.rrd"), scene, color_by="rainbow")
 
 
-def test_no_lidar_scene(tmp_path: Path) -> None:
-    import dataclasses
-
+def test_no_lidar_scene(make_scene: Callable[..., Scene], tmp_path: Path) -> None:
     scene = dataclasses.replace(make_scene(), lidar_source=None)
     out = replay_scene_to_rrd(scene, tmp_path / "nolidar.rrd", with_lidar=False)
     rows = read_rows(out)
@@ -302,8 +310,6 @@ def test_predictions_and_orfp(tmp_path: Path) -> None:
 
 
 def test_bev_images(tmp_path: Path) -> None:
-    from scenegym.presets import get_preset
-
     pre = get_preset("cpu")
     n_x, n_y = pre.grid.shape
     lidar = np.zeros((pre.n_z * pre.t_history, n_x, n_y), np.uint8)
@@ -360,7 +366,9 @@ def _column_step(path: Path, entity: str) -> list[float]:
     return [v for _, v in sorted(values)]
 
 
-def test_atomic_write_keeps_old_file_on_error(tmp_path: Path) -> None:
+def test_atomic_write_keeps_old_file_on_error(
+    make_scene: Callable[..., Scene], tmp_path: Path
+) -> None:
     path = tmp_path / "keep.rrd"
     path.write_bytes(b"old")
     scene = make_scene()
@@ -370,8 +378,6 @@ def test_atomic_write_keeps_old_file_on_error(tmp_path: Path) -> None:
 
     def broken(frame: int):
         raise Boom
-
-    import dataclasses
 
     bad = dataclasses.replace(scene, lidar_source=broken)
     with pytest.raises(Boom):
@@ -399,15 +405,15 @@ def test_replay_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert not (tmp_path / "o.rrd").exists()
 
 
-def test_sweep_projector_matches_scene_lidar() -> None:
-    from scenegym.viz.log import SweepProjector
-
+def test_scene_lidar_matches_reference_projection(make_scene: Callable[..., Scene]) -> None:
     scene = make_scene(n_beams=16, n_az=128)
-    proj = SweepProjector.for_scene(scene)
-    assert SweepProjector.for_scene(scene) is proj
+    proj = scene.projector
+    assert scene.projector is proj  # built once per scene
     for frame in (0, 5):
-        want = scene.lidar(frame)
-        got = proj(*scene.range_image(frame))
+        got = scene.lidar(frame)
+        want = points_from_range_image_reference(
+            *scene.range_image(frame), scene.beam_angles, scene.azimuths, scene.sensor_offset
+        )
         assert got.shape == want.shape and got.dtype == np.float32
         np.testing.assert_allclose(got, want, atol=1e-4)
     with pytest.raises(ValueError, match="range"):
@@ -415,8 +421,6 @@ def test_sweep_projector_matches_scene_lidar() -> None:
 
 
 def test_colormap_packed_matches_rgb() -> None:
-    from scenegym.viz.log import colormap
-
     v = np.linspace(-1, 5, 40)
     rgb = colormap(v, -0.3, 4.0).astype(np.uint32)
     packed = colormap(v, -0.3, 4.0, packed=True)
@@ -429,8 +433,6 @@ def test_colormap_packed_matches_rgb() -> None:
 @pytest.fixture(scope="module")
 def stored_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A two-scene dataset written by ``scenegym.dataset`` from real generated scenes (4 s each)."""
-    from scenegym.dataset import GenerateConfig, generate_dataset
-
     root = tmp_path_factory.mktemp("viz") / "ds"
     # 4 s = 40 frames: enough for one env episode (T_h + T_f + 1 = 36 at the cpu preset).
     config = GenerateConfig("roundabout", scenes=2, seed=3, duration_s=4.0)
@@ -439,8 +441,6 @@ def stored_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_replay_cli_from_dataset(stored_dataset: Path, tmp_path: Path) -> None:
-    from scenegym.dataset import open_dataset
-
     out = tmp_path / "replay" / "scene1.rrd"
     rc = replay_main([str(stored_dataset), "--scene", "1", "--out", str(out), "--quiet"])
     assert rc == 0 and out.exists()
@@ -452,9 +452,7 @@ def test_replay_cli_from_dataset(stored_dataset: Path, tmp_path: Path) -> None:
     recs = RrdReader(out).recordings()
     assert recs[0].recording_id == f"roundabout-{scene.seed}-scene1"
     # Through the top-level dispatcher too.
-    from scenegym.cli import main
-
-    assert main(["replay", str(stored_dataset), "--scene", "0", "--out", str(out)]) == 0
+    assert scenegym_main(["replay", str(stored_dataset), "--scene", "0", "--out", str(out)]) == 0
 
 
 def test_replay_cli_missing_scene(
@@ -467,62 +465,62 @@ def test_replay_cli_missing_scene(
     assert not out.exists()
 
 
-class _FakePredictionEnv:
-    """The parts of ScenePredictionEnv that RerunRecorder uses: scene, frame, BEV obs, actions."""
+class _FakePredictionEnv(gymnasium.Env):
+    """The parts of ScenePredictionEnv that RerunRecorder uses: K, preset, scene, frame, BEV obs,
+    actions of K detections, ``info["metrics"]`` with ``orfp_flags``."""
 
-    @staticmethod
-    def make(n_frames: int = 8):
-        import gymnasium
-        from gymnasium import spaces
+    metadata: dict = {"render_modes": []}
+    preset = get_preset("cpu")
+    max_detections = 2
 
-        from scenegym.presets import get_preset
-
-        pre = get_preset("cpu")
+    def __init__(self, make_scene: Callable[..., Scene], n_frames: int = 8) -> None:
+        self._make_scene = make_scene
+        pre, k = self.preset, self.max_detections
         n_x, n_y = pre.grid.shape
+        self.n_frames = n_frames
+        self.observation_space = spaces.Dict(
+            {
+                "lidar": spaces.Box(0, 1, (pre.n_z * pre.t_history, n_x, n_y), np.uint8),
+                "map": spaces.Box(0, 1, (7, n_x, n_y), np.uint8),
+                "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
+            }
+        )
+        self.action_space = spaces.Dict(
+            {
+                "scores": spaces.Box(0, 1, (k,), np.float32),
+                "boxes": spaces.Box(-100, 100, (k, 5), np.float32),
+                "trajectories": spaces.Box(-100, 100, (k, pre.t_future, 5), np.float32),
+            }
+        )
 
-        class Env(gymnasium.Env):
-            metadata: dict = {"render_modes": []}
-            observation_space = spaces.Dict(
-                {
-                    "lidar": spaces.Box(0, 1, (pre.n_z * pre.t_history, n_x, n_y), np.uint8),
-                    "map": spaces.Box(0, 1, (7, n_x, n_y), np.uint8),
-                    "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
-                }
-            )
-            action_space = spaces.Dict({"scores": spaces.Box(0, 1, (2,), np.float32)})
-            preset = "cpu"
+    def _obs(self) -> dict[str, np.ndarray]:
+        obs = {k: np.zeros(s.shape, np.uint8) for k, s in self.observation_space.items()}
+        obs["lidar"][0, 100 + self.frame, 100] = 1
+        return obs
 
-            def _obs(self):
-                obs = {k: np.zeros(s.shape, np.uint8) for k, s in self.observation_space.items()}
-                obs["lidar"][0, 100 + self.frame, 100] = 1
-                return obs
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.scene = self._make_scene(n_frames=self.n_frames)
+        self.frame = 0
+        return self._obs(), {"frame": 0}
 
-            def reset(self, *, seed=None, options=None):
-                super().reset(seed=seed)
-                self.scene = make_scene(n_frames=n_frames)
-                self.frame = 0
-                return self._obs(), {"frame": 0}
-
-            def step(self, action):
-                flags = np.zeros((2, 3), bool)
-                flags[0, 1] = True
-                self.frame += 1
-                done = self.frame >= self.scene.n_frames - 1
-                info = {"frame": self.frame, "l2": 0.5, "orfp": flags, "name": "x"}
-                return self._obs(), -1.0, done, False, info
-
-        return Env()
+    def step(self, action):
+        flags = np.zeros((self.max_detections, self.preset.t_future), bool)
+        flags[0, 1] = True
+        self.frame += 1
+        done = self.frame >= self.scene.n_frames - 1
+        info = {"frame": self.frame, "name": "x", "metrics": {"l2": 0.5, "orfp_flags": flags}}
+        return self._obs(), -1.0, done, False, info
 
 
-def test_rerun_recorder_records_episodes(tmp_path: Path) -> None:
-    from scenegym.viz import RerunRecorder
-
-    env = RerunRecorder(_FakePredictionEnv.make(n_frames=8), tmp_path / "ep{episode}.rrd")
+def test_rerun_recorder_records_episodes(make_scene: Callable[..., Scene], tmp_path: Path) -> None:
+    env = RerunRecorder(_FakePredictionEnv(make_scene, n_frames=8), tmp_path / "ep{episode}.rrd")
+    t_f = _FakePredictionEnv.preset.t_future
+    boxes = np.array([[5.0, 0, 4.5, 1.9, 0], [9, 9, 4.5, 1.9, 0]], np.float32)
     action = {
-        "boxes": np.array([[5.0, 0, 4.5, 1.9, 0], [9, 9, 4.5, 1.9, 0]]),
-        "scores": np.array([0.9, 0.2]),
-        "trajectories": np.zeros((2, 3, 5)) + np.array([6.0, 0, 4.5, 1.9, 0]),
-        "valid": np.array([True, True]),
+        "scores": np.array([0.9, 0.2], np.float32),
+        "boxes": boxes,
+        "trajectories": np.repeat(boxes[:, None] + np.float32([1, 0, 0, 0, 0]), t_f, axis=1),
     }
     for seed in (0, 1):
         env.reset(seed=seed)
@@ -545,12 +543,34 @@ def test_rerun_recorder_records_episodes(tmp_path: Path) -> None:
         assert rows["/metrics/env/reward"]["rows"] == 7
         assert rows["/metrics/env/l2"]["rows"] == 7
         assert "/metrics/env/name" not in rows
+        # The one flagged waypoint (detection 0, t = 2) is drawn at every step.
+        orfp = _column(path, "/world/predictions/agent/orfp", "Boxes3D:centers")
+        assert [len(c) for c in orfp] == [1] * 7
     with pytest.raises(ValueError, match="rrd"):
-        RerunRecorder(_FakePredictionEnv.make(), tmp_path / "x.txt")
+        RerunRecorder(_FakePredictionEnv(make_scene), tmp_path / "x.txt")
 
 
-def test_log_scene_with_bev_featurizer(tmp_path: Path) -> None:
-    pytest.importorskip("scenegym.bev")
+def test_rerun_recorder_reads_actions_as_the_env_does(
+    make_scene: Callable[..., Scene], tmp_path: Path
+) -> None:
+    env = RerunRecorder(_FakePredictionEnv(make_scene), tmp_path / "a.rrd")
+    env.reset(seed=0)
+    action = env.action_space.sample()
+    aliased = {
+        "pred_boxes": action["boxes"],
+        "scores": action["scores"],
+        "pred_traj": action["trajectories"],
+    }
+    with pytest.raises(ValueError, match="keys"):
+        env.step(aliased)
+    with pytest.raises(ValueError, match="trajectories"):
+        env.step({**action, "trajectories": action["trajectories"].astype(np.float64)})
+    env.close()
+    with pytest.raises(ValueError, match="max_detections"):
+        RerunRecorder(gymnasium.make("CartPole-v1"), tmp_path / "b.rrd")
+
+
+def test_log_scene_with_bev_featurizer(make_scene: Callable[..., Scene], tmp_path: Path) -> None:
     scene = make_scene(n_frames=3)
     path = tmp_path / "bev_scene.rrd"
     with new_recording("t", path) as rec:
@@ -565,11 +585,6 @@ def test_log_scene_with_bev_featurizer(tmp_path: Path) -> None:
 
 
 def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: Path) -> None:
-    import gymnasium
-
-    import scenegym
-    from scenegym.viz import RerunRecorder
-
     env = RerunRecorder(
         gymnasium.make(scenegym.ENV_ID, dataset=str(stored_dataset), max_detections=4),
         tmp_path / "env.rrd",
@@ -598,25 +613,22 @@ def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: 
 
 
 def test_future_strips_match_reference() -> None:
-    from scenegym.viz.log import _future_strips, _future_strips_reference
-
     rng = np.random.default_rng(5)
     centres = rng.normal(size=(31, 40, 2))
     valid = rng.random((31, 40)) > 0.03
     valid[:, :3] = True
     valid[1, 3] = False  # a one-point strip is dropped
     valid[0, 4] = False  # invalid now: no strip
-    got = _future_strips(centres, valid, 0.1).to_pylist()
-    want = _future_strips_reference(centres, valid, 0.1)
+    got = future_strips(centres, valid, 0.1).to_pylist()
+    want = future_strips_reference(centres, valid, 0.1)
     assert len(got) == len(want) < 40
     for g, w in zip(got, want):
         np.testing.assert_allclose(np.array(g), w, atol=1e-6)
-    assert _future_strips(centres, np.zeros_like(valid), 0.1).to_pylist() == []
+    assert future_strips(centres, np.zeros_like(valid), 0.1).to_pylist() == []
 
 
 def test_replay_of_generated_scene(tmp_path: Path) -> None:
-    world = pytest.importorskip("scenegym.world")
-    scene = world.generate_scene("urban", seed=0, preset="cpu", duration_s=0.5)
+    scene = generate_scene("urban", seed=0, preset="cpu", duration_s=0.5)
     out = replay_scene_to_rrd(scene, tmp_path / "urban.rrd")
     verify(out)
     rows = read_rows(out)

@@ -1,4 +1,5 @@
-"""First stage: per-cell objectness and box regression, its targets, losses and decoding.
+"""First stage: per-cell objectness and box regression, its targets and decoding (its losses
+are in :mod:`agents.losses.detection`).
 
 Box encoding at a feature cell with centre ``(cx, cy)`` and size ``s = stride * cell`` [m]:
 ``((x - cx) / s, (y - cy) / s, log l, log w, sin theta, cos theta)``.
@@ -9,7 +10,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from agents.model.rotated import nms_rotated
@@ -19,7 +19,6 @@ __all__ = [
     "DetectionHead",
     "feature_cell_centers",
     "build_targets",
-    "sigmoid_focal_loss",
     "encode_boxes",
     "decode_boxes",
     "detect",
@@ -42,6 +41,7 @@ class DetectionHead(nn.Module):
         self.cls = nn.Conv2d(channels, 1, 3, padding=1)
         self.box = nn.Conv2d(channels, BOX_CODE, 3, padding=1)
         nn.init.normal_(self.cls.weight, std=0.01)
+        assert self.cls.bias is not None and self.box.bias is not None
         nn.init.constant_(self.cls.bias, -math.log((1 - prior_prob) / prior_prob))
         nn.init.normal_(self.box.weight, std=0.01)
         nn.init.zeros_(self.box.bias)
@@ -147,19 +147,6 @@ def build_targets(
     codes = encode_boxes(matched, cx[None], cy[None], size)
     codes = torch.where((assigned >= 0)[..., None], codes, torch.zeros_like(codes))
     return assigned.reshape(b, h, w), codes.reshape(b, h, w, BOX_CODE)
-
-
-def sigmoid_focal_loss(
-    logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
-) -> torch.Tensor:
-    """Element-wise sigmoid focal loss (Lin et al.), same shape as ``logits``."""
-    p = torch.sigmoid(logits)
-    ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
-    p_t = p * targets + (1 - p) * (1 - targets)
-    loss = ce * (1 - p_t) ** gamma
-    if alpha >= 0:
-        loss = loss * (alpha * targets + (1 - alpha) * (1 - targets))
-    return loss
 
 
 @torch.no_grad()

@@ -8,13 +8,12 @@ sample with ``scores [K]``, ``boxes [K, 5]`` and ``trajectories [K, T_f, 5]`` (e
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from agents.config import LossConfig, ModelConfig
+from agents.losses import detection_terms, trajectory_terms
 from agents.model.backbone import BEVBackbone
-from agents.model.detection import DetectionHead, build_targets, detect, sigmoid_focal_loss
-from agents.model.objectives import trajectory_terms
+from agents.model.detection import DetectionHead, build_targets, detect
 from agents.model.roi import rotated_roi_features
 from agents.model.trajectory import TrajectoryHead, actor_to_ego
 from scenegym.geometry import Grid
@@ -32,7 +31,7 @@ class MultiXNet(nn.Module):
         config: the network.
         loss: the second-stage loss (used in training mode only).
 
-    Batch (DataLoader-collated training samples, docs/HELPERS.md): ``lidar (B, V*T_h, n_x, n_y)``,
+    Batch (DataLoader-collated training samples): ``lidar (B, V*T_h, n_x, n_y)``,
     ``map (B, M, n_x, n_y)``, ``drivable (B, n_x, n_y)``; in training mode also ``gt_boxes
     (B, A, 5)``, ``gt_valid (B, A)``, ``gt_future (B, A, T_f, 5)``, ``gt_future_valid (B, A, T_f)``,
     ``gt_inside (B, A, T_f)``.
@@ -62,7 +61,6 @@ class MultiXNet(nn.Module):
             config.traj_scale,
         )
 
-    # -- pieces ------------------------------------------------------------------------------
     def _inputs(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         lidar, raster = batch["lidar"], batch["map"]
         c = self.config
@@ -112,7 +110,6 @@ class MultiXNet(nn.Module):
         local = self.traj_head(roi_feats, rois)
         return actor_to_ego(rois.float(), local)
 
-    # -- forward -----------------------------------------------------------------------------
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | list[Detections]:
         feats = self.backbone(self._inputs(batch))
         logits, codes = self.det_head(feats)
@@ -133,12 +130,17 @@ class MultiXNet(nn.Module):
         logits = logits.float()
         codes = codes.float()
         assigned, target_codes = build_targets(
-            gt_boxes, gt_valid, self.grid, self.stride, logits.shape[-2:]
+            gt_boxes, gt_valid, self.grid, self.stride, (logits.shape[-2], logits.shape[-1])
         )
-        pos = assigned >= 0
-        n_pos = pos.sum().clamp(min=1).float()
-        focal = sigmoid_focal_loss(logits, pos.float(), c.focal_alpha, c.focal_gamma).sum() / n_pos
-        box = F.smooth_l1_loss(codes[pos], target_codes[pos], beta=1.0 / 9, reduction="sum") / n_pos
+        detection = detection_terms(
+            logits,
+            codes,
+            assigned,
+            target_codes,
+            focal_alpha=c.focal_alpha,
+            focal_gamma=c.focal_gamma,
+            box_weight=c.box_weight,
+        )
 
         # Second stage on the ground-truth actors (jittered), which are the matched detections.
         future_valid = batch["gt_future_valid"].bool()
@@ -162,7 +164,7 @@ class MultiXNet(nn.Module):
                 self.grid,
                 self.loss_config,
             )
-        return {"detection": focal, "box": c.box_weight * box, **terms}
+        return {**detection, **terms}
 
     @torch.no_grad()
     def _detect(

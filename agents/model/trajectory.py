@@ -69,8 +69,10 @@ class TrajectoryHead(nn.Module):
             nn.Linear(hidden, t_future * 3),
         )
         # Start from "stay where you are": small outputs, zero bias.
-        nn.init.normal_(self.mlp[-1].weight, std=1e-3)
-        nn.init.zeros_(self.mlp[-1].bias)
+        last = self.mlp[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.normal_(last.weight, std=1e-3)
+        nn.init.zeros_(last.bias)
 
     def forward(self, roi_feats: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
         h = self.conv(roi_feats).flatten(1)

@@ -13,6 +13,7 @@ from scenegym.dataset.manifest import GenerateConfig, read_manifest, scene_seed
 from scenegym.dataset.reader import StoredDataset, open_dataset
 from scenegym.dataset.schema import ROW_GROUP_FRAMES, SCHEMA_VERSION
 from scenegym.dataset.writer import GenerateResult, encode_shard, generate_dataset, write_shard
+from scenegym.targets import A_MAX, make_targets
 
 __all__ = [
     "A_MAX",
@@ -39,7 +40,7 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     # torch is imported only by those who need training samples (keeps the CLI quick).
-    if name in ("SceneDataset", "make_sample", "make_targets", "A_MAX"):
+    if name in ("SceneDataset", "make_sample"):
         from scenegym.dataset import samples
 
         return getattr(samples, name)

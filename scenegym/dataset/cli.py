@@ -2,61 +2,71 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import sys
 import time
+from typing import Annotated, Literal
 
+from scenegym import cli_support
 from scenegym.dataset.errors import DatasetError, ShardError
 from scenegym.dataset.manifest import GenerateConfig
-from scenegym.presets import PRESETS
+from scenegym.dataset.reader import open_dataset
+from scenegym.dataset.writer import generate_dataset
+from scenegym.scenario import load_scenario
 
-__all__ = ["generate_main", "info_main"]
-
-
-def _generate_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="scenegym generate",
-        description=(
-            "Generate scenes and write them as Parquet shards plus manifest.json. The same "
-            "arguments give byte-identical shards whatever --workers or --backend; re-running "
-            "completes an interrupted directory and does nothing to a complete one."
-        ),
-    )
-    p.add_argument("--scenario", required=True, help="scenario name (scenarios/NAME.toml) or path")
-    p.add_argument("--scenes", required=True, type=int, help="number of scenes")
-    p.add_argument("--seed", required=True, type=int, help="dataset seed (>= 0)")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--workers", type=int, default=1, help="parallel workers (default 1)")
-    p.add_argument("--backend", choices=["local", "ray"], default="local", help="default local")
-    p.add_argument(
-        "--ray-address",
-        default=None,
-        help="address of a running Ray cluster (default: start a local instance)",
-    )
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="default cpu")
-    p.add_argument("--scenes-per-shard", type=int, default=8, help="scenes per shard (default 8)")
-    p.add_argument(
-        "--duration", type=float, default=20.0, help="scene length in seconds (default 20)"
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
+__all__ = ["GenerateArgs", "InfoArgs", "generate_main", "info_main"]
 
 
-def _check_scenario(name: str) -> None:
-    """Fail before touching --out when the scenario does not exist."""
-    try:
-        from scenegym.scenario import load_scenario
-    except ImportError:
-        return
-    load_scenario(name)
+@dataclasses.dataclass(frozen=True)
+class GenerateArgs:
+    """Generate scenes and write them as Parquet shards plus manifest.json.
+
+    The same arguments give byte-identical shards whatever --workers or --backend; re-running
+    completes an interrupted directory and does nothing to a complete one.
+    """
+
+    scenario: Annotated[str, cli_support.conf.arg(metavar="NAME")]
+    """Scenario name (scenarios/NAME.toml) or path."""
+    scenes: Annotated[int, cli_support.conf.arg(metavar="N")]
+    """Number of scenes."""
+    seed: Annotated[int, cli_support.conf.arg(metavar="S")]
+    """Dataset seed (>= 0)."""
+    out: Annotated[str, cli_support.conf.arg(metavar="DIR")]
+    """Output directory."""
+    workers: Annotated[int, cli_support.conf.arg(metavar="W")] = 1
+    """Parallel workers."""
+    backend: Literal["local", "ray"] = "local"
+    """Where the workers run: local processes or Ray tasks."""
+    ray_address: str | None = None
+    """Address of a running Ray cluster; None starts a local instance."""
+    # The names of scenegym.presets.PRESETS (tests/test_cli.py checks that they agree).
+    preset: Literal["cpu", "paper"] = "cpu"
+    """BEV preset of the scenes."""
+    scenes_per_shard: int = 8
+    """Scenes per shard."""
+    duration: float = 20.0
+    """Scene length [s]."""
+    quiet: bool = False
+    """No progress bar."""
 
 
+@dataclasses.dataclass(frozen=True)
+class InfoArgs:
+    """Summarise a scenegym dataset directory and verify its shard checksums."""
+
+    directory: Annotated[str, cli_support.conf.Positional, cli_support.conf.arg(metavar="DIR")]
+    """Dataset directory."""
+    verify: bool = True
+    """Verify the sha256 checksums of the shards."""
+    json: bool = False
+    """Print the summary as one JSON object."""
+
+
+@cli_support.returns_exit_code
 def generate_main(argv: list[str] | None = None) -> int:
-    """Entry point of ``scenegym generate``; returns the exit code."""
-    args = _generate_parser().parse_args(argv)
-    from scenegym.dataset.writer import generate_dataset
-
+    """Entry point of ``scenegym generate``; returns the exit code (0 ok, 2 bad input)."""
+    args = cli_support.parse(GenerateArgs, argv, prog="scenegym generate")
     try:
         config = GenerateConfig(
             scenario=args.scenario,
@@ -66,7 +76,7 @@ def generate_main(argv: list[str] | None = None) -> int:
             scenes_per_shard=args.scenes_per_shard,
             duration_s=args.duration,
         )
-        _check_scenario(config.scenario)
+        load_scenario(config.scenario)  # an unknown scenario fails before --out is touched
         t0 = time.perf_counter()
         result = generate_dataset(
             args.out,
@@ -94,27 +104,17 @@ def generate_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+@cli_support.returns_exit_code
 def info_main(argv: list[str] | None = None) -> int:
     """Entry point of ``scenegym info``: summary and checksum verification; returns the exit code.
 
     Exit codes: 0 fine, 1 a shard is corrupted or missing, 2 not a (readable) scenegym dataset.
     """
-    p = argparse.ArgumentParser(
-        prog="scenegym info",
-        description="Summarise a scenegym dataset directory and verify its shard checksums.",
-    )
-    p.add_argument("dir", help="dataset directory")
-    p.add_argument("--no-verify", action="store_true", help="skip the sha256 verification")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    args = p.parse_args(argv)
-    from scenegym.dataset.reader import open_dataset
-
+    args = cli_support.parse(InfoArgs, argv, prog="scenegym info")
     try:
-        ds = open_dataset(args.dir, verify=False)
-        verified = False
-        if not args.no_verify:
+        ds = open_dataset(args.directory, verify=False)
+        if args.verify:
             ds.verify()
-            verified = True
         summary = ds.summary()
     except ShardError as e:
         print(f"scenegym info: error: {e}", file=sys.stderr)
@@ -122,12 +122,12 @@ def info_main(argv: list[str] | None = None) -> int:
     except (DatasetError, FileNotFoundError) as e:
         print(f"scenegym info: error: {e}", file=sys.stderr)
         return 2
-    summary["checksums"] = "ok" if verified else "not verified"
+    summary["checksums"] = "ok" if args.verify else "not verified"
     if args.json:
         print(json.dumps(summary, sort_keys=True))
         return 0
     rows = [
-        ("directory", args.dir),
+        ("directory", args.directory),
         ("scenario", summary["scenario"]),
         ("preset", summary["preset"]),
         ("scenes", summary["scenes"]),

@@ -76,7 +76,7 @@ class StoredDataset:
         if verify:
             self.verify()
 
-    # -- pickling: file handles and caches stay behind (DataLoader workers, AsyncVectorEnv) --
+    # Pickling: file handles and caches stay behind (DataLoader workers, AsyncVectorEnv).
     def __getstate__(self) -> dict[str, Any]:
         return {"root": self.root, "manifest": self.manifest, "cache": self._cache_size}
 
@@ -93,7 +93,6 @@ class StoredDataset:
         self._meta: dict[int, dict[str, Any]] = {}
         self._lidar_cache: collections.OrderedDict[tuple[int, int], Any] = collections.OrderedDict()
 
-    # -- shards --
     @property
     def shards(self) -> list[dict[str, Any]]:
         return list(self.manifest["shards"])
@@ -179,7 +178,6 @@ class StoredDataset:
                 self._lidar_cache.popitem(last=False)
         return cm, inten
 
-    # -- scenes --
     def __len__(self) -> int:
         return int(self.config.scenes)
 

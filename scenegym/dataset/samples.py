@@ -1,4 +1,4 @@
-"""``SceneDataset``: training samples (docs/HELPERS.md "Training sample") from a dataset directory."""
+"""``SceneDataset``: ``TrainingSample`` records (BEV inputs and targets) from a dataset directory."""
 
 from __future__ import annotations
 
@@ -10,10 +10,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from scenegym.bev import featurize
 from scenegym.dataset.reader import StoredDataset, open_dataset
-from scenegym.dataset.targets import A_MAX, make_targets, sample_frames
 from scenegym.presets import Preset, get_preset
+from scenegym.records import Targets, TrainingSample
 from scenegym.scene import Scene
+from scenegym.sweeps import SweepHistory
+from scenegym.targets import A_MAX, make_targets, sample_frames
 
 __all__ = ["A_MAX", "SPLITS", "SceneDataset", "make_sample", "make_targets", "split_scenes"]
 
@@ -48,35 +51,29 @@ def make_sample(
     scene_index: int = 0,
     a_max: int = A_MAX,
     sweeps: dict[int, np.ndarray] | None = None,
-) -> dict[str, torch.Tensor]:
+) -> TrainingSample:
     """The training sample of ``frame`` of ``scene`` (BEV tensors via ``scenegym.bev.featurize``).
 
     ``sweeps`` optionally holds ``scene.lidar(f)`` point clouds by frame (a cache shared by
     consecutive samples); the sample is the same with or without it.
 
     Returns:
-        ``lidar`` float32 ``[V*T_h, n_x, n_y]``, ``map`` float32 ``[M, n_x, n_y]``, ``drivable``
-        float32 ``[n_x, n_y]``, the targets of ``make_targets`` (without ``n_actors``) as tensors,
-        ``scene_index`` and ``frame`` int64 ``[]``.
+        the validated :class:`~scenegym.records.TrainingSample` (torch tensors).
     """
-    from scenegym.bev import featurize
-
     preset = get_preset(preset)
     bev = featurize(scene, frame, preset, sweeps=sweeps)
     targets = make_targets(
         scene, frame, preset.grid, preset.t_future, np.asarray(bev.drivable), a_max=a_max
     )
-    targets.pop("n_actors")
-    out: dict[str, torch.Tensor] = {
-        "lidar": torch.from_numpy(np.asarray(bev.lidar, dtype=np.float32)),
-        "map": torch.from_numpy(np.asarray(bev.map, dtype=np.float32)),
-        "drivable": torch.from_numpy(np.asarray(bev.drivable, dtype=np.float32)),
-    }
-    for key, value in targets.items():
-        out[key] = torch.from_numpy(value)
-    out["scene_index"] = torch.tensor(int(scene_index), dtype=torch.int64)
-    out["frame"] = torch.tensor(int(frame), dtype=torch.int64)
-    return out
+    tensors: dict[str, Any] = {key: torch.from_numpy(value) for key, value in targets.items()}
+    return TrainingSample(
+        lidar=torch.from_numpy(np.asarray(bev.lidar, dtype=np.float32)),
+        map=torch.from_numpy(np.asarray(bev.map, dtype=np.float32)),
+        drivable=torch.from_numpy(np.asarray(bev.drivable, dtype=np.float32)),
+        targets=Targets(**tensors, n_actors=targets.n_actors),
+        scene_index=torch.tensor(int(scene_index), dtype=torch.int64),
+        frame=torch.tensor(int(frame), dtype=torch.int64),
+    ).validate()
 
 
 class SceneDataset(torch.utils.data.Dataset):
@@ -127,32 +124,13 @@ class SceneDataset(torch.utils.data.Dataset):
         ]
         self._cache_size = max(1, int(scene_cache))
         self._scenes: collections.OrderedDict[int, Scene] = collections.OrderedDict()
-        # Point clouds of recent sweeps: samples read in order share T_h - 1 of their T_h sweeps.
-        self._sweeps: collections.OrderedDict[tuple[int, int], np.ndarray] = (
-            collections.OrderedDict()
-        )
-        self._sweep_cache_size = 4 * self.preset.t_history
+        # Samples read in order share T_h - 1 of their T_h sweeps.
+        self._sweeps = SweepHistory(self.preset.t_history, capacity=4 * self.preset.t_history)
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_scenes"] = collections.OrderedDict()
-        state["_sweeps"] = collections.OrderedDict()
         return state
-
-    def _sweeps_for(self, scene_index: int, scene: Scene, frame: int) -> dict[int, np.ndarray]:
-        out = {}
-        for f in range(max(0, frame - self.preset.t_history + 1), frame + 1):
-            key = (scene_index, f)
-            pts = self._sweeps.get(key)
-            if pts is None:
-                pts = scene.lidar(f)
-                self._sweeps[key] = pts
-                while len(self._sweeps) > self._sweep_cache_size:
-                    self._sweeps.popitem(last=False)
-            else:
-                self._sweeps.move_to_end(key)
-            out[f] = pts
-        return out
 
     def __len__(self) -> int:
         return len(self.index)
@@ -169,12 +147,12 @@ class SceneDataset(torch.utils.data.Dataset):
             self._scenes.popitem(last=False)
         return scene
 
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, k: int) -> TrainingSample:
         if not -len(self) <= k < len(self):
             raise IndexError(f"sample index {k} out of range for {len(self)} samples")
         scene_index, frame = self.index[k]
         scene = self.scene(scene_index)
-        sweeps = self._sweeps_for(scene_index, scene, frame)
+        sweeps = self._sweeps.window(scene, frame, key=scene_index)
         return make_sample(scene, frame, self.preset, scene_index, self.a_max, sweeps=sweeps)
 
     def samples_per_scene(self) -> float:

@@ -49,7 +49,10 @@ from scenegym.dataset.schema import (
     scene_to_tables,
     write_parquet_bytes,
 )
+from scenegym.scenario import load_scenario
 from scenegym.scene import ACTOR_CLASSES, Scene
+from scenegym.version import __version__
+from scenegym.world import generate_scene
 
 __all__ = [
     "BACKENDS",
@@ -140,8 +143,6 @@ def generate_shard_scenes(
     config: GenerateConfig, shard: int, timings: dict[str, float] | None = None
 ) -> Iterable[tuple[int, Scene]]:
     """Generate the scenes of ``shard`` lazily (one at a time, to bound memory)."""
-    from scenegym.world import generate_scene
-
     for index in config.shard_scenes(shard):
         t0 = time.perf_counter()
         scene = generate_scene(
@@ -215,10 +216,6 @@ def _shard_entry(root: Path, config: GenerateConfig, shard: int) -> dict[str, An
 
 
 def _scenario_config(name: str) -> dict[str, Any] | None:
-    try:
-        from scenegym.scenario import load_scenario
-    except ImportError:
-        return None
     scenario = load_scenario(name)
     if dataclasses.is_dataclass(scenario):
         return json.loads(json.dumps(dataclasses.asdict(scenario), default=str))
@@ -226,15 +223,13 @@ def _scenario_config(name: str) -> dict[str, Any] | None:
 
 
 def _build_manifest(root: Path, config: GenerateConfig) -> dict[str, Any]:
-    import scenegym
-
     shards = [_shard_entry(root, config, k) for k in range(config.n_shards)]
     return {
         "format": FORMAT_NAME,
         "schema_version": SCHEMA_VERSION,
         "config": config.to_dict(),
         "scenario_config": _scenario_config(config.scenario),
-        "writer": {"scenegym": scenegym.__version__, "pyarrow": pa.__version__},
+        "writer": {"scenegym": __version__, "pyarrow": pa.__version__},
         "totals": {
             "scenes": config.scenes,
             "frames": int(sum(s["rows"] for s in shards)),

@@ -17,10 +17,17 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from scenegym.dataset.targets import make_targets, sample_frames
+from scenegym.bev import BEV_MAP_LAYERS, featurize
+from scenegym.dataset.reader import open_dataset
+from scenegym.envs.render import render_bev
 from scenegym.envs.reward import RewardConfig, check_action, score_action
 from scenegym.presets import Preset, get_preset
+from scenegym.records import Detections, Targets
+from scenegym.scenario import load_scenario
 from scenegym.scene import Scene
+from scenegym.sweeps import SweepHistory
+from scenegym.targets import make_targets, sample_frames
+from scenegym.world import generate_scene
 
 __all__ = ["ScenePredictionEnv", "clear_scene_cache"]
 
@@ -48,8 +55,6 @@ def _generated_scene(scenario: str, seed: int, preset: str, duration_s: float) -
     key = (scenario, seed, preset, duration_s)
     scene = _SCENE_CACHE.get(key)
     if scene is None:
-        from scenegym.world import generate_scene
-
         scene = generate_scene(scenario, seed=seed, preset=preset, duration_s=duration_s)
         _SCENE_CACHE[key] = scene
         while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
@@ -76,7 +81,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
 
     ``info`` (reset and step) holds ``gt`` for the observed frame: ``boxes [A_MAX, 5]``,
     ``future [A_MAX, T_f, 5]``, ``future_valid``, ``inside`` (I*), ``valid``, ``classes``, ``ids``,
-    ``parked`` (padded, see ``scenegym.dataset.targets.make_targets``), plus ``scenario``,
+    ``parked`` (padded, see ``scenegym.targets.make_targets``), plus ``scenario``,
     ``scene_seed``, ``scene_index`` (stored source, else -1) and ``frame``; a step adds
     ``metrics`` of the action it scored (``score_action``: l2, l2_3s, orfp_box, recall, counts,
     the reward terms, per-detection ``orfp_flags [K, T_f]`` and ``matched_gt [K]``).
@@ -134,13 +139,9 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         self.dataset_dir = None if dataset is None else os.fspath(dataset)
         self._store: Any = None
         if self.dataset_dir is not None:
-            from scenegym.dataset.reader import open_dataset
-
             self._store = open_dataset(self.dataset_dir, verify=verify_dataset)
             scenario = self._store.config.scenario
         self.scenario = _check_scenario(scenario)
-
-        from scenegym.bev import BEV_MAP_LAYERS
 
         n_x, n_y = self.preset.grid.shape
         v_th = self.preset.n_z * self.preset.t_history
@@ -176,15 +177,15 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         self._scene_key: tuple[Any, ...] | None = None
         self._frames: range = range(0)
         self._frame = -1
-        self._sweeps: dict[int, np.ndarray] = {}
+        self._sweeps = SweepHistory(self.preset.t_history)
         self._obs_cache: tuple[int, Any] | None = None
-        self._last_action: dict[str, np.ndarray] | None = None
+        self._last_action: Detections | None = None
 
-    # -- pickling: scenes are regenerated (or re-read) from their key, exactly --
+    # Pickling: scenes are regenerated (or re-read) from their key, exactly.
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_scene"] = None
-        state["_sweeps"] = {}
+        state["_sweeps"] = SweepHistory(self.preset.t_history)
         state["_obs_cache"] = None
         return state
 
@@ -193,7 +194,6 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         if self._scene_key is not None:
             self._scene = self._load_scene(self._scene_key)
 
-    # -- scenes --
     def _load_scene(self, key: tuple[Any, ...]) -> Scene:
         if key[0] == "stored":
             return self._store.scene(key[1])
@@ -253,7 +253,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         if key != self._scene_key or self._scene is None:
             self._scene = self._load_scene(key)
             self._scene_key = key
-            self._sweeps = {}
+            self._sweeps.clear()
             self._obs_cache = None
         t_h, t_f = self.preset.t_history, self.preset.t_future
         self._frames = sample_frames(self._scene.n_frames, t_h, t_f)
@@ -277,7 +277,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         _, drivable = self._observe(frame)
         targets = self._targets(frame, drivable)
         reward, metrics = score_action(act, targets, drivable, self.preset.grid, self.reward_config)
-        self._last_action = {k: v.copy() for k, v in act.items()}
+        self._last_action = act.copy()
         self._frame = frame + 1
         terminated = self._frame > self._frames[-1]
         obs, drivable = self._observe(self._frame)
@@ -285,25 +285,18 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         info["metrics"] = metrics
         return obs, reward, bool(terminated), False, info
 
-    # -- observation, ground truth --
     def _observe(self, frame: int) -> tuple[ObsType, np.ndarray]:
-        from scenegym.bev import featurize
-
         assert self._scene is not None
         if self._obs_cache is not None and self._obs_cache[0] == frame:
             bev = self._obs_cache[1]
         else:
-            keep = range(frame - self.preset.t_history + 1, frame + 1)
-            self._sweeps = {f: p for f, p in self._sweeps.items() if f in keep}
-            for f in keep:
-                if f >= 0 and f not in self._sweeps:
-                    self._sweeps[f] = self._scene.lidar(f)
-            bev = featurize(self._scene, frame, self.preset, sweeps=self._sweeps)
+            sweeps = self._sweeps.window(self._scene, frame)
+            bev = featurize(self._scene, frame, self.preset, sweeps=sweeps)
             self._obs_cache = (frame, bev)
         obs = {"lidar": bev.lidar.copy(), "map": bev.map.copy(), "drivable": bev.drivable.copy()}
         return obs, bev.drivable
 
-    def _targets(self, frame: int, drivable: np.ndarray) -> dict[str, np.ndarray]:
+    def _targets(self, frame: int, drivable: np.ndarray) -> Targets:
         assert self._scene is not None
         return make_targets(self._scene, frame, self.preset.grid, self.preset.t_future, drivable)
 
@@ -311,23 +304,13 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         t = self._targets(frame, drivable)
         assert self._scene is not None and self._scene_key is not None
         return {
-            "gt": {
-                "boxes": t["gt_boxes"],
-                "future": t["gt_future"],
-                "future_valid": t["gt_future_valid"],
-                "inside": t["gt_inside"],
-                "valid": t["gt_valid"],
-                "classes": t["gt_classes"],
-                "ids": t["gt_ids"],
-                "parked": t["gt_parked"],
-            },
+            "gt": dict(t),
             "scenario": str(self._scene.scenario),
             "scene_seed": int(self._scene.seed),
             "scene_index": int(self._scene_key[1]) if self._scene_key[0] == "stored" else -1,
             "frame": int(frame),
         }
 
-    # -- rendering --
     def render(self) -> np.ndarray | None:
         """An RGB BEV picture ``uint8 [H, W, 3]`` (x forward is up, y left is left)."""
         if self.render_mode is None:
@@ -335,31 +318,25 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
             return None
         if self._scene is None:
             raise RuntimeError("call reset() before render()")
-        from scenegym.envs.render import render_bev
-
         frame = min(self._frame, self._scene.n_frames - 1)
         obs, drivable = self._observe(frame)
         t = self._targets(frame, drivable)
         return render_bev(
             obs,
             self.preset,
-            gt_boxes=t["gt_boxes"][t["gt_valid"]],
+            gt_boxes=t.boxes[t.valid],
             action=self._last_action,
             score_threshold=self.reward_config.score_threshold,
         )
 
     def close(self) -> None:
         self._scene = None
-        self._sweeps = {}
+        self._sweeps.clear()
         self._obs_cache = None
 
 
 def _check_scenario(name: Any) -> str:
     if not isinstance(name, str) or not name:
         raise ValueError(f"scenario must be a scenario name, got {name!r}")
-    try:
-        from scenegym.scenario import load_scenario
-    except ImportError:
-        return name
     load_scenario(name)  # raises ValueError listing the known scenarios
     return name

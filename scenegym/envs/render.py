@@ -7,6 +7,7 @@ import numpy as np
 
 from scenegym.geometry import box_corners
 from scenegym.presets import Preset
+from scenegym.records import Detections
 
 __all__ = ["render_bev"]
 
@@ -36,7 +37,7 @@ def render_bev(
     preset: Preset,
     *,
     gt_boxes: np.ndarray | None = None,
-    action: dict[str, np.ndarray] | None = None,
+    action: Detections | None = None,
     score_threshold: float = 0.5,
 ) -> np.ndarray:
     """Draw an observation.
@@ -69,9 +70,9 @@ def render_bev(
         polys = [np.round(p * (1 << shift)).astype(np.int32) for p in pts]
         cv2.polylines(img, polys, True, _GT, 1, cv2.LINE_AA, shift)
     if action is not None:
-        keep = action["scores"] >= score_threshold
-        boxes = np.asarray(action["boxes"][keep], np.float64)
-        trajs = np.asarray(action["trajectories"][keep], np.float64)
+        keep = action.scores >= score_threshold
+        boxes = np.asarray(action.boxes[keep], np.float64)
+        trajs = np.asarray(action.trajectories[keep], np.float64)
         if len(boxes):
             pts = _to_pixels(box_corners(boxes), preset, s)
             polys = [np.round(p * (1 << shift)).astype(np.int32) for p in pts]

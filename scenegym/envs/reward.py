@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 
 from scenegym.geometry import Grid
+from scenegym.metrics import l2, match_detections, orfp
+from scenegym.records import Detections, Targets
 
 __all__ = ["RewardConfig", "check_action", "score_action"]
 
@@ -25,13 +27,13 @@ class RewardConfig:
                     l2_a = mean centre error [m] over a's valid future waypoints of the detection
                     matched to a, and l2_a = l2_cap for an actor no detection matched
         orfp_term = BoxORFP rate: the fraction of the matched detections' valid future waypoints
-                    that are off-road while their ground truth is in-road (agents.metrics.orfp)
+                    that are off-road while their ground truth is in-road (scenegym.metrics.orfp)
         fp_term   = kept detections matched to no actor / max_detections
 
     so it lies in ``[-(1 + orfp_weight + fp_weight), 0]`` and is 0 for a perfect action. A frame
     without ground-truth actors has ``l2_term = 0``. Detections with ``score >= score_threshold``
     are kept and matched greedily by score at BEV IoU >= ``iou_threshold``
-    (agents.metrics.match_detections).
+    (scenegym.metrics.match_detections).
 
     Attributes:
         score_threshold: detections below it are ignored.
@@ -60,40 +62,14 @@ class RewardConfig:
                 raise ValueError(f"{name} must be non-negative, got {value}")
 
 
-_ACTION_KEYS = ("scores", "boxes", "trajectories")
-
-
-def check_action(action: Any, k: int, t_future: int) -> dict[str, np.ndarray]:
-    """Validate an action; returns its arrays.
+def check_action(action: Any, k: int, t_future: int) -> Detections:
+    """Validate an action (a dict of float32 numpy arrays); returns it as :class:`Detections`.
 
     Raises:
         ValueError: naming the field, for a missing/extra key, a wrong shape or dtype (float32
             expected), or a NaN/inf value.
     """
-    if not isinstance(action, dict):
-        raise ValueError(
-            f"action must be a dict with keys {list(_ACTION_KEYS)}, got {type(action).__name__}"
-        )
-    if set(action) != set(_ACTION_KEYS):
-        raise ValueError(
-            f"action must have exactly the keys {list(_ACTION_KEYS)}, got {sorted(action)}"
-        )
-    shapes = {"scores": (k,), "boxes": (k, 5), "trajectories": (k, t_future, 5)}
-    out = {}
-    for name in _ACTION_KEYS:
-        value = action[name]
-        if not isinstance(value, np.ndarray):
-            raise ValueError(f"action['{name}'] must be a numpy array, got {type(value).__name__}")
-        if value.shape != shapes[name]:
-            raise ValueError(
-                f"action['{name}'] must have shape {list(shapes[name])}, got {list(value.shape)}"
-            )
-        if value.dtype != np.float32:
-            raise ValueError(f"action['{name}'] must be float32, got {value.dtype}")
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"action['{name}'] must be finite, got NaN or inf")
-        out[name] = value
-    return out
+    return Detections.from_action(action, k, t_future)
 
 
 def _matched_slots(k: int, det_idx: np.ndarray, gt_idx: np.ndarray) -> np.ndarray:
@@ -103,13 +79,13 @@ def _matched_slots(k: int, det_idx: np.ndarray, gt_idx: np.ndarray) -> np.ndarra
 
 
 def score_action(
-    action: dict[str, np.ndarray],
-    targets: dict[str, np.ndarray],
+    action: Detections,
+    targets: Targets,
     drivable: np.ndarray,
     grid: Grid,
     config: RewardConfig,
 ) -> tuple[float, dict[str, Any]]:
-    """Reward and metrics of a (validated) action against ``make_targets`` of the same frame.
+    """Reward and metrics of validated detections against the targets of the same frame.
 
     Returns:
         ``(reward, metrics)``; metrics hold plain floats/ints/bools (no NaN: a metric without
@@ -117,16 +93,12 @@ def score_action(
         (BoxORFP per waypoint of each matched detection; False elsewhere) and ``matched_gt``
         int64 ``[K]`` (the ground-truth slot each detection matched, -1 for none).
     """
-    from agents.metrics import l2, match_detections, orfp  # agents is optional for scenegym
-
-    k = action["scores"].shape[0]
-    keep = np.flatnonzero(action["scores"] >= config.score_threshold)
-    gt_index = np.flatnonzero(targets["gt_valid"])
-    gt_boxes = targets["gt_boxes"][gt_index].astype(np.float64)
-    det = action["boxes"][keep].astype(np.float64)
-    match = match_detections(
-        det, action["scores"][keep], gt_boxes, iou_threshold=config.iou_threshold
-    )
+    k = action.scores.shape[0]
+    keep = np.flatnonzero(action.scores >= config.score_threshold)
+    gt_index = np.flatnonzero(targets.valid)
+    gt_boxes = targets.boxes[gt_index].astype(np.float64)
+    det = action.boxes[keep].astype(np.float64)
+    match = match_detections(det, action.scores[keep], gt_boxes, iou_threshold=config.iou_threshold)
     matched = np.flatnonzero(match >= 0)
     det_idx = keep[matched]
     gt_idx = gt_index[match[matched]]
@@ -139,9 +111,9 @@ def score_action(
         "recall": float(n_match / n_gt) if n_gt else 0.0,
         "precision": float(n_match / n_kept) if n_kept else 0.0,
     }
-    pred = action["trajectories"][det_idx].astype(np.float64)  # [n, T_f, 5]
-    gt = targets["gt_future"][gt_idx].astype(np.float64)
-    valid = targets["gt_future_valid"][gt_idx]
+    pred = action.trajectories[det_idx].astype(np.float64)  # [n, T_f, 5]
+    gt = targets.future[gt_idx].astype(np.float64)
+    valid = targets.future_valid[gt_idx]
     t_f = pred.shape[1]
     horizon = min(30, t_f)
     per_actor = np.full(n_gt, config.l2_cap)

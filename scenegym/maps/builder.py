@@ -21,7 +21,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from scenegym.maps.lanes import LaneIndex, LaneInfo
+from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_polygon_ring
 
 __all__ = [
     "CrossSection",
@@ -387,8 +387,6 @@ class MapBuilder:
         self.markings.append(path.points(path.stations(), offset))
 
     def lane_ring(self, lane: AbstractLane, extra: float = 0.0) -> np.ndarray:
-        from scenegym.maps.lanes import lane_polygon_ring
-
         return lane_polygon_ring(lane, float(lane.width_at(0.0)) + 2 * extra, extend=JOIN_OVERLAP)
 
     # -- road segments -------------------------------------------------------------------------
@@ -444,7 +442,7 @@ class MapBuilder:
             bwd_ids.append(self.add_lane(new_b, sock.bwd_node, lane, priority=priority))
         # Links with the previous block.
         for j, preds in sock.fwd_in.items():
-            k = fwd_map[j] if fwd_map is not None else min(j, nf - 1)
+            k: int | None = fwd_map[j] if fwd_map is not None else min(j, nf - 1)
             if k is None:
                 continue
             for p in preds:
@@ -557,11 +555,11 @@ class MapBuilder:
                         )
                     )
             off += side * self.section.sidewalk
-        s = path.stations(4.0)
+        stations = np.asarray(path.stations(4.0))
         if isinstance(path, StraightPath):
-            s = np.linspace(0.0, path.length, max(2, int(path.length // 4) + 1))
-        pts = path.points(s, off)
-        nrm = path.points(s, off + side) - pts
+            stations = np.linspace(0.0, path.length, max(2, int(path.length // 4) + 1))
+        pts = path.points(stations, off)
+        nrm = path.points(stations, off + side) - pts
         self.roadside.append(RoadsideLine(pts, nrm, self.urban))
 
     def terminate(self, sock: Socket) -> None:

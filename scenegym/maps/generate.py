@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from highway_env.road.road import RoadNetwork
@@ -83,6 +83,12 @@ def _exit_distances(lanes: dict[LaneIndex, LaneInfo]) -> dict[LaneIndex, float]:
     return dist
 
 
+def _pair(values: Any) -> tuple[float, float]:
+    """A ``(low, high)`` range of a scenario field."""
+    low, high = values
+    return float(low), float(high)
+
+
 def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
     """Build a map from a scenario's map configuration.
 
@@ -106,9 +112,9 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
         speed_limit=config.speed_limit,
     )
     params = BlockParams(
-        straight_length=tuple(config.straight_length),
-        curve_radius=tuple(config.curve_radius),
-        curve_angle_deg=tuple(config.curve_angle_deg),
+        straight_length=_pair(config.straight_length),
+        curve_radius=_pair(config.curve_radius),
+        curve_angle_deg=_pair(config.curve_angle_deg),
         parking_prob=float(config.parking_prob),
         left_turn_lanes=bool(config.left_turn_lanes),
     )

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import shapely
 
+from scenegym.geometry import box_corners
 from scenegym.maps.builder import MapBuilder
 from scenegym.maps.lanes import lane_stations, sample_lane
 from scenegym.scene import MAP_LAYERS, MATERIALS, Structures
@@ -84,8 +85,6 @@ def build_layers(b: MapBuilder) -> dict:
 
 
 def _box_polys(boxes: np.ndarray) -> np.ndarray:
-    from scenegym.geometry import box_corners
-
     return shapely.polygons(box_corners(boxes))
 
 

@@ -1,7 +1,20 @@
-"""Traffic: highway-env IDM/MOBIL vehicles, parked cars and pull-outs on a generated map."""
+"""Traffic: highway-env IDM/MOBIL vehicles, parked cars and pull-outs on a generated map.
 
-from scenegym.traffic.actors import ACTOR_SPECS, ActorClassSpec, sample_class, sample_size
-from scenegym.traffic.conflicts import boxes_overlap, boxes_overlap_reference, overlapping_pairs
+``actors`` (classes, sizes, the actor record), ``vehicles`` (road and vehicle classes),
+``routing`` (lane-level routing behind the ``RouteProvider`` protocol), ``conflicts`` (box
+overlap tests and the right-of-way resolver), ``pullouts`` (pull-out plans and their schedule)
+and ``simulation`` (the tick loop and its log).
+"""
+
+from scenegym.traffic.actors import ACTOR_SPECS, Actor, ActorClassSpec, sample_class, sample_size
+from scenegym.traffic.conflicts import (
+    ConflictResolver,
+    boxes_overlap,
+    boxes_overlap_reference,
+    overlapping_pairs,
+)
+from scenegym.traffic.pullouts import PullOutPlan, PullOutScheduler
+from scenegym.traffic.routing import RoutedVehicle, RouteProvider, Router
 from scenegym.traffic.simulation import (
     CollisionError,
     OffroadError,
@@ -13,12 +26,19 @@ from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle
 
 __all__ = [
     "ACTOR_SPECS",
+    "Actor",
     "ActorClassSpec",
     "sample_class",
     "sample_size",
+    "ConflictResolver",
     "boxes_overlap",
     "boxes_overlap_reference",
     "overlapping_pairs",
+    "PullOutPlan",
+    "PullOutScheduler",
+    "RoutedVehicle",
+    "RouteProvider",
+    "Router",
     "CollisionError",
     "OffroadError",
     "TrafficLog",

@@ -1,4 +1,5 @@
-"""Actor classes and their per-instance sizes."""
+"""Actors of a scene: the actor classes with their size ranges, the sampling of per-instance
+sizes and classes, and :class:`Actor`, one actor's static attributes and its per-frame log."""
 
 from __future__ import annotations
 
@@ -6,9 +7,10 @@ import dataclasses
 
 import numpy as np
 
+from scenegym.maps.builder import ParkingSpot
 from scenegym.scene import ACTOR_CLASSES
 
-__all__ = ["ActorClassSpec", "ACTOR_SPECS", "sample_size", "sample_class"]
+__all__ = ["Actor", "ActorClassSpec", "ACTOR_SPECS", "sample_size", "sample_class"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,3 +57,34 @@ def sample_class(mix: dict[str, float], rng: np.random.Generator) -> str:
     names = [n for n in ACTOR_CLASSES if mix.get(n, 0.0) > 0]
     p = np.array([mix[n] for n in names], dtype=np.float64)
     return names[int(rng.choice(len(names), p=p / p.sum()))]
+
+
+@dataclasses.dataclass
+class Actor:
+    """One actor's static attributes and its log.
+
+    Attributes:
+        actor_id: id, unique in a scene (column order of the log).
+        cls: a name from ``ACTOR_CLASSES``.
+        length, width, height: size [m].
+        parked: standing in a parking slot at the start.
+        kind: ``"ego"``, ``"vehicle"``, ``"parked"`` or ``"pullout"``.
+        boxes: frame -> box ``(x, y, l, w, theta)`` ``[5]`` [m, rad].
+        speeds: frame -> speed [m/s].
+        maneuver: frames in which the actor is leaving its parking slot.
+        parked_box: the parked box ``[5]`` (parked actors only).
+        spot: the parking slot (parked actors only).
+    """
+
+    actor_id: int
+    cls: str
+    length: float
+    width: float
+    height: float
+    parked: bool
+    kind: str
+    boxes: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
+    speeds: dict[int, float] = dataclasses.field(default_factory=dict)
+    maneuver: set[int] = dataclasses.field(default_factory=set)
+    parked_box: np.ndarray | None = None
+    spot: ParkingSpot | None = None

@@ -1,13 +1,31 @@
-"""Oriented-box overlap tests (separating axes), vectorized, with a shapely reference."""
+"""Conflicts between actors: oriented-box overlap tests (separating axes, vectorized, with a
+shapely reference) and :class:`ConflictResolver`, which predicts every vehicle's path a few
+seconds ahead along its lanes and tells the vehicle that must give way how hard to brake."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import shapely
 
-from scenegym.geometry import box_corners
+from scenegym.geometry import box_corners, wrap_angle
+from scenegym.maps.generate import RoadMap
+from scenegym.maps.lanes import lane_headings, sample_lane
+from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle
 
-__all__ = ["boxes_overlap", "boxes_overlap_reference", "overlapping_pairs"]
+__all__ = [
+    "HORIZON",
+    "ConflictResolver",
+    "boxes_overlap",
+    "boxes_overlap_reference",
+    "corners_overlap",
+    "overlapping_pairs",
+]
+
+HORIZON = np.arange(0.0, 4.01, 0.5)  # [s] prediction times of the conflict check
+CROSS_MIN_SPEED = 3.0  # [m/s] speed floor of predicted paths (a stopped car looks ahead too)
+SYNC_LAG = 2  # predicted boxes within this many samples (1 s) of each other count as meeting
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -56,6 +74,7 @@ def corners_overlap(
             pb = cb[..., 0] * ax[..., None] + cb[..., 1] * ay[..., None]
             sep = (pa.max(-1) <= pb.min(-1) + tol) | (pb.max(-1) <= pa.min(-1) + tol)
             overlap = ~sep if overlap is None else overlap & ~sep
+    assert overlap is not None
     return overlap
 
 
@@ -92,3 +111,227 @@ def overlapping_pairs(boxes: np.ndarray, valid: np.ndarray | None = None) -> np.
     out = np.stack([idx[ii[hit]], idx[jj[hit]]], axis=-1).astype(np.int64)
     assert out.size == 0 or out.max() < n
     return out
+
+
+def _set_yield(v: SceneVehicle, acc: float) -> None:
+    """Lower ``v.yield_acc`` to ``acc`` [m/s^2], capped at ``v.MAX_BRAKE`` unless it is a stop
+    within one 0.1 s step."""
+    acc = float(max(acc, -v.MAX_BRAKE)) if acc > -v.speed / 0.1 else float(acc)
+    v.yield_acc = acc if v.yield_acc is None else min(v.yield_acc, acc)
+
+
+class ConflictResolver:
+    """Who gives way to whom on one ``RoadMap``.
+
+    Collisions are prevented rather than simulated: the paths of nearby vehicles are predicted
+    ``HORIZON`` seconds ahead along their lanes and the vehicle that should give way brakes to
+    stop before the conflict.
+
+    Args:
+        road_map: the map (lane graph and lane metadata).
+        dt: time step of the simulation [s].
+    """
+
+    def __init__(self, road_map: RoadMap, dt: float) -> None:
+        self.map = road_map
+        self.dt = float(dt)
+
+    def _predict(self, v: SceneVehicle, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted centres ``[K, 2]`` and headings ``[K]`` at ``HORIZON`` at constant speed."""
+        d = speed * HORIZON
+        if isinstance(v, PullOutVehicle):
+            pos, h = v.pose_at(v.path_pos + d)
+            return pos, h
+        net = self.map.network
+        idx = v.target_lane_index
+        lane = net.get_lane(idx)
+        s0, lat0 = lane.local_coordinates(v.position)
+        s0 = max(float(s0), 0.0)
+        chain = [idx]
+        if v.next_lane is not None:
+            chain.append(v.next_lane)
+            succ = self.map.lanes[v.next_lane].successors
+            if succ:
+                chain.append(succ[0])
+        k_n = len(d)
+        pos = np.empty((k_n, 2))
+        hdg = np.empty(k_n)
+        lat = float(lat0) * np.maximum(1.0 - d / 10.0, 0.0)
+        s_rel = s0 + d  # increasing
+        start = 0
+        for k, li in enumerate(chain):
+            ln = net.get_lane(li)
+            end = k_n if k == len(chain) - 1 else int(np.searchsorted(s_rel, ln.length, "right"))
+            if end > start:
+                ss = s_rel[start:end]
+                pos[start:end] = sample_lane(ln, ss, lat[start:end])
+                hdg[start:end] = lane_headings(ln, ss)
+            start = end
+            if start >= k_n:
+                break
+            s_rel = s_rel - ln.length
+        pos[0] = v.position
+        hdg[0] = v.heading
+        return pos, hdg
+
+    def _chain_key(self, v: SceneVehicle) -> frozenset | None:
+        """The ordinary lanes v will drive on in the horizon, or None when v changes lanes,
+        crosses a junction, merges or pulls out (then its path is checked against all)."""
+        if isinstance(v, PullOutVehicle) or v.lane_index != v.target_lane_index:
+            return None
+        out = [v.target_lane_index]
+        if v.next_lane is not None:
+            out.append(v.next_lane)
+            succ = self.map.lanes[v.next_lane].successors
+            if succ:
+                out.append(succ[0])
+        for idx in out:
+            info = self.map.lanes[idx]
+            if info.junction or info.ending or info.priority == 0:
+                return None
+        return frozenset(out)
+
+    def right_of_way(self, v: SceneVehicle) -> tuple[int, int, float, int]:
+        """Right-of-way key of ``v``: the lower key gives way.
+
+        ``(priority, on a junction, -time to the lane end [s], -actor id)``: lane priority
+        (of the junction lane ahead when approaching one), junction occupancy, arrival order,
+        then id; a pull-out always has the lowest.
+        """
+        info = self.map.lanes.get(v.target_lane_index)
+        if isinstance(v, PullOutVehicle):
+            return (-1, 0, 0.0, -v.actor_id)
+        on_junction = 1 if info is not None and info.junction else 0
+        prio = info.priority if info is not None else 0
+        if not on_junction and v.next_lane is not None:
+            nxt = self.map.lanes[v.next_lane]
+            if nxt.junction:
+                prio = nxt.priority
+        lane = self.map.network.get_lane(v.target_lane_index)
+        s, _ = lane.local_coordinates(v.position)
+        eta = (lane.length - s) / max(v.speed, 1.0)
+        return (prio, on_junction, -eta, -v.actor_id)
+
+    def resolve(self, vs: list[SceneVehicle]) -> None:
+        """Set ``yield_acc`` [m/s^2] (None: no need to yield) of every vehicle of ``vs`` that
+        must give way this tick.
+
+        Pairs whose swept predicted boxes can meet are tested at once: followers (same
+        direction, one behind the other) brake to hold a gap; for crossing or merging pairs the
+        vehicle whose path runs into the other's current box gives way, else the one with the
+        lower right-of-way key (junction occupancy, lane priority, arrival order, id).
+        """
+        for v in vs:
+            v.yield_acc = None
+        n = len(vs)
+        if n < 2:
+            return
+        pos = np.array([v.position for v in vs])
+        speed = np.array([max(v.speed, 0.0) for v in vs])
+        length = np.array([v.LENGTH for v in vs])
+        width = np.array([v.WIDTH for v in vs])
+        heading = np.array([v.heading for v in vs])
+        k_n = len(HORIZON)
+        paths = np.empty((n, k_n, 5))
+        for i, v in enumerate(vs):
+            p, h = self._predict(v, max(speed[i], CROSS_MIN_SPEED))
+            paths[i, :, :2] = p
+            paths[i, :, 4] = h
+        paths[:, :, 2] = length[:, None] + 1.5
+        paths[:, :, 3] = width[:, None] + 0.4
+        # Broad phase: bounding boxes of the swept predicted boxes.
+        rad = 0.5 * np.hypot(paths[:, 0, 2], paths[:, 0, 3])
+        lo = paths[:, :, :2].min(1) - rad[:, None]
+        hi = paths[:, :, :2].max(1) + rad[:, None]
+        near = (
+            (lo[:, None, 0] <= hi[None, :, 0])
+            & (lo[None, :, 0] <= hi[:, None, 0])
+            & (lo[:, None, 1] <= hi[None, :, 1])
+            & (lo[None, :, 1] <= hi[:, None, 1])
+        )
+        ii, jj = np.nonzero(np.triu(near, 1))
+        if len(ii) == 0:
+            return
+        dirs = np.stack([np.cos(heading), np.sin(heading)], -1)
+        dpos = pos[jj] - pos[ii]
+        lon = (dpos * dirs[ii]).sum(-1)
+        lat = dpos[:, 1] * dirs[ii, 0] - dpos[:, 0] * dirs[ii, 1]
+        dh = np.abs(wrap_angle(heading[jj] - heading[ii]))
+        following = (dh < 0.6) & (np.abs(lat) < (width[ii] + width[jj]) / 2 + 0.3)
+        # Followers: hold a gap to the leader.
+        for p_ in np.flatnonzero(following):
+            i, j = int(ii[p_]), int(jj[p_])
+            f, l = (i, j) if lon[p_] > 0 else (j, i)
+            gap = abs(float(lon[p_])) - (length[f] + length[l]) / 2
+            v_l = max(float(speed[l] * math.cos(dh[p_])), 0.0)
+            closing = float(speed[f]) - v_l
+            if gap < 0.5 or (closing > 0 and gap - closing * 1.5 < 1.0):
+                acc = -min(
+                    vs[f].MAX_BRAKE, max(closing, 0.0) ** 2 / (2 * max(gap - 0.5, 0.2)) + 1.0
+                )
+                _set_yield(vs[f], acc)
+        # Vehicles keeping to different ordinary lanes have parallel paths: nothing to check.
+        chains = [self._chain_key(v) for v in vs]
+        cross = np.array(
+            [
+                p_
+                for p_ in np.flatnonzero(~following)
+                if chains[ii[p_]] is None
+                or chains[jj[p_]] is None
+                or not chains[ii[p_]].isdisjoint(chains[jj[p_]])
+            ],
+            dtype=np.int64,
+        )
+        if len(cross) == 0:
+            return
+        ci, cj = ii[cross], jj[cross]
+        # m[p, a, b]: i's predicted box at time a overlaps j's at time b. Bounding circles
+        # select the candidates; the separating-axis test decides.
+        corners = box_corners(paths)  # [n, K, 4, 2]
+        gap = np.linalg.norm(paths[ci][:, :, None, :2] - paths[cj][:, None, :, :2], axis=-1)
+        cand = gap < (rad[ci] + rad[cj])[:, None, None]
+        m = np.zeros(cand.shape, dtype=bool)
+        pi, ai, bi = np.nonzero(cand)
+        if len(pi):
+            m[pi, ai, bi] = corners_overlap(
+                corners[ci[pi], ai], corners[cj[pi], bi], paths[ci[pi], ai, 4], paths[cj[pi], bi, 4]
+            )
+        lag = np.abs(np.arange(k_n)[:, None] - np.arange(k_n)[None, :]) <= SYNC_LAG
+        sync = (m & lag).any((1, 2))
+        # Blocking: a path runs into the other's current box (without the safety margins,
+        # so that a vehicle waiting just outside a swept path does not hand its turn over).
+        core = paths.copy()
+        core[:, :, 2] = length[:, None]
+        core[:, :, 3] = width[:, None]
+        core_c = box_corners(core)
+        # hit_j: i's path runs into j's current box.
+        hit_j = np.asarray(
+            corners_overlap(core_c[ci, 1:], core_c[cj, :1], core[ci, 1:, 4], core[cj, :1, 4]).any(1)
+        )
+        hit_i = np.asarray(
+            corners_overlap(core_c[cj, 1:], core_c[ci, :1], core[cj, 1:, 4], core[ci, :1, 4]).any(1)
+        )
+        enter_i = np.asarray(m.any(2))  # [P, K]: i's box at time a is on j's swept path
+        enter_j = np.asarray(m.any(1))
+        for p_ in np.flatnonzero(sync | hit_j | hit_i):
+            i, j = int(ci[p_]), int(cj[p_])
+            hj, hi_ = bool(hit_j[p_]), bool(hit_i[p_])
+            if hj and not hi_:
+                yielders = [(i, enter_i[p_])]
+            elif hi_ and not hj:
+                yielders = [(j, enter_j[p_])]
+            elif hj and hi_:
+                yielders = [(i, enter_i[p_]), (j, enter_j[p_])]
+            elif self.right_of_way(vs[i]) < self.right_of_way(vs[j]):
+                yielders = [(i, enter_i[p_])]
+            else:
+                yielders = [(j, enter_j[p_])]
+            for y, enters in yielders:
+                # Stop before entering the other's swept path.
+                k0 = int(np.argmax(enters))
+                vy = vs[y]
+                d_stop = max(vy.speed, CROSS_MIN_SPEED) * HORIZON[k0] - 1.0
+                acc = -(vy.speed**2) / (2 * max(d_stop, 0.3))
+                if d_stop <= 0.3:
+                    acc = -vy.speed / self.dt
+                _set_yield(vy, acc)

@@ -5,8 +5,8 @@
   answer as highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
   and whose ``step`` leaves collision handling to the traffic simulation (which prevents them).
 - :class:`SceneVehicle` is an ``IDMVehicle`` (IDM + MOBIL) with a per-instance size, a lane-level
-  route (junction movements chosen from the map's lane graph), yielding to conflicting traffic,
-  forced merges at ending lanes, and anticipation of slower lanes ahead (turns).
+  route (asked of a :class:`~scenegym.traffic.routing.RouteProvider`), yielding to conflicting
+  traffic, forced merges at ending lanes, and anticipation of slower lanes ahead (turns).
 - :class:`PullOutVehicle` leaves a roadside parking slot along a smooth path into the curb lane,
   then hands over to a ``SceneVehicle``.
 """
@@ -14,27 +14,23 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 from highway_env import utils
-from highway_env.road.lane import CircularLane, SineLane, StraightLane
-from highway_env.road.road import Road
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.objects import Landmark
 
 from scenegym.maps.lanes import LaneIndex
-
-if TYPE_CHECKING:
-    from scenegym.traffic.simulation import TrafficSimulation
+from scenegym.traffic.idm import MIN_GAP, idm_stop_acceleration
+from scenegym.traffic.routing import RouteProvider
 
 __all__ = ["SceneRoad", "SceneVehicle", "PullOutVehicle", "lane_hits", "idm_stop_acceleration"]
 
-MIN_GAP = 2.0  # [m] bumper-to-bumper jam distance
 
-
-def lane_hits(lane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lane_hits(lane: AbstractLane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Which positions ``pos [N, 2]`` ``lane.on_lane(p, margin=1)`` accepts, and their
     longitudinal coordinates: ``(indices [M], lon [M])``.
 
@@ -80,7 +76,7 @@ def lane_hits(lane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class SceneRoad(Road):
     """A highway-env road with a spatially pruned ``neighbour_vehicles``."""
 
-    def __init__(self, network, np_random, **kw) -> None:
+    def __init__(self, network: RoadNetwork, np_random: np.random.Generator, **kw: Any) -> None:
         super().__init__(
             network=network,
             vehicles=[],
@@ -101,16 +97,18 @@ class SceneRoad(Road):
         )
         self._hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _lane_hits(self, lane) -> tuple[np.ndarray, np.ndarray]:
+    def _lane_hits(self, lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
         key = id(lane)
         hit = self._hits.get(key)
         if hit is None:
             hit = self._hits[key] = lane_hits(lane, self._positions)
         return hit
 
-    def _lanes_offsets(self, lane_index):
+    def _lanes_offsets(
+        self, lane_index: LaneIndex
+    ) -> tuple[AbstractLane, list[tuple[AbstractLane, float]]]:
         lane = self.network.get_lane(lane_index)
-        lanes_offsets = [(lane, 0)]
+        lanes_offsets: list[tuple[AbstractLane, float]] = [(lane, 0)]
         _from, _to, _id = lane_index
         for next_lanes in self.network.graph.get(_to, {}).values():
             if _id < len(next_lanes):
@@ -127,7 +125,9 @@ class SceneRoad(Road):
             lanes_offsets.append((prev_lane, -prev_lane.length))
         return lane, lanes_offsets
 
-    def neighbour_vehicles(self, vehicle, lane_index: LaneIndex = None):
+    def neighbour_vehicles(
+        self, vehicle: Any, lane_index: LaneIndex | None = None
+    ) -> tuple[Any, Any]:
         """Preceding and following vehicles of ``vehicle`` on ``lane_index`` (or its lane).
 
         Same result as highway-env's ``Road.neighbour_vehicles`` with connected lanes; the
@@ -178,7 +178,9 @@ class SceneRoad(Road):
                 break
         return v_front, v_rear
 
-    def neighbour_vehicles_reference(self, vehicle, lane_index: LaneIndex = None):
+    def neighbour_vehicles_reference(
+        self, vehicle: Any, lane_index: LaneIndex | None = None
+    ) -> tuple[Any, Any]:
         """highway-env's own implementation (the reference for the pruned one)."""
         return Road.neighbour_vehicles(self, vehicle, lane_index)
 
@@ -189,25 +191,27 @@ class SceneRoad(Road):
         self.refresh()
 
 
-def idm_stop_acceleration(vehicle: IDMVehicle, distance: float) -> float:
-    """IDM acceleration of ``vehicle`` toward a standing obstacle ``distance`` metres ahead of
-    its front bumper [m/s^2]."""
-    v = max(vehicle.speed, 0.0)
-    v0 = max(getattr(vehicle, "target_speed", v), 0.1)
-    ab = -vehicle.COMFORT_ACC_MAX * vehicle.COMFORT_ACC_MIN
-    d_star = MIN_GAP * 0.5 + v * vehicle.TIME_WANTED * 0.5 + v * v / (2 * math.sqrt(ab))
-    d = max(distance, 0.05)
-    return float(vehicle.COMFORT_ACC_MAX * (1 - (v / v0) ** vehicle.DELTA - (d_star / d) ** 2))
-
-
 class SceneVehicle(IDMVehicle):
     """An IDM/MOBIL vehicle of a scene (see the module docstring)."""
 
     MAX_BRAKE = 8.0  # [m/s^2] emergency braking used when yielding
     LANE_CHANGE_DELAY = 1.0
 
-    def __init__(self, road, position, heading=0.0, speed=0.0, target_lane_index=None, **kw):
-        self.sim: TrafficSimulation | None = None
+    lane_index: LaneIndex
+    target_lane_index: LaneIndex
+    speed: float
+    timer: float
+
+    def __init__(
+        self,
+        road: Road,
+        position: np.ndarray,
+        heading: float = 0.0,
+        speed: float = 0.0,
+        target_lane_index: LaneIndex | None = None,
+        **kw: Any,
+    ) -> None:
+        self.router: RouteProvider | None = None
         self.next_lane: LaneIndex | None = None
         super().__init__(road, position, heading, speed, target_lane_index=target_lane_index, **kw)
         self.actor_id = -1
@@ -218,14 +222,12 @@ class SceneVehicle(IDMVehicle):
         self.yield_acc: float | None = None
         self.stuck_time = 0.0
 
-    # -- size ----------------------------------------------------------------------------------
     def set_size(self, length: float, width: float) -> None:
         """Per-instance ``LENGTH``/``WIDTH`` [m] and the derived ``diagonal``."""
         self.LENGTH = float(length)
         self.WIDTH = float(width)
         self.diagonal = math.hypot(self.LENGTH, self.WIDTH)
 
-    # -- lane tracking -----------------------------------------------------------------------
     def candidate_lanes(self) -> list[LaneIndex]:
         """Lanes the vehicle can be on after one step: its target and current lanes, their
         neighbours on the same road, and the planned next lane."""
@@ -244,7 +246,7 @@ class SceneVehicle(IDMVehicle):
     def on_state_update(self) -> None:
         if self.road is None:
             return
-        if self.sim is None or self.lane_index is None:
+        if self.router is None or self.lane_index is None:
             super().on_state_update()
             return
         net = self.road.network
@@ -253,20 +255,19 @@ class SceneVehicle(IDMVehicle):
             d = net.get_lane(idx).distance_with_heading(self.position, self.heading)
             if d < best_d:
                 best, best_d = idx, d
+        assert best is not None
         self.lane_index = best
         self.lane = net.get_lane(best)
 
-    # -- route ---------------------------------------------------------------------------------
     def set_target(self, idx: LaneIndex) -> None:
         self.target_lane_index = idx
-        self.next_lane = self.sim.choose_next(self, idx) if self.sim else None
+        self.next_lane = self.router.choose_next(self, idx) if self.router else None
 
     def follow_road(self) -> None:
         lane = self.road.network.get_lane(self.target_lane_index)
         if lane.after_end(self.position) and self.next_lane is not None:
             self.set_target(self.next_lane)
 
-    # -- lane changes --------------------------------------------------------------------------
     def change_lane_policy(self) -> None:
         if self.lane_index != self.target_lane_index:
             super().change_lane_policy()
@@ -276,16 +277,16 @@ class SceneVehicle(IDMVehicle):
         if not utils.do_every(self.LANE_CHANGE_DELAY, self.timer):
             return
         self.timer = 0
-        sim = self.sim
-        if sim is None:
+        router = self.router
+        if router is None:
             return
-        info = sim.map.lanes[self.lane_index]
+        info = router.lane_info(self.lane_index)
         if info.junction:
             return
         lane = info.lane
         s, _ = lane.local_coordinates(self.position)
         remaining = lane.length - s
-        wanted = sim.wanted_lanes(self)
+        wanted = router.wanted_lanes(self)
         for side in self.road.network.side_lanes(self.lane_index):
             if not self.road.network.get_lane(side).is_reachable_from(self.position):
                 continue
@@ -300,9 +301,9 @@ class SceneVehicle(IDMVehicle):
                     self.set_target(side)
                     return
                 continue
-            if remaining < 25.0 or np.abs(self.speed) < 1 or not sim.config.lane_changes:
+            if remaining < 25.0 or np.abs(self.speed) < 1 or not router.lane_changes:
                 continue
-            if sim.keeps_route(self, side) and self.mobil(side) and self.safe_lane_change(side):
+            if router.keeps_route(self, side) and self.mobil(side) and self.safe_lane_change(side):
                 self.set_target(side)
                 return
 
@@ -330,8 +331,9 @@ class SceneVehicle(IDMVehicle):
                 return False
         return True
 
-    # -- longitudinal ---------------------------------------------------------------------------
-    def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
+    def desired_gap(
+        self, ego_vehicle: Any, front_vehicle: Any = None, projected: bool = True
+    ) -> float:
         """IDM desired centre distance: jam gap plus both half lengths (per-instance sizes)."""
         d0 = MIN_GAP + (ego_vehicle.LENGTH + front_vehicle.LENGTH) / 2
         tau = self.TIME_WANTED
@@ -343,17 +345,17 @@ class SceneVehicle(IDMVehicle):
         )
         return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * np.sqrt(ab))
 
-    def act(self, action=None) -> None:
+    def act(self, action: Any = None) -> None:
         if self.crashed:
             return
         super().act()
         acc = float(self.action["acceleration"])
-        sim = self.sim
-        if sim is not None:
-            acc = min(acc, sim.lane_end_acceleration(self))
+        router = self.router
+        if router is not None:
+            acc = min(acc, router.lane_end_acceleration(self))
         if self.yield_acc is not None:
             acc = min(acc, self.yield_acc)
-        dt = sim.dt if sim is not None else 0.1
+        dt = router.dt if router is not None else 0.1
         if self.speed + acc * dt < 0:
             acc = -self.speed / dt  # brake to a stop, never reverse
         self.action["acceleration"] = float(np.clip(acc, -self.MAX_BRAKE, self.ACC_MAX))
@@ -397,7 +399,7 @@ class PullOutVehicle(SceneVehicle):
         h = np.interp(s, self.path_s, self.path_h)
         return np.stack([x, y], axis=-1), h
 
-    def act(self, action=None) -> None:
+    def act(self, action: Any = None) -> None:
         acc = 1.5 if self.speed < self.path_speed else 0.0
         if self.yield_acc is not None:
             acc = min(acc, self.yield_acc)
@@ -418,7 +420,3 @@ class PullOutVehicle(SceneVehicle):
         # Stays "on" its target curb lane for the neighbour search of the others.
         self.lane_index = self.target_lane_index
         self.lane = self.road.network.get_lane(self.target_lane_index)
-
-
-# ControlledVehicle.create_from etc. are unused; keep the import for type users.
-_ = ControlledVehicle

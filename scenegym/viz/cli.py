@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import os
 import sys
 import time
 from pathlib import Path
+from typing import Annotated, Literal
 
+from scenegym import cli_support
+from scenegym.dataset import open_dataset
 from scenegym.scene import Scene
-from scenegym.viz.log import DEFAULT_LIDAR_VOXEL, log_scene
+from scenegym.viz.points import DEFAULT_LIDAR_VOXEL
 from scenegym.viz.recording import new_recording
+from scenegym.viz.scene import log_scene
 
-__all__ = ["ReplayError", "load_stored_scene", "replay_main", "replay_scene_to_rrd"]
+__all__ = ["ReplayArgs", "ReplayError", "load_stored_scene", "replay_main", "replay_scene_to_rrd"]
 
 
 class ReplayError(Exception):
@@ -78,8 +82,6 @@ def load_stored_scene(directory: str | os.PathLike[str], index: int) -> Scene:
         raise ReplayError(f"dataset directory {str(path)!r} does not exist")
     if not path.is_dir():
         raise ReplayError(f"dataset directory {str(path)!r} is not a directory")
-    from scenegym.dataset import open_dataset
-
     try:
         dataset = open_dataset(path)
     except (OSError, ValueError) as exc:  # DatasetError, ChecksumError are ValueErrors
@@ -106,43 +108,41 @@ def _scene_count(dataset: object) -> int | None:
     return None
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="scenegym replay",
-        description="Write a Rerun recording (.rrd) of a stored scene: map, SDV, LiDAR, "
-        "ground-truth boxes and futures on the 'frame' and 'time' timelines.",
-    )
-    p.add_argument("directory", metavar="DIR", help="dataset directory (scenegym generate --out)")
-    p.add_argument("--scene", type=int, required=True, metavar="I", help="scene index in DIR")
-    p.add_argument("--out", required=True, metavar="FILE.rrd", help="recording to write")
-    p.add_argument("--no-lidar", action="store_true", help="leave the LiDAR sweeps out")
-    p.add_argument(
-        "--lidar-voxel",
-        type=float,
-        default=DEFAULT_LIDAR_VOXEL,
-        metavar="M",
-        help=f"thin each sweep to one return per voxel of M metres; 0 keeps all "
-        f"(default {DEFAULT_LIDAR_VOXEL})",
-    )
-    p.add_argument(
-        "--color-by", choices=("height", "intensity"), default="height", help="LiDAR colouring"
-    )
-    p.add_argument("--bev", action="store_true", help="also log the BEV tensors of every frame")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
+@dataclasses.dataclass(frozen=True)
+class ReplayArgs:
+    """Write a Rerun recording (.rrd) of a stored scene.
+
+    Map, SDV, LiDAR, ground-truth boxes and futures on the 'frame' and 'time' timelines.
+    """
+
+    directory: Annotated[str, cli_support.conf.Positional, cli_support.conf.arg(metavar="DIR")]
+    """Dataset directory (scenegym generate --out)."""
+    scene: Annotated[int, cli_support.conf.arg(metavar="I")]
+    """Scene index in DIR."""
+    out: Annotated[str, cli_support.conf.arg(metavar="FILE.rrd")]
+    """Recording to write."""
+    lidar: bool = True
+    """Log the LiDAR sweeps."""
+    lidar_voxel: Annotated[float, cli_support.conf.arg(metavar="M")] = DEFAULT_LIDAR_VOXEL
+    """Thin each sweep to one return per voxel of M metres; 0 keeps all."""
+    color_by: Literal["height", "intensity"] = "height"
+    """LiDAR colouring."""
+    bev: bool = False
+    """Also log the BEV tensors of every frame."""
+    quiet: bool = False
+    """No progress bar."""
+
+    def __post_init__(self) -> None:
+        if not self.out.endswith(".rrd"):
+            raise ValueError(f"--out must end in .rrd, got {self.out!r}")
+        if self.lidar_voxel < 0:
+            raise ValueError(f"--lidar-voxel must be >= 0, got {self.lidar_voxel}")
 
 
+@cli_support.returns_exit_code
 def replay_main(argv: list[str] | None = None) -> int:
     """Entry point of ``scenegym replay``; returns the exit code (0 ok, 2 bad input)."""
-    args = _parser().parse_args(argv)
-    if not args.out.endswith(".rrd"):
-        print(f"scenegym replay: --out must end in .rrd, got {args.out!r}", file=sys.stderr)
-        return 2
-    if args.lidar_voxel < 0:
-        print(
-            f"scenegym replay: --lidar-voxel must be >= 0, got {args.lidar_voxel}", file=sys.stderr
-        )
-        return 2
+    args = cli_support.parse(ReplayArgs, argv, prog="scenegym replay")
     try:
         scene = load_stored_scene(args.directory, args.scene)
     except ReplayError as exc:
@@ -153,7 +153,7 @@ def replay_main(argv: list[str] | None = None) -> int:
         scene,
         args.out,
         recording_id=f"{scene.scenario}-{scene.seed}-scene{args.scene}",
-        with_lidar=not args.no_lidar,
+        with_lidar=args.lidar,
         lidar_voxel=args.lidar_voxel or None,
         color_by=args.color_by,
         with_bev=args.bev,

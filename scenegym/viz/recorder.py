@@ -1,56 +1,50 @@
-"""``RerunRecorder``: a Gymnasium wrapper that records each episode to an ``.rrd`` file."""
+"""``RerunRecorder``: a Gymnasium wrapper recording each prediction-env episode to an ``.rrd`` file.
+
+The replay holds what ``scenegym.viz.log_scene`` logs of the episode's scene, frame by frame as
+the agent steps, plus the agent's detections and trajectories at the frame they answer, the
+env's off-road flags, and the reward and metrics of each step.
+"""
 
 from __future__ import annotations
 
 import numbers
 import os
+import types
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium
-import numpy as np
 import rerun as rr
 
+from scenegym.presets import get_preset
+from scenegym.records import Detections
 from scenegym.scene import Scene
-from scenegym.viz.log import (
-    DEFAULT_LIDAR_VOXEL,
-    log_bev,
-    log_frame,
-    log_predictions,
-    log_scene_static,
-)
+from scenegym.viz.bev import log_bev
+from scenegym.viz.points import DEFAULT_LIDAR_VOXEL
+from scenegym.viz.predictions import log_predictions
 from scenegym.viz.recording import Recording, new_recording, set_frame
+from scenegym.viz.scene import log_frame, log_scene_static
 
 __all__ = ["RerunRecorder"]
-
-_BOX_KEYS = ("boxes", "pred_boxes", "detections")
-_TRAJ_KEYS = ("trajectories", "pred_traj", "waypoints")
-_ORFP_KEYS = ("orfp_flags", "orfp")
-
-
-def _first(mapping: Any, keys: tuple[str, ...]) -> Any:
-    if not isinstance(mapping, dict):
-        return None
-    for k in keys:
-        if k in mapping:
-            return mapping[k]
-    return None
 
 
 class RerunRecorder(gymnasium.Wrapper):
     """Record every episode of a ``scenegym/ScenePrediction-v0`` env to a Rerun file.
 
     At ``reset`` the episode's scene (``env.unwrapped.scene``) is logged as static data and its
-    first frame; each ``step`` logs the new frame, the observation's BEV tensors, the action's
-    detections and trajectories (``world/predictions/agent``, those at or above the env's
-    ``reward_config.score_threshold``; off-road false positives in red where ``info`` or
-    ``info["metrics"]`` holds ``orfp_flags [K, T_f]``) and the reward and numeric info and
-    ``info["metrics"]`` entries (``metrics/env/*``). An episode's file is written (atomically) when it ends, at the next
-    ``reset`` or at ``close``.
+    first frame. Each ``step`` logs, at the frame the action answers: the action as the env reads
+    it (``Detections.from_action(action, max_detections, preset.t_future)``) under
+    ``world/predictions/agent``, those at or above the env's ``reward_config.score_threshold``,
+    with the off-road false positives of ``info["metrics"]["orfp_flags"]`` (bool ``[K, T_f]``)
+    in red; the reward and the numeric entries of ``info`` and ``info["metrics"]``
+    (``metrics/env/*``). Then the new frame and the observation's BEV tensors. An episode's file
+    is written (atomically) when it ends, at the next ``reset`` or at ``close``.
 
     Args:
-        env: the environment; its unwrapped env must expose ``scene`` (a ``Scene``), and the
-            frame of each observation must be ``env.unwrapped.frame`` or ``info["frame"]``.
+        env: the environment; its unwrapped env must expose ``max_detections`` (``K``),
+            ``preset`` (a preset or its name) and, after ``reset``, ``scene`` (a ``Scene``) and
+            ``frame`` (the frame of the last observation; else ``info["frame"]``).
         path: the ``.rrd`` file. With a ``{episode}`` field (``"ep{episode:03d}.rrd"``) each
             episode gets its own file; without one, each episode replaces the previous file.
         app_id: the Rerun application id.
@@ -73,6 +67,16 @@ class RerunRecorder(gymnasium.Wrapper):
         self.path_pattern = str(path)
         if not self.path_pattern.endswith(".rrd"):
             raise ValueError(f"path must end in '.rrd', got {self.path_pattern!r}")
+        inner = env.unwrapped
+        k = getattr(inner, "max_detections", None)
+        preset = getattr(inner, "preset", None)
+        if k is None or preset is None:
+            raise ValueError(
+                "RerunRecorder needs env.unwrapped.max_detections and env.unwrapped.preset "
+                "(a scenegym/ScenePrediction-v0 env)"
+            )
+        self._preset = get_preset(preset)
+        self._max_detections = int(k)
         self.app_id = app_id
         self.with_lidar = with_lidar
         self.with_bev = with_bev
@@ -82,7 +86,6 @@ class RerunRecorder(gymnasium.Wrapper):
         self.rec: Recording | None = None
         self.written: list[Path] = []
 
-    # -- helpers --
     def _scene(self) -> Scene:
         scene = getattr(self.env.unwrapped, "scene", None)
         if not isinstance(scene, Scene):
@@ -105,40 +108,27 @@ class RerunRecorder(gymnasium.Wrapper):
             self.written.append(self.rec.close())
             self.rec = None
 
-    def _log_obs(self, scene: Scene, frame: int, obs: Any) -> None:
+    def _log_obs(self, scene: Scene, frame: int, obs: dict[str, Any]) -> None:
         assert self.rec is not None
         log_frame(self.rec, scene, frame, with_lidar=self.with_lidar, lidar_voxel=self.lidar_voxel)
-        if self.with_bev and isinstance(obs, dict) and {"lidar", "map", "drivable"} <= set(obs):
-            sample = type("Bev", (), {k: obs[k] for k in ("lidar", "map", "drivable")})
-            preset = getattr(self.env.unwrapped, "preset", scene.preset)
-            log_bev(self.rec, sample, preset=preset)
+        if self.with_bev:
+            sample = types.SimpleNamespace(
+                lidar=obs["lidar"], map=obs["map"], drivable=obs["drivable"]
+            )
+            log_bev(self.rec, sample, preset=self._preset)
 
     def _log_action(self, scene: Scene, frame: int, action: Any, info: dict[str, Any]) -> None:
         assert self.rec is not None
-        boxes = _first(action, _BOX_KEYS)
-        traj = _first(action, _TRAJ_KEYS)
-        scores = _first(action, ("scores",))
-        if boxes is None or traj is None or scores is None:
-            return
-        boxes, traj, scores = np.asarray(boxes), np.asarray(traj), np.asarray(scores)
-        flags = _first(info, _ORFP_KEYS)
-        if flags is None:
-            flags = _first(info.get("metrics"), _ORFP_KEYS)
-        flags = np.asarray(flags, bool) if flags is not None else None
-        if flags is not None and flags.shape != traj.shape[:2]:
-            flags = None
-        valid = _first(action, ("valid", "mask"))
-        if valid is not None:
-            keep = np.asarray(valid, bool).reshape(-1)
-            boxes, traj, scores = boxes[keep], traj[keep], scores[keep]
-            flags = flags[keep] if flags is not None else None
+        det = Detections.from_action(action, self._max_detections, self._preset.t_future)
+        metrics = info.get("metrics")
+        flags = metrics.get("orfp_flags") if isinstance(metrics, Mapping) else None
         log_predictions(
             self.rec,
             frame,
             scene.ego_pose(frame),
-            boxes,
-            traj,
-            scores,
+            det.boxes,
+            det.trajectories,
+            det.scores,
             orfp_flags=flags,
             name="agent",
             dt=scene.dt,
@@ -157,14 +147,13 @@ class RerunRecorder(gymnasium.Wrapper):
         # Numbers at the top of info and in info["metrics"] (the env's score of the action).
         values = {k: v for k, v in info.items() if k not in ("frame", "metrics")}
         metrics = info.get("metrics")
-        if isinstance(metrics, dict):
+        if isinstance(metrics, Mapping):
             values.update(metrics)
         for key, value in values.items():
             if isinstance(value, numbers.Real) and not isinstance(value, bool) and key != "reward":
                 entity = f"metrics/env/{rr.escape_entity_path_part(str(key))}"
                 self.rec.log(entity, rr.Scalars(float(value)))
 
-    # -- gymnasium API --
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:

@@ -1,10 +1,11 @@
-"""Ground-truth targets of one frame in the current ego frame (numpy; shared by dataset and env)."""
+"""Ground-truth targets of one frame in its ego frame (numpy): the ``Targets`` record of the dataset and env."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from scenegym.geometry import Grid, box_corners, boxes_world_to_frame
+from scenegym.records import Targets
 from scenegym.scene import Scene
 
 __all__ = ["A_MAX", "make_targets", "sample_frames"]
@@ -27,7 +28,7 @@ def make_targets(
     t_future: int,
     drivable: np.ndarray,
     a_max: int = A_MAX,
-) -> dict[str, np.ndarray]:
+) -> Targets:
     """Targets of ``frame`` in its ego frame, padded to ``a_max`` actor slots.
 
     Slots hold the actors that are valid at ``frame``, not the SDV, with their centre inside
@@ -43,11 +44,7 @@ def make_targets(
         a_max: actor slots.
 
     Returns:
-        ``gt_boxes`` float32 ``[a_max, 5]``, ``gt_future`` float32 ``[a_max, T_f, 5]``,
-        ``gt_future_valid`` bool ``[a_max, T_f]``, ``gt_inside`` float32 ``[a_max, T_f]`` (1 where
-        the valid future box's four corners lie on drivable cells of the grid),
-        ``gt_valid`` bool ``[a_max]``, ``gt_classes`` int64, ``gt_ids`` int64, ``gt_parked`` bool
-        ``[a_max]``, ``n_actors`` int64 ``[]`` (actors before truncation to ``a_max``).
+        the frame's :class:`~scenegym.records.Targets` with ``a_max`` slots (validated).
     """
     if drivable.shape != grid.shape:
         raise ValueError(f"drivable must be {grid.shape}, got {drivable.shape}")
@@ -76,23 +73,24 @@ def make_targets(
     on_road = (np.asarray(drivable)[ci, cj] > 0) & cin
     gt_inside = np.all(on_road, axis=-1) & fut_valid
 
-    out = {
-        "gt_boxes": np.zeros((a_max, 5), np.float32),
-        "gt_future": np.zeros((a_max, t_future, 5), np.float32),
-        "gt_future_valid": np.zeros((a_max, t_future), np.bool_),
-        "gt_inside": np.zeros((a_max, t_future), np.float32),
-        "gt_valid": np.zeros(a_max, np.bool_),
-        "gt_classes": np.zeros(a_max, np.int64),
-        "gt_ids": np.zeros(a_max, np.int64),
-        "gt_parked": np.zeros(a_max, np.bool_),
-        "n_actors": np.asarray(n_actors, dtype=np.int64),
-    }
-    out["gt_boxes"][:n] = now[idx]
-    out["gt_future"][:n] = fut
-    out["gt_future_valid"][:n] = fut_valid
-    out["gt_inside"][:n] = gt_inside
-    out["gt_valid"][:n] = True
-    out["gt_classes"][:n] = scene.classes[idx]
-    out["gt_ids"][:n] = scene.actor_ids[idx]
-    out["gt_parked"][:n] = scene.parked[idx]
-    return out
+    a = a_max
+    out = Targets(
+        boxes=np.zeros((a, 5), np.float32),
+        future=np.zeros((a, t_future, 5), np.float32),
+        future_valid=np.zeros((a, t_future), np.bool_),
+        inside=np.zeros((a, t_future), np.float32),
+        valid=np.zeros(a, np.bool_),
+        classes=np.zeros(a, np.int64),
+        ids=np.zeros(a, np.int64),
+        parked=np.zeros(a, np.bool_),
+        n_actors=int(n_actors),
+    )
+    out.boxes[:n] = now[idx]
+    out.future[:n] = fut
+    out.future_valid[:n] = fut_valid
+    out.inside[:n] = gt_inside
+    out.valid[:n] = True
+    out.classes[:n] = scene.classes[idx]
+    out.ids[:n] = scene.actor_ids[idx]
+    out.parked[:n] = scene.parked[idx]
+    return out.validate()

@@ -1,0 +1,207 @@
+"""Lane-level routing of the scene vehicles: :class:`Router` picks the lane after each lane
+(junction movements drawn from the scenario's turn weights, roundabout exits, the ego's way
+along the map), names the lanes a vehicle must change to, vetoes lane changes that break the
+route and brakes for lane ends and slower lanes ahead. Vehicles see it through the
+:class:`RouteProvider` protocol and are seen by it through :class:`RoutedVehicle`, so that
+neither the vehicles nor the router depend on the simulation."""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from scenegym.maps.generate import RoadMap
+from scenegym.maps.lanes import LaneIndex, LaneInfo
+from scenegym.scenario import TrafficConfig
+from scenegym.traffic.idm import IDMParameters, idm_stop_acceleration
+
+__all__ = ["LONG_VEHICLE", "RoutedVehicle", "RouteProvider", "Router"]
+
+LONG_VEHICLE = 7.0  # [m] longer vehicles avoid tight turns where they can
+
+
+class RoutedVehicle(IDMParameters, Protocol):
+    """What the routing reads and writes of a vehicle (a ``SceneVehicle``).
+
+    Attributes:
+        is_ego: the vehicle is the ego (it follows the map's main way to the far exit).
+        movement: the planned movement at the next junction (``LaneInfo.movement``) or None.
+        LENGTH: length [m].
+        lane_index: the lane the vehicle is on.
+        target_lane_index: the lane the vehicle drives toward.
+        next_lane: the lane it takes after ``target_lane_index`` (None: none planned).
+        position: centre ``[2]`` [m].
+    """
+
+    is_ego: bool
+    movement: str | None
+    LENGTH: float
+    lane_index: LaneIndex
+    target_lane_index: LaneIndex
+    next_lane: LaneIndex | None
+    position: np.ndarray
+
+
+class RouteProvider(Protocol):
+    """The routing and the tick facts a vehicle needs (implemented by :class:`Router`).
+
+    Attributes:
+        dt: time step of the simulation [s].
+        lane_changes: discretionary (MOBIL) lane changes are allowed.
+    """
+
+    dt: float
+    lane_changes: bool
+
+    def lane_info(self, idx: LaneIndex) -> LaneInfo:
+        """The map's metadata of lane ``idx``."""
+        ...
+
+    def choose_next(self, v: RoutedVehicle, idx: LaneIndex) -> LaneIndex | None:
+        """The lane ``v`` takes after lane ``idx`` (None at exits and ending lanes)."""
+        ...
+
+    def wanted_lanes(self, v: RoutedVehicle) -> list[int] | None:
+        """Lane ids of v's road that lead where v goes, when v is not on one (else None)."""
+        ...
+
+    def keeps_route(self, v: RoutedVehicle, side: LaneIndex) -> bool:
+        """A discretionary lane change to ``side`` keeps v's planned movement possible."""
+        ...
+
+    def lane_end_acceleration(self, v: RoutedVehicle) -> float:
+        """Braking for the end of an ending lane and for slower lanes ahead [m/s^2]."""
+        ...
+
+
+class Router:
+    """Routing on one ``RoadMap``.
+
+    Args:
+        road_map: the map (lane graph, main lanes, distances to the exits).
+        config: the scenario's traffic configuration (turn weights, lane changes).
+        rng: the generator the draws come from (shared with the simulation: the draw order is
+            part of a scene's determinism).
+        dt: time step of the simulation [s].
+    """
+
+    def __init__(
+        self, road_map: RoadMap, config: TrafficConfig, rng: np.random.Generator, dt: float
+    ) -> None:
+        self.map = road_map
+        self.config = config
+        self.rng = rng
+        self.dt = float(dt)
+        self.lane_changes = bool(config.lane_changes)
+
+    def lane_info(self, idx: LaneIndex) -> LaneInfo:
+        """The map's metadata of lane ``idx``."""
+        return self.map.lanes[idx]
+
+    def choose_next(self, v: RoutedVehicle, idx: LaneIndex) -> LaneIndex | None:
+        """The lane ``v`` takes after lane ``idx`` (None at exits and ending lanes).
+
+        Sets ``v.movement`` to the movement chosen for the next junction (None once ``idx``
+        is the junction lane itself).
+        """
+        info = self.map.lanes[idx]
+        succ = info.successors
+        if info.junction and info.movement in ("left", "right", "straight", "uturn", "entry"):
+            v.movement = None
+        if not succ:
+            return None
+        if len(succ) == 1:
+            return succ[0]
+        lanes = self.map.lanes
+        if v.is_ego:
+            dist = self.map.exit_distance
+            best = max(succ, key=lambda k: (dist[k], k in self.map.main_lanes))
+            v.movement = lanes[best].movement
+            return best
+        moves = [lanes[k].movement for k in succ]
+        if "ring" in moves:  # roundabout: leave at an exit or go on circling
+            want = "exit" if self.rng.random() < 0.45 else "ring"
+            return succ[moves.index(want)] if want in moves else succ[0]
+        if v.LENGTH > LONG_VEHICLE and "straight" in moves:
+            v.movement = "straight"  # trucks and buses keep to the main roads
+            return succ[moves.index("straight")]
+        if v.movement is None or v.movement not in self._road_movements(idx):
+            available = self._road_movements(idx)
+            w = np.array([self.config.turns.get(mv, 0.0) for mv in available])
+            if w.sum() <= 0:
+                w = np.ones(len(available))
+            v.movement = available[int(self.rng.choice(len(available), p=w / w.sum()))]
+        if v.movement in moves:
+            return succ[moves.index(v.movement)]
+        return succ[moves.index("straight")] if "straight" in moves else succ[0]
+
+    def _road_movements(self, idx: LaneIndex) -> list[str]:
+        """Movements offered by any lane of the road of ``idx`` (sorted for determinism)."""
+        out: list[str] = []
+        for side in self.map.network.all_side_lanes(idx):
+            for k in self.map.lanes[side].successors:
+                mv = self.map.lanes[k].movement
+                if mv not in out:
+                    out.append(mv)
+        return out
+
+    def wanted_lanes(self, v: RoutedVehicle) -> list[int] | None:
+        """Lane ids of v's road that lead where v goes, when v is not on one (else None)."""
+        idx = v.lane_index
+        info = self.map.lanes[idx]
+        sides = self.map.network.all_side_lanes(idx)
+        if v.movement is not None:
+            good = [
+                s[2]
+                for s in sides
+                if any(
+                    self.map.lanes[k].movement == v.movement for k in self.map.lanes[s].successors
+                )
+            ]
+            if good and idx[2] not in good:
+                return good
+        if info.ending or (not info.successors and not info.exit):
+            good = [
+                s[2]
+                for s in sides
+                if not self.map.lanes[s].ending
+                and (self.map.lanes[s].successors or self.map.lanes[s].exit)
+            ]
+            return good or None
+        return None
+
+    def keeps_route(self, v: RoutedVehicle, side: LaneIndex) -> bool:
+        """A discretionary lane change to ``side`` keeps v's planned movement possible."""
+        info = self.map.lanes[side]
+        if info.ending:
+            return False
+        if v.movement is None:
+            return True
+        return any(self.map.lanes[k].movement == v.movement for k in info.successors)
+
+    def lane_end_acceleration(self, v: RoutedVehicle) -> float:
+        """Braking for the end of an ending lane and for slower lanes ahead (turns) [m/s^2];
+        ``inf`` when there is nothing to brake for."""
+        net = self.map.network
+        idx = v.target_lane_index
+        lane = net.get_lane(idx)
+        s, _ = lane.local_coordinates(v.position)
+        dist = lane.length - s - v.LENGTH / 2
+        acc = math.inf
+        info = self.map.lanes[idx]
+        if info.ending or (not info.successors and not info.exit):
+            acc = idm_stop_acceleration(v, dist - 0.5)
+        nxt = v.next_lane
+        ahead = dist
+        for _ in range(3):
+            if nxt is None or ahead > 80.0:
+                break
+            limit = net.get_lane(nxt).speed_limit
+            if limit is not None and v.speed > limit:
+                acc = min(acc, (limit**2 - v.speed**2) / (2 * max(ahead, 1.0)))
+            ninfo = self.map.lanes[nxt]
+            ahead += ninfo.length
+            nxt = ninfo.successors[0] if len(ninfo.successors) == 1 else None
+        return acc

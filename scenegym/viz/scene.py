@@ -1,0 +1,248 @@
+"""A ``Scene`` in a replay: its static part once, then per frame the SDV, LiDAR and ground truth.
+
+Static: ``world`` view coordinates (z up), class and material legends, the map
+(:func:`scenegym.viz.map.log_map`), the SDV box ``world/ego/box`` (in the ego frame) and the
+styles of the ``metrics/scene/*`` series. Per frame, on the ``frame`` and ``time`` timelines:
+``world/ego`` (the SDV's Transform3D), ``world/lidar`` (the sweep in the world), ``world/actors/gt``
+(one batched Boxes3D of the valid actors other than the SDV, labelled with class and id),
+``world/actors/gt_future`` (their future centres as strips), the scalars
+``metrics/scene/{ego_speed,actors,lidar_points}`` and optionally the BEV images
+(:func:`scenegym.viz.bev.log_bev`). All 3D entities are in the world frame, metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import rerun as rr
+
+from scenegym.bev import featurize
+from scenegym.geometry import boxes_world_to_frame
+from scenegym.presets import Preset, get_preset
+from scenegym.scene import ACTOR_CLASSES, MATERIALS, Scene
+from scenegym.sweeps import SweepHistory
+from scenegym.viz.bev import log_bev
+from scenegym.viz.map import log_map
+from scenegym.viz.palette import (
+    CLASS_COLORS,
+    EGO_COLOR,
+    GT_FUTURE_COLOR,
+    MATERIAL_COLORS,
+    PARKED_COLOR,
+)
+from scenegym.viz.points import COLOR_BY, DEFAULT_LIDAR_VOXEL, log_lidar
+from scenegym.viz.recording import set_frame
+from scenegym.viz.shapes import boxes3d, future_strips, yaw_quaternions
+
+__all__ = ["log_frame", "log_scene", "log_scene_static"]
+
+_DEFAULT_EGO_SIZE = (4.5, 1.9)  # [m] (length, width) of an SDV whose box is never valid
+_DEFAULT_T_FUTURE = 30  # future waypoints drawn for a scene of an unknown preset
+_GT_FUTURE_Z = 0.1  # [m] height of the ground-truth strips
+
+
+def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = True) -> None:
+    """Everything about a scene that does not change: axes, legends, map, SDV box, series styles.
+
+    Args:
+        rec: the recording.
+        scene: the scene.
+        meshes: log the filled map layers as meshes too.
+    """
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    legend = rr.AnnotationContext(
+        [(i, name, CLASS_COLORS[i]) for i, name in enumerate(ACTOR_CLASSES)]
+    )
+    rec.log("world/actors", legend, static=True)
+    rec.log("world/predictions", legend, static=True)
+    rec.log(
+        "world/map/structures",
+        rr.AnnotationContext([(i, m, MATERIAL_COLORS[m]) for i, m in enumerate(MATERIALS)]),
+        static=True,
+    )
+    log_map(rec, scene.map, meshes=meshes)
+    ego = scene.ego_index
+    size = scene.boxes[:, ego, 2:4]
+    size = size[np.all(np.isfinite(size), axis=-1)]
+    length, width = size[0] if size.size else _DEFAULT_EGO_SIZE
+    ego_box = np.array([[0.0, 0.0, length, width, 0.0]])
+    rec.log(
+        "world/ego/box",
+        boxes3d(ego_box, np.asarray(scene.z[ego : ego + 1]), colors=[EGO_COLOR], labels=["SDV"]),
+        static=True,
+    )
+    for key, color in (("ego_speed", EGO_COLOR), ("actors", (200, 200, 200))):
+        rec.log(f"metrics/scene/{key}", rr.SeriesLines(colors=[color], names=[key]), static=True)
+    rec.log("metrics/scene/lidar_points", rr.SeriesLines(names=["lidar_points"]), static=True)
+
+
+def _t_future(scene: Scene, t_future: int | None) -> int:
+    if t_future is not None:
+        if int(t_future) != t_future or t_future < 1:
+            raise ValueError(f"t_future must be a positive integer, got {t_future!r}")
+        return int(t_future)
+    try:
+        return get_preset(scene.preset).t_future
+    except ValueError:
+        return _DEFAULT_T_FUTURE
+
+
+def _actor_labels(scene: Scene, idx: np.ndarray) -> list[str]:
+    return [
+        f"{ACTOR_CLASSES[int(scene.classes[a])]} #{int(scene.actor_ids[a])}"
+        + (" (parked)" if scene.parked[a] else "")
+        for a in idx
+    ]
+
+
+def _others(scene: Scene, frame: int) -> np.ndarray:
+    """Indices of the actors valid at ``frame``, the SDV excluded."""
+    sel = scene.valid[frame].copy()
+    sel[scene.ego_index] = False
+    return np.flatnonzero(sel)
+
+
+def log_frame(
+    rec: rr.RecordingStream,
+    scene: Scene,
+    frame: int,
+    *,
+    with_lidar: bool = True,
+    color_by: str = "height",
+    lidar_voxel: float | None = DEFAULT_LIDAR_VOXEL,
+    t_future: int | None = None,
+    lidar_points: np.ndarray | None = None,
+) -> dict[str, int]:
+    """Log one frame: SDV pose, LiDAR, ground-truth boxes and futures, per-frame scalars.
+
+    Sets the ``frame`` and ``time`` timelines to this frame.
+
+    Args:
+        rec: the recording.
+        scene: the scene.
+        frame: frame index in ``[0, F)``.
+        with_lidar: log the sweep (needs ``scene.lidar_source`` unless ``lidar_points`` given).
+        color_by: ``"height"`` or ``"intensity"``.
+        lidar_voxel: thin the sweep to one point per voxel of this edge [m]; None or 0 keeps all.
+        t_future: ground-truth future waypoints drawn per actor; the preset's ``T_f`` if None.
+        lidar_points: float32 ``[P, 4]`` ego-frame sweep to log instead of ``scene.lidar(frame)``.
+
+    Returns:
+        Counts logged: ``{"actors": ..., "lidar_points": ...}``.
+    """
+    if color_by not in COLOR_BY:
+        raise ValueError(f"color_by must be one of {list(COLOR_BY)}, got {color_by!r}")
+    if lidar_voxel is not None and lidar_voxel < 0:
+        raise ValueError(f"lidar_voxel must be None or >= 0, got {lidar_voxel!r}")
+    if isinstance(frame, bool) or int(frame) != frame or not 0 <= frame < scene.n_frames:
+        raise ValueError(f"frame must be an integer in [0, {scene.n_frames}), got {frame!r}")
+    frame = int(frame)
+    tf = _t_future(scene, t_future)
+    set_frame(rec, frame, scene.dt)
+    pose = scene.ego_pose(frame)
+    rec.log(
+        "world/ego",
+        rr.Transform3D(
+            translation=[pose[0], pose[1], 0.0],
+            quaternion=rr.Quaternion(xyzw=yaw_quaternions(pose[2])),
+        ),
+    )
+    n_points = 0
+    if with_lidar:
+        pts = scene.lidar(frame) if lidar_points is None else np.asarray(lidar_points)
+        n_points = log_lidar(rec, pts, pose, color_by=color_by, lidar_voxel=lidar_voxel)
+
+    idx = _others(scene, frame)
+    colors = np.array([CLASS_COLORS[c] for c in scene.classes[idx]], dtype=np.uint8).reshape(-1, 3)
+    colors[scene.parked[idx]] = PARKED_COLOR
+    rec.log(
+        "world/actors/gt",
+        boxes3d(
+            scene.boxes[frame, idx],
+            scene.z[idx],
+            colors=colors,
+            labels=_actor_labels(scene, idx),
+            class_ids=scene.classes[idx].astype(np.uint16),
+        ),
+    )
+    stop = min(frame + tf + 1, scene.n_frames)
+    strips = future_strips(
+        scene.boxes[frame:stop, idx, :2], scene.valid[frame:stop, idx], _GT_FUTURE_Z
+    )
+    rec.log("world/actors/gt_future", rr.LineStrips3D(strips, colors=[GT_FUTURE_COLOR]))
+
+    speed = scene.speeds[frame, scene.ego_index]
+    rec.log("metrics/scene/ego_speed", rr.Scalars(float(speed) if np.isfinite(speed) else 0.0))
+    rec.log("metrics/scene/actors", rr.Scalars(float(idx.size)))
+    if with_lidar:
+        rec.log("metrics/scene/lidar_points", rr.Scalars(float(n_points)))
+    return {"actors": int(idx.size), "lidar_points": n_points}
+
+
+def log_scene(
+    rec: rr.RecordingStream,
+    scene: Scene,
+    frames: Iterable[int] | None = None,
+    with_lidar: bool = True,
+    *,
+    color_by: str = "height",
+    lidar_voxel: float | None = DEFAULT_LIDAR_VOXEL,
+    with_bev: bool = False,
+    preset: str | Preset | None = None,
+    meshes: bool = True,
+    progress: bool = False,
+) -> int:
+    """Log a whole scene: the static part once, then every frame (or ``frames``).
+
+    Args:
+        rec: the recording.
+        scene: the scene.
+        frames: frame indices to log; all frames if None.
+        with_lidar: log the LiDAR sweeps.
+        color_by: LiDAR colouring, ``"height"`` or ``"intensity"``.
+        lidar_voxel: LiDAR thinning voxel [m]; None or 0 keeps every return.
+        with_bev: also featurize each frame (``scenegym.bev.featurize``) and log the BEV images
+            with the ground-truth boxes (``bev/gt``).
+        preset: preset of the BEV tensors; the scene's preset if None.
+        meshes: log the filled map layers as meshes.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        The number of frames logged.
+    """
+    frame_list = list(range(scene.n_frames)) if frames is None else [int(f) for f in frames]
+    for f in frame_list:
+        if not 0 <= f < scene.n_frames:
+            raise ValueError(f"frames must lie in [0, {scene.n_frames}), got {f}")
+    if color_by not in COLOR_BY:
+        raise ValueError(f"color_by must be one of {list(COLOR_BY)}, got {color_by!r}")
+    pre: Preset | None = None
+    history: SweepHistory | None = None
+    if with_bev:
+        pre = get_preset(preset if preset is not None else scene.preset)
+        history = SweepHistory(pre.t_history)
+
+    log_scene_static(rec, scene, meshes=meshes)
+    it: Iterable[int] = frame_list
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frame_list, desc=f"rerun {scene.scenario}/{scene.seed}", unit="frame")
+    for f in it:
+        sweeps = None if history is None else history.window(scene, f)
+        log_frame(
+            rec,
+            scene,
+            f,
+            with_lidar=with_lidar,
+            color_by=color_by,
+            lidar_voxel=lidar_voxel,
+            lidar_points=None if sweeps is None else sweeps[f],
+        )
+        if sweeps is not None:
+            assert pre is not None
+            sample = featurize(scene, f, pre, sweeps=sweeps)
+            gt = boxes_world_to_frame(scene.boxes[f, _others(scene, f)], scene.ego_pose(f))
+            log_bev(rec, sample, preset=pre, gt_boxes=gt)
+    return len(frame_list)
