@@ -25,6 +25,7 @@ from agents.model import MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.metrics import Evaluator, match_detections, orfp
+from scenegym.records import Detections
 from scenegym.viz import log_predictions, new_recording
 
 __all__ = ["EvalConfig", "evaluate", "evaluate_model", "format_table", "main", "METRIC_KEYS"]
@@ -140,9 +141,9 @@ def evaluate_model(
             gt_future = batch["gt_future"][i][valid]
             gt_fv = batch["gt_future_valid"][i][valid].bool()
             drivable = batch["drivable"][i]
-            boxes = det["boxes"].cpu()
-            scores = det["scores"].cpu()
-            traj = det["trajectories"].cpu()
+            boxes = det.boxes.cpu()
+            scores = det.scores.cpu()
+            traj = det.trajectories.cpu()
             evaluator.add(boxes, scores, traj, gt_boxes, gt_future, drivable, gt_fv)
             if rec is not None and seen < rrd_frames:
                 _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid)
@@ -157,7 +158,7 @@ def evaluate_model(
 
 def _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid) -> None:
     """One frame to Rerun, in the world frame of the stored scene (the ego pose comes from it)."""
-    boxes, scores, traj = (det[k].cpu() for k in ("boxes", "scores", "trajectories"))
+    boxes, scores, traj = det.boxes.cpu(), det.scores.cpu(), det.trajectories.cpu()
     frame = int(batch["frame"][i])
     pose = [0.0, 0.0, 0.0]
     base = getattr(dataset, "dataset", dataset)  # unwrap a Subset
@@ -177,9 +178,7 @@ def _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid) ->
         rec,
         frame,
         np.asarray(pose),
-        boxes.numpy(),
-        traj.numpy(),
-        scores.numpy(),
+        Detections(scores.numpy(), boxes.numpy(), traj.numpy()),
         gt_boxes.numpy(),
         gt_f.numpy(),
         flags.numpy().astype(bool),

@@ -18,7 +18,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Targets", "TrainingSample", "Detections"]
+__all__ = ["Array", "Targets", "TrainingSample", "Detections"]
+
+#: A numpy array or a torch tensor (records built by the learner hold tensors).
+Array = Any
 
 
 def _dtype_name(value: Any) -> str:
@@ -33,8 +36,8 @@ def _check(record: str, name: str, value: Any, shape: tuple[int | None, ...], dt
     got = tuple(value.shape)
     ok = len(got) == len(shape) and all(s is None or s == g for s, g in zip(shape, got))
     if not ok:
-        want = ["*" if s is None else s for s in shape]
-        raise ValueError(f"{record}.{name} must have shape {want}, got {list(got)}")
+        want = ", ".join("*" if s is None else str(s) for s in shape)
+        raise ValueError(f"{record}.{name} must have shape [{want}], got {list(got)}")
     if _dtype_name(value) != dtype:
         raise ValueError(f"{record}.{name} must be {dtype}, got {_dtype_name(value)}")
 
@@ -76,14 +79,14 @@ class Targets(_MappingRecord):
         n_actors: actors before truncation to ``A`` slots.
     """
 
-    boxes: np.ndarray
-    future: np.ndarray
-    future_valid: np.ndarray
-    inside: np.ndarray
-    valid: np.ndarray
-    classes: np.ndarray
-    ids: np.ndarray
-    parked: np.ndarray
+    boxes: Array
+    future: Array
+    future_valid: Array
+    inside: Array
+    valid: Array
+    classes: Array
+    ids: Array
+    parked: Array
     n_actors: int
 
     _keys: ClassVar[tuple[str, ...]] = (
@@ -147,12 +150,12 @@ class TrainingSample(_MappingRecord):
         frame: frame index in the scene.
     """
 
-    lidar: Any
-    map: Any
-    drivable: Any
+    lidar: Array
+    map: Array
+    drivable: Array
     targets: Targets
-    scene_index: Any
-    frame: Any
+    scene_index: Array
+    frame: Array
 
     _keys: ClassVar[tuple[str, ...]] = (
         "lidar",
@@ -192,9 +195,9 @@ class Detections(_MappingRecord):
         trajectories: float32 ``[K, T_f, 5]`` predicted boxes at t = 1..T_f.
     """
 
-    scores: np.ndarray
-    boxes: np.ndarray
-    trajectories: np.ndarray
+    scores: Array
+    boxes: Array
+    trajectories: Array
 
     _keys: ClassVar[tuple[str, ...]] = ("scores", "boxes", "trajectories")
 

@@ -12,6 +12,7 @@ from agents.evaluate import evaluate_model, format_table, main
 from agents.train import main as train_main
 from agents.train import open_dataset
 from scenegym.presets import get_preset
+from scenegym.records import Detections
 
 
 @pytest.fixture(scope="module")
@@ -43,13 +44,8 @@ class Oracle(torch.nn.Module):
             traj = torch.nan_to_num(batch["gt_future"][i][v]).clone()
             traj[..., 1] += self.shift
             keep = max(0, boxes.shape[0] - self.drop)
-            out.append(
-                {
-                    "scores": torch.linspace(1.0, 0.5, boxes.shape[0])[:keep],
-                    "boxes": boxes[:keep],
-                    "trajectories": traj[:keep],
-                }
-            )
+            scores = torch.linspace(1.0, 0.5, boxes.shape[0])[:keep]
+            out.append(Detections(scores, boxes[:keep], traj[:keep]).validate())
         return out
 
 

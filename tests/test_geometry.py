@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from scenegym.geometry import Grid, box_corners, boxes_world_to_frame, frame_to_world, wrap_angle
+from scenegym.geometry import (
+    Grid,
+    box_corners,
+    box_iou_rotated,
+    boxes_world_to_frame,
+    frame_to_world,
+    wrap_angle,
+)
 from scenegym.presets import PRESETS, LidarConfig, get_preset
 
 
@@ -78,3 +85,20 @@ def test_presets_lookup_and_lidar_validation():
         LidarConfig(beam_angles_deg=(-5.0, 2.0))
     with pytest.raises(ValueError, match="max_range"):
         LidarConfig(max_range=-1.0)
+
+
+def test_box_iou_rotated_numpy_and_torch_agree():
+    rng = np.random.default_rng(3)
+    a = np.c_[rng.uniform(-4, 4, (30, 2)), rng.uniform(0.5, 5, (30, 2)), rng.uniform(-4, 4, 30)]
+    b = np.c_[rng.uniform(-4, 4, (20, 2)), rng.uniform(0.5, 5, (20, 2)), rng.uniform(-4, 4, 20)]
+    ref = box_iou_rotated(a, b)
+    assert ref.shape == (30, 20) and ref.dtype == np.float64 and (ref > 0).mean() > 0.2
+    got = box_iou_rotated(torch.from_numpy(a).float(), torch.from_numpy(b).float())
+    assert got.dtype == torch.float32 and got.shape == (30, 20)
+    np.testing.assert_allclose(got.numpy(), ref, atol=1e-5)
+    aligned = box_iou_rotated(a[:20], b, pairwise=False)
+    np.testing.assert_allclose(aligned, np.diag(ref[:20]), atol=1e-12)
+    with pytest.raises(ValueError, match="pairwise=False needs N == M"):
+        box_iou_rotated(a, b, pairwise=False)
+    with pytest.raises(ValueError, match=r"\[N, 5\]"):
+        box_iou_rotated(a[:, :4], b)

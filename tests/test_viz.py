@@ -23,6 +23,7 @@ from scenegym.cli import main as scenegym_main
 from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset
 from scenegym.geometry import frame_to_world
 from scenegym.presets import get_preset
+from scenegym.records import Detections
 from scenegym.scene import MAP_LAYERS, Scene, Structures
 from scenegym.sweeps import points_from_range_image_reference
 from scenegym.viz import (
@@ -282,9 +283,7 @@ def test_predictions_and_orfp(tmp_path: Path) -> None:
                 rec,
                 frame,
                 np.array([100.0, 50.0, np.pi / 2]),
-                boxes,
-                traj,
-                np.array([0.9, 0.8, 0.3]),
+                Detections(np.array([0.9, 0.8, 0.3]), boxes, traj),
                 gt_boxes=np.concatenate([boxes[:2], np.full((1, 5), np.nan)]),
                 gt_future=traj[:2],
                 orfp_flags=flags,
@@ -303,10 +302,14 @@ def test_predictions_and_orfp(tmp_path: Path) -> None:
     assert colors[0] == [0xFF1E1EFF]  # red, splatted over the batch
     labels = _column(path, "/world/predictions/model/boxes", "Boxes3D:labels")
     assert labels[0] == ["0.90", "0.80"]
-    with pytest.raises(ValueError, match="pred_traj"):
-        log_predictions(rec, 0, np.zeros(3), boxes, traj[:2], np.ones(k))
+    with pytest.raises(ValueError, match="trajectories"):
+        log_predictions(rec, 0, np.zeros(3), Detections(np.ones(k), boxes, traj[:2]))
     with pytest.raises(ValueError, match="orfp_flags"):
-        log_predictions(rec, 0, np.zeros(3), boxes, traj, np.ones(k), orfp_flags=flags[:, :2])
+        log_predictions(
+            rec, 0, np.zeros(3), Detections(np.ones(k), boxes, traj), orfp_flags=flags[:, :2]
+        )
+    with pytest.raises(ValueError, match="detections"):
+        log_predictions(rec, 0, np.zeros(3), {"boxes": boxes})  # type: ignore[arg-type]
 
 
 def test_bev_images(tmp_path: Path) -> None:

@@ -18,10 +18,9 @@ from agents.model.roi import rotated_roi_features
 from agents.model.trajectory import TrajectoryHead, actor_to_ego
 from scenegym.geometry import Grid
 from scenegym.presets import get_preset
+from scenegym.records import Detections
 
-__all__ = ["MultiXNet", "Detections"]
-
-Detections = dict[str, torch.Tensor]
+__all__ = ["MultiXNet"]
 
 
 class MultiXNet(nn.Module):
@@ -193,6 +192,6 @@ class MultiXNet(nn.Module):
         start = 0
         for scores, boxes in dets:
             k = boxes.shape[0]
-            out.append({"scores": scores, "boxes": boxes, "trajectories": traj[start : start + k]})
+            out.append(Detections(scores, boxes, traj[start : start + k]))
             start += k
         return out

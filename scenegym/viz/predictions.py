@@ -15,6 +15,7 @@ import numpy as np
 import rerun as rr
 
 from scenegym.geometry import frame_to_world
+from scenegym.records import Detections
 from scenegym.viz.palette import GT_FUTURE_COLOR, ORFP_COLOR, prediction_color
 from scenegym.viz.recording import set_frame
 from scenegym.viz.shapes import as_numpy, boxes3d, future_strips
@@ -43,9 +44,7 @@ def log_predictions(
     rec: rr.RecordingStream,
     frame: int,
     ego_pose: Any,
-    pred_boxes: Any,
-    pred_traj: Any,
-    scores: Any,
+    detections: Detections,
     gt_boxes: Any = None,
     gt_future: Any = None,
     orfp_flags: Any = None,
@@ -57,16 +56,14 @@ def log_predictions(
 ) -> dict[str, float]:
     """Log one frame of detections and predicted trajectories against the ground truth.
 
-    Arrays may be numpy arrays or torch tensors; the fields of a ``scenegym.records.Detections``
-    are ``(pred_boxes, pred_traj, scores) = (d.boxes, d.trajectories, d.scores)``.
+    Arrays may be numpy arrays or torch tensors (``detections`` may hold either).
 
     Args:
         rec: the recording.
         frame: frame index (sets the ``frame`` and ``time`` timelines).
         ego_pose: ``(x, y, theta)`` of the SDV, world frame [m, rad].
-        pred_boxes: ``[K, 5]`` detected boxes, ego frame [m, rad].
-        pred_traj: ``[K, T_f, 5]`` predicted boxes at t = 1..T_f, ego frame [m, rad].
-        scores: ``[K]`` detection scores in [0, 1].
+        detections: ``K`` detections, ego frame [m, rad]: ``scores [K]`` in [0, 1], ``boxes
+            [K, 5]`` and ``trajectories [K, T_f, 5]`` (the boxes at t = 1..T_f).
         gt_boxes: ``[N, 5]`` ground-truth current boxes, ego frame; non-finite rows are skipped.
         gt_future: ``[N, T_f', 5]`` ground-truth future boxes, ego frame; a non-finite waypoint
             ends its strip.
@@ -90,14 +87,18 @@ def log_predictions(
     pose = as_numpy(ego_pose).reshape(-1)
     if pose.shape != (3,):
         raise ValueError(f"ego_pose must be (x, y, theta), got shape {list(pose.shape)}")
-    sc = as_numpy(scores).reshape(-1)
-    boxes = as_numpy(pred_boxes)
-    traj = as_numpy(pred_traj)
+    if not isinstance(detections, Detections):
+        raise ValueError(
+            f"detections must be a scenegym.records.Detections, got {type(detections).__name__}"
+        )
+    sc = as_numpy(detections.scores).reshape(-1)
+    boxes = as_numpy(detections.boxes)
+    traj = as_numpy(detections.trajectories)
     k = sc.shape[0]
     if boxes.shape != (k, 5):
-        raise ValueError(f"pred_boxes must be [K={k}, 5], got {list(boxes.shape)}")
+        raise ValueError(f"detections.boxes must be [K={k}, 5], got {list(boxes.shape)}")
     if traj.ndim != 3 or traj.shape[0] != k or traj.shape[2] != 5:
-        raise ValueError(f"pred_traj must be [K={k}, T_f, 5], got {list(traj.shape)}")
+        raise ValueError(f"detections.trajectories must be [K={k}, T_f, 5], got {list(traj.shape)}")
     t_f = traj.shape[1]
     flags = np.zeros((k, t_f), bool) if orfp_flags is None else as_numpy(orfp_flags, bool)
     if flags.shape != (k, t_f):

@@ -1,0 +1,94 @@
+"""Typed records: validation names the field, mapping views, collation into a batch dict."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import default_collate
+
+from scenegym.records import Detections, Targets, TrainingSample
+
+
+def _targets(a: int = 4, t: int = 3, *, torch_out: bool = False) -> Targets:
+    arrays = {
+        "boxes": np.zeros((a, 5), np.float32),
+        "future": np.zeros((a, t, 5), np.float32),
+        "future_valid": np.zeros((a, t), np.bool_),
+        "inside": np.zeros((a, t), np.float32),
+        "valid": np.zeros(a, np.bool_),
+        "classes": np.zeros(a, np.int64),
+        "ids": np.zeros(a, np.int64),
+        "parked": np.zeros(a, np.bool_),
+    }
+    arrays["valid"][:2] = True
+    if torch_out:
+        return Targets(**{k: torch.from_numpy(v) for k, v in arrays.items()}, n_actors=2)
+    return Targets(**arrays, n_actors=2)
+
+
+def test_targets_validate_names_the_field() -> None:
+    t = _targets().validate()
+    assert t.n_slots == 4 and set(t) == set(Targets._keys) and "n_actors" not in t
+    assert set(t.prefixed()) == {f"gt_{k}" for k in Targets._keys}
+    bad = Targets(**{**dict(t), "future": np.zeros((4, 2, 5), np.float32)}, n_actors=2)
+    with pytest.raises(ValueError, match=r"Targets\.future_valid must have shape \[4, 2\]"):
+        bad.validate()
+    with pytest.raises(ValueError, match=r"Targets\.classes must be int64, got int32"):
+        Targets(**{**dict(t), "classes": np.zeros(4, np.int32)}, n_actors=2).validate()
+    with pytest.raises(ValueError, match="n_actors"):
+        Targets(**dict(t), n_actors=1).validate()
+    with pytest.raises(KeyError):
+        t["n_actors"]
+
+
+def test_training_samples_collate_into_a_batch_dict() -> None:
+    n = 5
+    samples = [
+        TrainingSample(
+            lidar=torch.zeros(2, n, n),
+            map=torch.zeros(3, n, n),
+            drivable=torch.ones(n, n),
+            targets=_targets(torch_out=True),
+            scene_index=torch.tensor(i),
+            frame=torch.tensor(10 + i),
+        ).validate()
+        for i in range(3)
+    ]
+    assert samples[0]["gt_valid"] is samples[0].targets.valid
+    batch = default_collate(samples)
+    assert type(batch) is dict and set(batch) == set(TrainingSample._keys)
+    assert batch["lidar"].shape == (3, 2, n, n) and batch["gt_future"].shape == (3, 4, 3, 5)
+    assert batch["frame"].tolist() == [10, 11, 12]
+    with pytest.raises(ValueError, match=r"TrainingSample\.map must have shape"):
+        TrainingSample(
+            torch.zeros(2, n, n),
+            torch.zeros(3, n, n + 1),
+            torch.ones(n, n),
+            _targets(torch_out=True),
+            torch.tensor(0),
+            torch.tensor(0),
+        ).validate()
+
+
+def test_detections_from_action_and_select() -> None:
+    k, t = 3, 4
+    action = {
+        "scores": np.array([0.9, 0.1, 0.5], np.float32),
+        "boxes": np.zeros((k, 5), np.float32),
+        "trajectories": np.zeros((k, t, 5), np.float32),
+    }
+    det = Detections.from_action(action, k, t).validate()
+    assert det.k == 3 and dict(det).keys() == action.keys()
+    kept = det.select(det.scores >= 0.5)
+    assert kept.k == 2 and kept.trajectories.shape == (2, t, 5)
+    with pytest.raises(ValueError, match="exactly the keys"):
+        Detections.from_action({**action, "extra": action["scores"]}, k, t)
+    with pytest.raises(ValueError, match=r"action\['boxes'\] must have shape \[3, 5\]"):
+        Detections.from_action({**action, "boxes": np.zeros((2, 5), np.float32)}, k, t)
+    with pytest.raises(ValueError, match=r"action\['scores'\] must be finite"):
+        Detections.from_action({**action, "scores": np.full(k, np.nan, np.float32)}, k, t)
+    with pytest.raises(ValueError, match=r"Detections\.trajectories must have shape \[3, \*, 5\]"):
+        Detections(det.scores, det.boxes, np.zeros((2, t, 5), np.float32)).validate()
+    tensors = Detections(*(torch.from_numpy(v) for v in (det.scores, det.boxes, det.trajectories)))
+    assert tensors.validate().k == 3
