@@ -50,7 +50,7 @@ from agents.config import (
     TrainConfig,
 )
 from agents.evaluate import METRIC_KEYS, PERCENT, evaluate_model, load_model, write_json_atomic
-from agents.train import CachedDataset, open_dataset, train
+from agents.train import CachedDataset, load_checkpoint, open_dataset, train
 from scenegym import cli_support
 from scenegym.dataset import read_manifest
 
@@ -205,8 +205,7 @@ class _Runner:
         ckpt = out / "checkpoint.pt"
         done = False
         if ckpt.exists():
-            state = torch.load(ckpt, map_location="cpu", weights_only=False)
-            done = int(state["step"]) >= tcfg.steps
+            done = int(load_checkpoint(ckpt)["step"]) >= tcfg.steps
         if not done:
             summary = train(
                 dataclasses.replace(tcfg, resume=True), dataset=self.train_set, progress=False
@@ -259,8 +258,16 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
 
     Returns:
         The ``results.json`` object.
+
+    Raises:
+        FileNotFoundError, ValueError: a bad dataset, or ``--out`` / ``--work`` that cannot be
+            written, checked before anything is trained (``cli_support.OutputPathError``).
     """
     t0 = time.perf_counter()
+    out = cli_support.check_output_path(cfg.out, directory=True, label="--out")
+    for name in ("results.json", "results.md"):
+        cli_support.check_output_path(out / name, label="--out")
+    cli_support.check_output_path(cfg.work, directory=True, label="--work")
     runner = _Runner(cfg)
     seeds = list(range(cfg.seeds))
     print(
@@ -290,7 +297,6 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
 
     results = {"seeds": cfg.seeds, "command": command, "table1": table1, "table2": table2}
     wall = time.perf_counter() - t0
-    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", results)
     md = _markdown(cfg, runner, results, chosen, selection, per_seed, vanilla_val, wall)

@@ -25,6 +25,7 @@ from agents.model import MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.metrics import Evaluator, match_detections, orfp
+from scenegym.progress import progress as progress_bar
 from scenegym.records import Detections
 from scenegym.viz import log_predictions, new_recording
 
@@ -79,6 +80,8 @@ class EvalConfig:
             raise ValueError("EvalConfig.batch_size must be >= 1; rrd_frames, max_samples >= 0")
         if not 0 < self.target_recall <= 1 or not 0 < self.iou <= 1:
             raise ValueError("EvalConfig.target_recall and iou must be in (0, 1]")
+        if self.rrd is not None and not self.rrd.endswith(".rrd"):
+            raise ValueError(f"--rrd must end in .rrd, got {self.rrd!r}")
 
 
 def _ckpt_path(path: str) -> Path:
@@ -119,8 +122,6 @@ def evaluate_model(
     Returns:
         ``agents.metrics.EvaluationResult.as_dict()`` plus ``samples`` and ``seconds``.
     """
-    from tqdm import tqdm
-
     device = torch.device(device)
     model.eval()
     grid = model.grid
@@ -132,7 +133,7 @@ def evaluate_model(
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     t0 = time.perf_counter()
     seen = 0
-    for batch in tqdm(loader, desc="evaluate", disable=not progress, dynamic_ncols=True):
+    for batch in progress_bar(loader, desc="evaluate", disable=not progress):
         inputs = {k: v.to(device) for k, v in batch.items()}
         dets = model(inputs)
         for i, det in enumerate(dets):
@@ -219,12 +220,26 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n")
-    os.replace(tmp, p)
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n")
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any]:
-    """Evaluate ``cfg.ckpt`` on ``cfg.data``/``cfg.split``; writes ``cfg.out`` if given."""
+    """Evaluate ``cfg.ckpt`` on ``cfg.data``/``cfg.split``; writes ``cfg.out`` if given.
+
+    Raises:
+        FileNotFoundError, ValueError: a bad checkpoint or dataset, or an output (``cfg.out``,
+            ``cfg.rrd``) that cannot be written, checked before anything is evaluated
+            (``scenegym.cli_support.OutputPathError``).
+    """
+    if cfg.out:
+        cli_support.check_output_path(cfg.out, label="--out")
+    if cfg.rrd:
+        cli_support.check_output_path(cfg.rrd, label="--rrd")
     if cfg.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
     device = torch.device(cfg.device)

@@ -12,17 +12,24 @@ agents.train ...`` runs DDP (nccl on CUDA, gloo on the CPU), ``--batch-size`` pe
 Reproducibility: the data order is a pure function of ``(seed, step)`` and every RNG state is
 in the checkpoint, so a killed run continued with ``--resume`` ends with the same weights and
 the same metrics as a straight run.
+
+Integrity: ``--out`` and ``--rrd`` are checked before any work; a checkpoint carries the sha256
+of its contents (:func:`state_digest`), verified on load; ``--resume`` drops a torn last line of
+``metrics.jsonl`` (a run killed while writing it).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
+import pickle
 import random
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -36,10 +43,13 @@ from agents.config import LossConfig, ModelConfig, TrainConfig, resume_mismatch
 from agents.model import MultiXNet
 from scenegym import cli_support
 from scenegym.dataset import SceneDataset
+from scenegym.progress import progress as progress_bar
 from scenegym.viz import ScalarLogger
 
 __all__ = [
+    "CheckpointChecksumError",
     "NonFiniteLossError",
+    "UnverifiedCheckpointWarning",
     "main",
     "train",
     "open_dataset",
@@ -48,15 +58,26 @@ __all__ = [
     "build_model",
     "save_checkpoint_atomic",
     "seed_everything",
+    "state_digest",
 ]
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
+#: The key of a checkpoint that holds ``"sha256:" + state_digest(state)``.
+CHECKSUM_KEY = "checksum"
 _BINARY_KEYS = ("lidar", "map", "drivable")
 
 
 class NonFiniteLossError(RuntimeError):
     """A loss term became NaN or infinite."""
+
+
+class CheckpointChecksumError(ValueError):
+    """A checkpoint whose contents do not match its stored checksum (the message names it)."""
+
+
+class UnverifiedCheckpointWarning(UserWarning):
+    """A checkpoint written before checkpoints carried a checksum: loaded without verification."""
 
 
 def open_dataset(path: str | os.PathLike[str], split: str, stride: int = 1) -> SceneDataset:
@@ -110,9 +131,7 @@ class CachedDataset(Dataset):
 
     def fill(self, progress: bool = True) -> CachedDataset:
         """Read (featurize) every sample once, in order; returns self."""
-        from tqdm import tqdm
-
-        for i in tqdm(range(len(self)), desc="featurize", disable=not progress, dynamic_ncols=True):
+        for i in progress_bar(range(len(self)), desc="featurize", disable=not progress):
             self._load(i)
         return self
 
@@ -197,17 +216,73 @@ def build_model(
     return model
 
 
+def _digest_update(h: Any, obj: Any) -> None:
+    """Feed ``obj`` to the hash ``h`` in a canonical form: type tags, lengths, raw tensor bytes."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)};".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy())
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        h.update(f"A{a.dtype.str}{a.shape};".encode())
+        h.update(pickle.dumps(a) if a.dtype.hasobject else a.reshape(-1).view(np.uint8))
+    elif isinstance(obj, dict):
+        h.update(f"D{len(obj)};".encode())
+        for key, value in obj.items():
+            _digest_update(h, key)
+            _digest_update(h, value)
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"{'L' if isinstance(obj, list) else 'U'}{len(obj)};".encode())
+        for value in obj:
+            _digest_update(h, value)
+    elif obj is None or isinstance(obj, (bool, int, float, str, bytes)):
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+    else:
+        h.update(f"P{type(obj).__qualname__};".encode())
+        h.update(pickle.dumps(obj))
+
+
+def state_digest(state: dict[str, Any]) -> str:
+    """The sha256 (hex) of a checkpoint's contents, its ``checksum`` entry left out.
+
+    Computed on the loaded objects (every tensor's dtype, shape and bytes; every other value by
+    type and ``repr``), not on the file, so it does not depend on how ``torch.save`` lays it out.
+    """
+    h = hashlib.sha256()
+    _digest_update(h, {k: v for k, v in state.items() if k != CHECKSUM_KEY})
+    return h.hexdigest()
+
+
 def save_checkpoint_atomic(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` to a temporary name in the same directory, then ``os.replace``."""
+    """``torch.save`` to a temporary name in the same directory, then ``os.replace``.
+
+    The file holds ``state`` plus its checksum (``"checksum": "sha256:<state_digest>"``), which
+    :func:`load_checkpoint` verifies.
+    """
+    state = {**state, CHECKSUM_KEY: f"sha256:{state_digest(state)}"}
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def load_checkpoint(
     path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
 ) -> dict[str, Any]:
-    """Load a training checkpoint; a missing or unreadable file raises a clear error."""
+    """Load a training checkpoint and verify its checksum.
+
+    A checkpoint without a checksum (written by an older version) loads with an
+    :class:`UnverifiedCheckpointWarning`.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the file is unreadable or not an agents checkpoint;
+            :class:`CheckpointChecksumError` when its contents do not match its checksum (a
+            corrupted file). The messages name the file.
+    """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint {str(p)!r} does not exist")
@@ -217,6 +292,18 @@ def load_checkpoint(
         raise ValueError(f"checkpoint {str(p)!r} is corrupt or not a checkpoint: {e}") from e
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
         raise ValueError(f"checkpoint {str(p)!r} lacks 'model'/'config'; not an agents checkpoint")
+    stored = state.get(CHECKSUM_KEY)
+    if stored is None:
+        warnings.warn(
+            f"checkpoint {str(p)!r} has no checksum (written by an older version); "
+            "loaded without verification",
+            UnverifiedCheckpointWarning,
+            stacklevel=2,
+        )
+    elif not isinstance(stored, str) or stored != f"sha256:{state_digest(state)}":
+        raise CheckpointChecksumError(
+            f"checkpoint {str(p)!r} is corrupt: its contents do not match its sha256 checksum"
+        )
     return state
 
 
@@ -267,16 +354,59 @@ def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
+def _write_text_atomic(path: Path, text: str) -> None:
+    """``text`` to a temporary name beside ``path``, then ``os.replace``."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop metric lines past ``step`` (written by a run killed after its last checkpoint)."""
+    """Drop metric lines past ``step`` (written by a run killed after its last checkpoint).
+
+    An unparseable last line is one torn by a kill while it was written: it is dropped with a
+    warning. An unparseable line before it is an error naming the file and the line.
+
+    Raises:
+        ValueError: a line other than the last is not a JSON object with an integer ``step``.
+    """
     if not path.exists():
         return
-    keep = [
-        ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step
-    ]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(ln + "\n" for ln in keep))
-    os.replace(tmp, path)
+    numbered = [(n, ln) for n, ln in enumerate(path.read_text().splitlines(), 1) if ln.strip()]
+    keep = []
+    for k, (number, line) in enumerate(numbered):
+        try:
+            record = json.loads(line)
+            ok = isinstance(record, dict) and isinstance(record.get("step"), int)
+        except json.JSONDecodeError:
+            if k == len(numbered) - 1:
+                warnings.warn(
+                    f"{path}:{number}: dropped the torn last line of the metrics "
+                    "(a run killed while writing it)",
+                    stacklevel=3,
+                )
+                break
+            raise ValueError(
+                f"{path}:{number}: not a JSON line; the metrics file is corrupt"
+            ) from None
+        if not ok:
+            raise ValueError(f"{path}:{number}: not a metrics record (a JSON object with 'step')")
+        if record["step"] <= step:
+            keep.append(line)
+    _write_text_atomic(path, "".join(ln + "\n" for ln in keep))
+
+
+def _check_outputs(cfg: TrainConfig) -> None:
+    """Fail before any work when ``--out`` or ``--rrd`` cannot be written."""
+    cli_support.check_output_path(cfg.out, directory=True, label="--out")
+    if cfg.rrd:
+        if not cfg.rrd.endswith(".rrd"):
+            raise ValueError(f"--rrd must end in .rrd, got {cfg.rrd!r}")
+        cli_support.check_output_path(cfg.rrd, label="--rrd")
 
 
 def train(
@@ -292,7 +422,7 @@ def train(
         cfg: the run.
         callback: called as ``callback(step, terms)`` after every optimizer step (``step`` counts
             from 1); an exception raised there stops the run like a kill would.
-        progress: show a tqdm bar (rank 0).
+        progress: show a progress bar (rank 0).
         dataset: use this dataset instead of opening ``cfg.data`` (``compare`` shares one
             in-memory copy between runs).
 
@@ -302,10 +432,11 @@ def train(
 
     Raises:
         NonFiniteLossError: a loss term is NaN or infinite (the message names it).
-        FileNotFoundError, ValueError: bad dataset directory, bad checkpoint or config.
+        FileNotFoundError, ValueError: bad dataset directory, bad checkpoint or config, an
+            output (``cfg.out``, ``cfg.rrd``) that cannot be written (checked before any work:
+            ``scenegym.cli_support.OutputPathError``), a corrupt line in ``metrics.jsonl``.
     """
-    from tqdm import tqdm
-
+    _check_outputs(cfg)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     distributed = world > 1
@@ -360,7 +491,7 @@ def train(
     elif rank == 0 and metrics_path.exists():
         metrics_path.unlink()
     if rank == 0:
-        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        _write_text_atomic(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
 
     train_model: torch.nn.Module = model
     if distributed:
@@ -385,12 +516,11 @@ def train(
 
     model.train()
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
-    bar = tqdm(
+    bar = progress_bar(
         total=cfg.steps,
         initial=start,
         desc="train",
         disable=not progress or rank != 0,
-        dynamic_ncols=True,
     )
     last: dict[str, float] = {}
     t0 = time.perf_counter()

@@ -31,7 +31,6 @@ import cv2
 import numpy as np
 import shapely
 from shapely.geometry import LineString, MultiLineString, Point
-from tqdm import tqdm
 
 from scenegym.bev import (
     BEV_MAP_LAYERS,
@@ -44,6 +43,7 @@ from scenegym.bev import (
     voxelize_history_indices,
 )
 from scenegym.presets import get_preset
+from scenegym.progress import progress as progress_bar
 from scenegym.raster import RasterGeometry, cell_centres_world, rasterize
 from scenegym.scene import MapLayers, Scene, Structures
 
@@ -263,7 +263,7 @@ def run_raster_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int = 
         poses = _poses(scene, 3)
         layers = {
             layer: _bench_layer(prepared_layer(scene.map, layer, hw), poses, grid, repeat)
-            for layer in tqdm(RASTER_LAYERS, desc=f"raster {name}", leave=False)
+            for layer in progress_bar(RASTER_LAYERS, desc=f"raster {name}", leave=False)
         }
         tot = {
             k: sum(v[k] for v in layers.values())
@@ -353,7 +353,7 @@ def run_featurize_bench(presets: tuple[str, ...] = ("paper", "cpu"), repeat: int
     """
     targets = {"paper": 50.0, "cpu": 10.0}
     result: dict[str, Any] = {"presets": {}}
-    for name in tqdm(presets, desc="featurize", leave=False):
+    for name in progress_bar(presets, desc="featurize", leave=False):
         r = _bench_featurize(name, repeat)
         target = targets.get(name)
         r["target_ms"] = target

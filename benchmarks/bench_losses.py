@@ -31,12 +31,12 @@ import time
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
 from agents.losses import ellipse_loss, ellipse_loss_dense
 from agents.losses.ellipse import window_cells
 from scenegym.geometry import Grid
 from scenegym.presets import get_preset
+from scenegym.progress import progress as progress_bar
 
 #: The fast version on its torch-op backend, as used on GPUs.
 ellipse_loss_torch = functools.partial(ellipse_loss, backend="torch")
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for dtype in (torch.float32, torch.bfloat16)
         for trunc in (1.0, None)
     ]
-    bar = tqdm(total=1 + len(jobs), desc="bench_losses", leave=False)
+    bar = progress_bar(total=1 + len(jobs), desc="bench_losses", leave=False)
 
     wp, mask = make_inputs(paper, 16, 30, torch.float32, device=args.device)
     fast_t = time_call(ellipse_loss, wp, mask, paper, 1.0, args.repeats)

@@ -32,6 +32,7 @@ import numpy as np
 import rerun as rr
 
 from scenegym.presets import get_preset
+from scenegym.progress import progress as progress_bar
 from scenegym.scene import Scene
 from scenegym.viz import DEFAULT_LIDAR_VOXEL, log_scene, log_scene_static, new_recording
 from scenegym.viz.palette import CLASS_COLORS
@@ -53,9 +54,9 @@ def load_scene(scenario: str, seconds: float, seed: int) -> tuple[Scene, str]:
 
 def cached(scene: Scene) -> Scene:
     """The scene with its range images cast once, so that timing measures logging only."""
-    from tqdm import tqdm
-
-    sweeps = [scene.range_image(f) for f in tqdm(range(scene.n_frames), desc="casting LiDAR")]
+    sweeps = [
+        scene.range_image(f) for f in progress_bar(range(scene.n_frames), desc="casting LiDAR")
+    ]
     return dataclasses.replace(scene, lidar_source=lambda frame: sweeps[frame])
 
 

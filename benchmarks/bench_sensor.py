@@ -31,9 +31,9 @@ from typing import Any
 import numba
 import numpy as np
 import shapely
-from tqdm import tqdm
 
 from scenegym.presets import get_preset
+from scenegym.progress import progress as progress_bar
 from scenegym.scene import Scene
 from scenegym.sensors import Boxes3D, LidarSource, make_lidar_source
 
@@ -196,7 +196,7 @@ def run_lidar_bench(repeat: int = 30) -> dict[str, Any]:
     }
     timings: dict[str, list[float]] = {key: [] for key in calls}
     rounds = 3
-    for _ in tqdm(range(rounds), desc="lidar sweeps", leave=False):
+    for _ in progress_bar(range(rounds), desc="lidar sweeps", leave=False):
         for key, fn in calls.items():
             time.sleep(0.05)
             fn()

@@ -23,8 +23,8 @@ import time
 import numpy as np
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
-from tqdm import tqdm
 
+from scenegym.progress import progress as progress_bar
 from scenegym.scenario import load_scenario
 from scenegym.traffic.simulation import TrafficSimulation
 from scenegym.traffic.vehicles import PullOutVehicle
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = [
         bench_scenario(name, args.seeds, args.ticks, args.duration)
-        for name in tqdm(args.scenarios.split(","), desc="scenarios", file=sys.stderr)
+        for name in progress_bar(args.scenarios.split(","), desc="scenarios", file=sys.stderr)
     ]
     header = (
         f"{'scenario':<14}{'map ms':>9}{'vehicles':>10}{'ticks/s':>10}{'hw-env t/s':>12}"

@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from agents.losses import K_SIGMA, ellipse_loss
 from scenegym.geometry import Grid, box_corners
+from scenegym.progress import progress as progress_bar
 
 __all__ = ["ToyArgs", "run_toy", "unit_ellipse_gap", "main"]
 
@@ -98,7 +98,7 @@ def run_toy(args: ToyArgs, truncation: float | None, *, progress: bool = True) -
     Args:
         args: the experiment settings.
         truncation: Mahalanobis radius (1.0 in the paper) or None for no truncation.
-        progress: show a tqdm progress bar.
+        progress: show a progress bar.
 
     Returns:
         A JSON-friendly dict: ``initial`` and ``final`` ``[x, y, theta]`` (m, m, rad),
@@ -113,7 +113,7 @@ def run_toy(args: ToyArgs, truncation: float | None, *, progress: bool = True) -
     losses = []
     initial = state.detach().numpy().copy()
     desc = f"toy truncation={truncation}"
-    for _ in tqdm(range(args.steps), desc=desc, disable=not progress, leave=False):
+    for _ in progress_bar(range(args.steps), desc=desc, disable=not progress, leave=False):
         wp = torch.cat([state[:2], size, state[2:]])[None, None]
         loss = ellipse_loss(wp, drivable, grid, truncation=truncation).sum()
         (grad,) = torch.autograd.grad(loss, state)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gymnasium
 
+from scenegym.envs.prediction import DEFAULT_EPISODE_STEPS
 from scenegym.geometry import Grid, box_corners
 from scenegym.presets import PRESETS, Preset, get_preset
 from scenegym.scene import Scene
@@ -28,5 +29,11 @@ __all__ = [
 
 ENV_ID = "scenegym/ScenePrediction-v0"
 
+# max_episode_steps: the length of a default episode (166 steps); every episode ends by
+# `terminated` at its scene's last frame anyway (ScenePredictionEnv documents longer scenes).
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="scenegym.envs.prediction:ScenePredictionEnv")
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="scenegym.envs.prediction:ScenePredictionEnv",
+        max_episode_steps=DEFAULT_EPISODE_STEPS,
+    )

@@ -18,6 +18,9 @@ annotations, which tyro evaluates only when it parses::
         \"\"\"Dataset directory.\"\"\"
 
 (``from scenegym.cli_support import conf`` would import tyro at once.)
+
+A command checks its outputs with :func:`check_output_path` before it does any work, so that an
+unwritable ``--out`` is one message and exit code 2 at once, not a traceback after the work.
 """
 
 from __future__ import annotations
@@ -25,14 +28,26 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
+import os
 import sys
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
     from tyro import conf
 
-__all__ = ["Command", "conf", "parse", "returns_exit_code", "run_commands", "usage"]
+__all__ = [
+    "Command",
+    "OutputPathError",
+    "check_output_path",
+    "conf",
+    "parse",
+    "returns_exit_code",
+    "run_commands",
+    "usage",
+]
 
 T = TypeVar("T")
 Main = Callable[..., int]
@@ -143,6 +158,61 @@ def parse(
     except ValueError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+class OutputPathError(ValueError):
+    """An output path that cannot be written; the message names it (and what is in the way)."""
+
+
+def check_output_path(
+    path: str | os.PathLike[str], *, directory: bool = False, label: str = "output"
+) -> Path:
+    """Check, before any work is done, that ``path`` can be written; return it as a ``Path``.
+
+    A file output (``directory=False``) is written as a temporary file in its folder and renamed
+    onto ``path``: ``path`` must not be a directory, and its folder must exist and be writable or
+    be creatable. A directory output (``directory=True``) must be a writable directory, or be
+    creatable (``mkdir -p``). Creatable means that the nearest existing ancestor is a writable
+    directory. Writability is tested by creating and removing a hidden file, which also catches
+    read-only file systems, ``/proc`` and ``/sys`` (where permission bits do not tell); nothing
+    else is created.
+
+    Args:
+        path: the file or directory the command will write.
+        directory: whether ``path`` is a directory (else a file).
+        label: how the message names the output, e.g. ``"--out"``.
+
+    Raises:
+        OutputPathError: (a ``ValueError``) ``path`` cannot be written; the one-line message names
+            ``path`` and the reason, e.g. ``cannot write --out 'a/b': 'a' is a file, not a
+            directory``.
+    """
+    target = Path(path)
+    what = f"cannot write {label} {str(target)!r}"
+    if target.is_dir():
+        if not directory:
+            raise OutputPathError(f"{what}: it is a directory")
+        folder = target
+    elif os.path.lexists(target):
+        if directory:
+            raise OutputPathError(f"{what}: it is a file, not a directory")
+        folder = target.parent
+    else:
+        folder = target if directory else target.parent
+    folder = Path(os.path.abspath(folder))
+    while not os.path.lexists(folder):
+        folder = folder.parent
+    if not folder.is_dir():
+        raise OutputPathError(f"{what}: {str(folder)!r} is a file, not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
+    except OSError as e:
+        raise OutputPathError(
+            f"{what}: cannot create files in {str(folder)!r}: {e.strerror or e}"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+    return target
 
 
 def __getattr__(name: str) -> Any:

@@ -203,34 +203,61 @@ class Detections(_MappingRecord):
 
     @classmethod
     def from_action(cls, action: Any, k: int, t_future: int) -> Detections:
-        """Validate an env action (a dict of float32 numpy arrays) and wrap it.
+        """Validate an env action and wrap it, cast to float32.
+
+        ``action`` maps exactly the keys ``scores [K]``, ``boxes [K, 5]`` and
+        ``trajectories [K, T_f, 5]`` to arrays of real numbers: numpy arrays of any integer or
+        float dtype, nested lists or tuples (anything ``np.asarray`` takes), or torch tensors
+        (read with ``.detach().cpu()``; torch is not imported here). Each value is cast to
+        float32 as Gymnasium envs do (a float32 numpy array is used as it is, without a copy).
 
         Raises:
-            ValueError: naming the field, for a missing/extra key, a wrong shape or dtype
-                (float32 expected), or a NaN/inf value.
+            ValueError: naming the field, for a missing/extra key, a value that is not an array
+                of real numbers (strings, objects, complex or bool values, ragged lists), a
+                wrong shape, or a value that is NaN or inf (or beyond the float32 range).
         """
         keys = list(cls._keys)
         if not isinstance(action, Mapping):
             raise ValueError(f"action must be a dict with keys {keys}, got {type(action).__name__}")
         if set(action) != set(keys):
-            raise ValueError(f"action must have exactly the keys {keys}, got {sorted(action)}")
+            got = sorted(action, key=str)
+            raise ValueError(f"action must have exactly the keys {keys}, got {got}")
         shapes = {"scores": (k,), "boxes": (k, 5), "trajectories": (k, t_future, 5)}
-        for name in keys:
-            value = action[name]
-            if not isinstance(value, np.ndarray):
-                raise ValueError(
-                    f"action['{name}'] must be a numpy array, got {type(value).__name__}"
-                )
-            if value.shape != shapes[name]:
-                raise ValueError(
-                    f"action['{name}'] must have shape {list(shapes[name])}, "
-                    f"got {list(value.shape)}"
-                )
-            if value.dtype != np.float32:
-                raise ValueError(f"action['{name}'] must be float32, got {value.dtype}")
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"action['{name}'] must be finite, got NaN or inf")
-        return cls(action["scores"], action["boxes"], action["trajectories"])
+        values = {name: cls._action_array(name, action[name], shapes[name]) for name in keys}
+        return cls(values["scores"], values["boxes"], values["trajectories"])
+
+    @staticmethod
+    def _action_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+        """``action[name]`` as a float32 numpy array of ``shape`` (see ``Detections.from_action``)."""
+        module = type(value).__module__
+        if module == "torch" or module.startswith("torch."):
+            tensor = value.detach().cpu()
+            if tensor.is_floating_point():
+                tensor = tensor.float()  # float32 anyway, and bfloat16 has no numpy dtype
+            value = tensor.numpy()
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError) as exc:  # ragged nested lists
+            raise ValueError(
+                f"action['{name}'] must be an array of numbers of shape {list(shape)}, "
+                f"got {type(value).__name__} ({exc})"
+            ) from None
+        if array.dtype.kind not in "iuf":
+            raise ValueError(
+                f"action['{name}'] must hold real numbers (an integer or float array), "
+                f"got {type(value).__name__} of dtype {array.dtype}"
+            )
+        if array.shape != shape:
+            raise ValueError(
+                f"action['{name}'] must have shape {list(shape)}, got {list(array.shape)}"
+            )
+        with np.errstate(over="ignore"):
+            array = array.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(array)):
+            raise ValueError(
+                f"action['{name}'] must be finite (and within the float32 range), got NaN or inf"
+            )
+        return array
 
     @property
     def k(self) -> int:

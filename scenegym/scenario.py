@@ -298,7 +298,8 @@ def load_scenario(name_or_path: str | os.PathLike | Scenario) -> Scenario:
     """Load a scenario by name, from a TOML file, or pass a ``Scenario`` through.
 
     Raises:
-        ValueError: unknown name (listing the known ones), unreadable TOML, or invalid content.
+        ValueError: unknown name (listing the known ones), an unreadable or non-UTF-8 file, invalid
+            TOML, or invalid content; the message names the file.
     """
     if isinstance(name_or_path, Scenario):
         return name_or_path
@@ -320,7 +321,20 @@ def load_scenario(name_or_path: str | os.PathLike | Scenario) -> Scenario:
         else:
             raise ValueError(f"unknown scenario {text!r}; known scenarios: {scenario_names()}")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(
+            f"scenario file {str(path)!r} cannot be read: {exc.strerror or exc}"
+        ) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"scenario file {str(path)!r} is not UTF-8 text (byte {exc.start}: {exc.reason}); "
+            "save it as UTF-8"
+        ) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import shapely
@@ -94,10 +94,53 @@ class MapLayers:
     layers: dict[str, Any]
     structures: Structures
 
+    #: Layers that are areas ((Multi)Polygon); the others are lines ((Multi)LineString).
+    SURFACES: ClassVar[tuple[str, ...]] = (
+        "drivable",
+        "lane_surfaces",
+        "junctions",
+        "parking",
+        "sidewalks",
+    )
+
     def __post_init__(self) -> None:
         missing = [name for name in MAP_LAYERS if name not in self.layers]
         if missing:
             raise ValueError(f"MapLayers.layers is missing {missing}; expected {list(MAP_LAYERS)}")
+
+    def validate(self) -> None:
+        """Check that each layer is a valid geometry of its kind; raises ValueError naming it.
+
+        Surfaces must be (Multi)Polygons and lines (Multi)LineStrings (an empty layer may be any
+        empty geometry), each ``shapely.is_valid``: a MultiPolygon's parts must not overlap, so
+        that areas and overlays (``intersection`` with the drivable region) are defined.
+        ``build_map`` runs this on every map it builds, so generated (and stored) maps are
+        valid; construction checks only the layer names, so that hand-made maps and maps stored
+        by older versions (overlapping lane surfaces) still load.
+        """
+        self.__post_init__()
+        for name in MAP_LAYERS:
+            geom = self.layers[name]
+            if not isinstance(geom, shapely.Geometry):
+                raise ValueError(
+                    f"MapLayers.layers[{name!r}] must be a shapely geometry, "
+                    f"got {type(geom).__name__}"
+                )
+            kinds = (
+                ("Polygon", "MultiPolygon")
+                if name in self.SURFACES
+                else ("LineString", "MultiLineString")
+            )
+            if not geom.is_empty and geom.geom_type not in kinds:
+                raise ValueError(
+                    f"MapLayers.layers[{name!r}] must be a {' or '.join(kinds)}, "
+                    f"got {geom.geom_type}"
+                )
+            if not shapely.is_valid(geom):
+                raise ValueError(
+                    f"MapLayers.layers[{name!r}] is not a valid {geom.geom_type}: "
+                    f"{shapely.is_valid_reason(geom)}"
+                )
 
     @property
     def drivable(self) -> Any:

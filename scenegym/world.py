@@ -138,7 +138,6 @@ def generate_scene(
     beam_angles = lidar.beam_angles()
     azimuths = lidar.azimuths()
     sensor_offset = np.array([lidar.mount_x, 0.0, lidar.mount_height], dtype=np.float64)
-    # --- end sensor attachment ---
     return Scene(
         scenario=sc.name,
         seed=seed,

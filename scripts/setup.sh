@@ -15,9 +15,16 @@ fi
 stamp=.venv/.scenegym-setup
 want=$(cat pyproject.toml constraints-cpu.txt | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -c constraints-cpu.txt "torch==2.13.0" \
-    || .venv/bin/python -m pip install -q --index-url https://download.pytorch.org/whl/cpu "torch>=2.3"
-  .venv/bin/python -m pip install -q -c constraints-cpu.txt -e ".[dev]"
+  # pip's output goes to a log; a failure prints its tail.
+  log=.venv/setup.log
+  echo "setup: installing scenegym and its dependencies into .venv (log: $log) ..."
+  start=$(date +%s)
+  {
+    .venv/bin/python -m pip install -q --upgrade pip &&
+      { .venv/bin/python -m pip install -q -c constraints-cpu.txt "torch==2.13.0" ||
+        .venv/bin/python -m pip install -q --index-url https://download.pytorch.org/whl/cpu "torch>=2.3"; } &&
+      .venv/bin/python -m pip install -q -c constraints-cpu.txt -e ".[dev]"
+  } > "$log" 2>&1 || { tail -n 40 "$log" >&2; echo "setup: failed (full log: $log)" >&2; exit 1; }
   echo "$want" > "$stamp"
+  echo "setup: done in $(( $(date +%s) - start )) s"
 fi

@@ -179,9 +179,7 @@ def _hand_scene(seed: int = 0, n_frames: int = 45, n_actors: int = 6) -> Scene:
     rng = np.random.default_rng(seed)
     layers = {
         "drivable": shapely.box(-200, -7, 200, 7),
-        "lane_surfaces": shapely.MultiPolygon(
-            [shapely.box(-200, -7, 200, 0), shapely.box(-200, 0, 200, 7)]
-        ),
+        "lane_surfaces": shapely.MultiPolygon([shapely.box(-200, -7, 200, 7)]),
         "lane_boundaries": shapely.MultiLineString(
             [[(-200, -7), (200, -7)], [(-200, 7), (200, 7)]]
         ),

@@ -28,6 +28,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "scenegym.sweeps",
             "scenegym.cli_support",
             "scenegym.version",
+            "scenegym.progress",
         ),
     ),
     (
@@ -264,7 +265,7 @@ def test_architecture_doc_names_every_package() -> None:
 
 _LEFTOVERS = [
     (re.compile(r"HELPERS\.md"), "citation of a docs/HELPERS.md that does not exist"),
-    (re.compile(r"#\s*-{8,}|#\s*={3,}|#\s*-- .* --\s*$", re.M), "section-marker comment"),
+    (re.compile(r"#\s*-{8,}|#\s*={3,}|#\s*-{2,3} .* -{2,3}\s*$", re.M), "section-marker comment"),
     (re.compile(r"#.*\b[Ii]ssue\s*#?\d+"), "issue number in a comment"),
     (re.compile(r"not available yet"), "a skip for something not built"),
 ]

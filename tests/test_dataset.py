@@ -261,6 +261,72 @@ def test_generate_config_validation() -> None:
         GenerateConfig("urban", 1, -1)
 
 
+def test_generate_config_limits() -> None:
+    for scenes in (10**7 + 1, 10**12, 1e12, True, "3"):
+        with pytest.raises(
+            ValueError, match=r"scenes \(--scenes\) must be an integer in \[1, 10000000\]"
+        ):
+            GenerateConfig("urban", scenes, 0)  # type: ignore[arg-type]
+    for duration in (600.5, 1e9, 0.0, -1.0, float("inf"), "long", True):
+        with pytest.raises(ValueError, match=r"duration_s \(--duration\).*\(0, 600\]"):
+            GenerateConfig("urban", 1, 0, duration_s=duration)  # type: ignore[arg-type]
+    config = GenerateConfig("urban", 3.0, 2, scenes_per_shard=2.0)  # type: ignore[arg-type]
+    assert config.to_dict()["scenes"] == 3 and isinstance(config.scenes_per_shard, int)
+    # Too short for a training sample: refused by generate, still readable (older datasets).
+    short = GenerateConfig("urban", 1, 0, duration_s=0.5)
+    assert short.n_frames == 5 and short.min_duration_s == pytest.approx(3.6)
+    with pytest.raises(ValueError, match=r"at least 3\.6 s with preset 'cpu'.*36 frames.*got 0\.5"):
+        short.check_generate()
+    GenerateConfig("urban", 1, 0, duration_s=3.6).check_generate()
+    with pytest.raises(ValueError, match=r"at least 4\.1 s with preset 'paper'"):
+        GenerateConfig("urban", 1, 0, "paper", duration_s=4.0).check_generate()
+
+
+def test_identity_differences_name_the_field() -> None:
+    from scenegym.dataset.manifest import differences, identity, summarize_differences
+
+    scenario = {"name": "mine", "map": {"blocks": ["straight"]}, "traffic": {"density": 1.0}}
+    a = identity(GenerateConfig("mine.toml", 2, 3), scenario)
+    assert differences(a, json.loads(json.dumps(a))) == []
+    edited = {**scenario, "traffic": {"density": 3.0}}
+    b = identity(GenerateConfig("mine.toml", 2, 3, duration_s=5.0), edited)
+    assert differences(a, b) == [
+        "duration_s (--duration) is 20.0 in the directory, 5.0 now",
+        "the scenario's traffic.density is 1.0 in the directory, 3.0 now",
+    ]
+    added = {**scenario, "map": {"blocks": ["straight"], "median": 0.3}}
+    assert differences(a, identity(GenerateConfig("mine.toml", 2, 3), added)) == [
+        "the scenario's map.median is absent in the directory, 0.3 now"
+    ]
+    assert differences({**a, "scenario_config": None}, b) == [  # an older manifest: not compared
+        "duration_s (--duration) is 20.0 in the directory, 5.0 now"
+    ]
+    assert summarize_differences(["a", "b", "c", "d", "e"]) == "a; b; c (and 2 more)"
+
+
+def test_manifest_scenario_content_is_compared(dataset_dir: Path, tmp_path: Path) -> None:
+    from scenegym.dataset import generate_dataset
+
+    config = GenerateConfig.from_dict(
+        json.loads((dataset_dir / MANIFEST_NAME).read_text())["config"]
+    )
+    root = copy_dataset(dataset_dir, tmp_path / "ds")
+    before = {p: p.stat().st_mtime_ns for p in root.rglob("*")}
+    assert generate_dataset(root, config, progress=False).status == "complete"
+    manifest = json.loads((root / MANIFEST_NAME).read_text())
+    manifest["scenario_config"]["traffic"]["density"] += 1.0
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"already holds.*the scenario's traffic\.density is"):
+        generate_dataset(root, config, progress=False)
+    # a manifest of an older scenegym, without the scenario's content, still reads and is complete
+    del manifest["scenario_config"]
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+    assert open_dataset(root).summary()["scenes"] == 3
+    assert info_main([str(root)]) == 0
+    assert generate_dataset(root, config, progress=False).status == "complete"
+    assert {p for p in root.rglob("*")} == set(before)
+
+
 def test_huggingface_datasets_reads_frames(
     dataset_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -3,19 +3,22 @@ backend, kill-and-resume, idempotence, refusals, and the readers on real scenes.
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset, scene_seed
+from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset, scene_seed, writer
 from scenegym.dataset.cli import generate_main, info_main
-from scenegym.dataset.manifest import MANIFEST_NAME, PLAN_NAME
+from scenegym.dataset.manifest import MANIFEST_NAME, PLAN_NAME, dumps
 
 # Short scenes keep this quick: 4.0 s = 40 frames, enough for T_h + T_f + a few samples.
 ARGS = ["--scenario", "urban", "--scenes", "3", "--seed", "5", "--scenes-per-shard", "1"]
@@ -214,3 +217,278 @@ def test_env_on_generated_dataset(clean: Path) -> None:
     _, info = env.reset(seed=0, options={"scene": 2})
     assert info["scene_index"] == 2 and info["scene_seed"] == scene_seed(5, 2)
     env.close()
+
+
+# A small custom scenario (one straight block, light traffic) for the tests that edit its file.
+FAST_TOML = '# mine\n[map]\nblocks = ["straight"]\n[traffic]\ndensity = 1.0\n'
+
+
+def fast_args(toml: Path, out: Path, *extra: str) -> list[str]:
+    """Two one-scene shards of 3.6 s (the shortest the cpu preset allows) of ``toml``."""
+    args = ["--scenario", str(toml), "--scenes", "2", "--seed", "3", "--scenes-per-shard", "1"]
+    return [*args, "--duration", "3.6", "--quiet", "--out", str(out), *extra]
+
+
+def one_line_error(err: str) -> str:
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    return err
+
+
+def test_edited_scenario_complete_directory_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml, out = tmp_path / "mine.toml", tmp_path / "ds"
+    toml.write_text(FAST_TOML)
+    assert generate_main(fast_args(toml, out)) == 0
+    before = files_of(out)
+    assert json.loads(before[MANIFEST_NAME])["scenario_config"]["traffic"]["density"] == 1.0
+    toml.write_text(FAST_TOML.replace("density = 1.0", "density = 3.0"))
+    capsys.readouterr()
+    assert generate_main(fast_args(toml, out)) == 2
+    err = one_line_error(capsys.readouterr().err)
+    for words in ("already holds a dataset", "traffic.density is 1.0", "3.0 now", "--out"):
+        assert words in err, err
+    assert "delete" in err
+    assert files_of(out) == before
+    # the same content written differently (a comment, spacing) is the same scenario
+    toml.write_text("# edited comments only\n" + FAST_TOML.replace(" = ", "  =  "))
+    assert generate_main(fast_args(toml, out)) == 0
+    assert "nothing to do" in capsys.readouterr().out
+    assert files_of(out) == before
+
+
+def interrupt_at(shard: int) -> Callable[..., bool]:
+    """A ``write_shard`` that stops the run (as Ctrl-C would) when it reaches ``shard``."""
+    real = writer.write_shard
+
+    def write_shard(root: object, config: object, k: int, *args: object, **kw: object) -> bool:
+        if k == shard:
+            raise KeyboardInterrupt
+        return real(root, config, k, *args, **kw)  # type: ignore[arg-type]
+
+    return write_shard
+
+
+def test_edited_scenario_partial_directory_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml, ref, out = tmp_path / "mine.toml", tmp_path / "ref", tmp_path / "ds"
+    toml.write_text(FAST_TOML)
+    assert generate_main(fast_args(toml, ref)) == 0
+    with monkeypatch.context() as m:  # stopped after shard 0, like the user's killed run
+        m.setattr(writer, "write_shard", interrupt_at(1))
+        assert generate_main(fast_args(toml, out)) == 130
+    assert "re-run the same command" in one_line_error(capsys.readouterr().err)
+    plan = json.loads((out / PLAN_NAME).read_text())  # the identity is recorded from the start
+    assert plan["scenario_config"]["traffic"]["density"] == 1.0
+    assert plan["config"]["duration_s"] == 3.6
+    assert (out / "frames" / "shard-00000.parquet").exists()
+    assert not (out / "frames" / "shard-00001.parquet").exists()
+    partial = files_of(out)
+    toml.write_text(FAST_TOML.replace("density = 1.0", "density = 3.0"))
+    assert generate_main(fast_args(toml, out)) == 2
+    err = one_line_error(capsys.readouterr().err)
+    for words in ("partial dataset", "traffic.density is 1.0", "3.0 now", "another --out"):
+        assert words in err, err
+    assert files_of(out) == partial  # scene 1 was not generated from the edited file
+    toml.write_text(FAST_TOML)
+    real = writer.write_shard
+
+    def edit_then_write(*args: object, **kw: object) -> bool:
+        # an edit while the run is under way changes nothing: the workers use the resolved
+        # scenario, and the manifest records the content the directory was started with
+        toml.write_text(FAST_TOML.replace("density = 1.0", "density = 5.0"))
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    with monkeypatch.context() as m:
+        m.setattr(writer, "write_shard", edit_then_write)
+        assert generate_main(fast_args(toml, out)) == 0
+    assert files_of(out) == files_of(ref)
+
+
+def test_refused_arguments_touch_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml = tmp_path / "mine.toml"
+    toml.write_text(FAST_TOML)
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('description = "caf\xe9"\n'.encode("latin-1"))
+    base = {"--scenario": str(toml), "--scenes": "1", "--seed": "0", "--duration": "3.6"}
+    cases: list[tuple[dict[str, str], list[str]]] = [
+        ({"--duration": "1e9"}, ["duration_s (--duration)", "600"]),
+        ({"--duration": "0.5"}, ["duration_s (--duration)", "at least 3.6 s", "36 frames"]),
+        ({"--duration": "4.0", "--preset": "paper"}, ["at least 4.1 s", "'paper'", "41 frames"]),
+        ({"--scenes": str(10**12)}, ["scenes (--scenes)", "10000000"]),
+        ({"--scenes": "0"}, ["scenes (--scenes)", "[1, 10000000]"]),
+        ({"--seed": "-1"}, ["seed (--seed)", ">= 0"]),
+        ({"--scenes-per-shard": "0"}, ["scenes_per_shard (--scenes-per-shard)"]),
+        ({"--workers": "0"}, ["workers (--workers)", "positive"]),
+        ({"--scenario": str(tmp_path / "nope.toml")}, ["nope.toml", "does not exist"]),
+        ({"--scenario": str(latin1)}, ["latin1.toml", "UTF-8"]),
+    ]
+    out = tmp_path / "ds"
+    for change, words in cases:
+        args = dict(base, **change)
+        argv = [x for kv in args.items() for x in kv] + ["--quiet", "--out", str(out)]
+        assert generate_main(argv) == 2, change
+        err = one_line_error(capsys.readouterr().err)
+        for w in words:
+            assert w in err, (change, err)
+        assert not out.exists(), change
+    # A plan left by a run that wrote no shard (an older scenegym wrote it before refusing
+    # --duration 1e9) does not lock the directory.
+    out.mkdir()
+    stale = {"format": "scenegym-dataset", "config": dict(CONFIG.to_dict(), duration_s=1e9)}
+    (out / PLAN_NAME).write_bytes(dumps(stale))
+    assert generate_main(fast_args(toml, out)) == 0
+    assert (out / MANIFEST_NAME).exists() and not (out / PLAN_NAME).exists()
+
+
+def test_unusable_out_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    toml = tmp_path / "mine.toml"
+    toml.write_text(FAST_TOML)
+    (tmp_path / "afile").write_text("x")
+    assert generate_main(fast_args(toml, tmp_path / "afile" / "sub")) == 2
+    err = one_line_error(capsys.readouterr().err)
+    assert "afile/sub" in err and "is a file, not a directory" in err
+    assert generate_main(fast_args(toml, tmp_path / "afile")) == 2
+    assert "exists and is not a directory" in one_line_error(capsys.readouterr().err)
+    if Path("/sys/kernel").is_dir():  # sysfs refuses mkdir, even to root
+        assert generate_main(fast_args(toml, Path("/sys/scenegym-test/x"))) == 2
+        err = one_line_error(capsys.readouterr().err)
+        assert "/sys/scenegym-test/x" in err and "cannot be created" in err
+    if os.geteuid() != 0:  # root writes into read-only directories
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        assert generate_main(fast_args(toml, locked / "ds")) == 2
+        assert "locked/ds" in one_line_error(capsys.readouterr().err)
+
+
+def test_large_count_starts_at_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml = tmp_path / "mine.toml"
+    toml.write_text(FAST_TOML)
+    config = GenerateConfig(str(toml), 10**7, 0, "cpu", 8, 3.6)
+    monkeypatch.setattr(writer, "write_shard", interrupt_at(0))
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(tmp_path / "big", config, progress=True)
+    assert time.perf_counter() - t0 < 15.0  # about 1 s here: no scan of 1.25 M shards' files
+    assert "0/10000000" in capsys.readouterr().err  # the bar is up before the first scene
+
+
+def test_rerun_when_every_shard_is_written(clean: Path, tmp_path: Path) -> None:
+    """A run killed after its last shard, before the manifest: nothing remains to generate, so
+    no pool is started (it was started with 0 workers and failed), and one shard left with
+    --workers 2 runs without a pool."""
+    manifest = json.loads((clean / MANIFEST_NAME).read_text())
+    plan = {k: manifest[k] for k in ("format", "config", "scenario_config")}
+    for missing in ([], [2]):
+        out = tmp_path / f"missing-{len(missing)}"
+        shutil.copytree(clean, out)
+        (out / MANIFEST_NAME).unlink()
+        (out / PLAN_NAME).write_bytes(dumps(plan))
+        for k in missing:
+            (out / "frames" / f"shard-{k:05d}.parquet").unlink()
+        assert generate_main([*ARGS, "--out", str(out), "--workers", "2"]) == 0
+        assert files_of(out) == files_of(clean)
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (psutil if installed, else /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        children: dict[int, list[int]] = {}
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    stat = (entry / "stat").read_text()
+                except OSError:
+                    continue
+                ppid = int(stat.rsplit(")", 1)[1].split()[1])
+                children.setdefault(ppid, []).append(int(entry.name))
+        out, todo = [], [pid]
+        while todo:
+            kids = children.get(todo.pop(), [])
+            out += kids
+            todo += kids
+        return out
+    return [p.pid for p in psutil.Process(pid).children(recursive=True)]
+
+
+def alive(pid: int) -> bool:
+    """Running (a zombie, dead but not yet reaped by init, does not count)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table in /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_killed_parent_leaves_no_workers(clean: Path, tmp_path: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "scenegym.cli", "generate", *ARGS, "--out", str(out)]
+    proc = subprocess.Popen([*cmd, "--workers", "2"], stderr=subprocess.PIPE, text=True)
+    kids: list[int] = []
+    deadline = time.monotonic() + 180
+    try:  # the workers are at work once the first shard exists
+        while not list((out / "frames").glob("shard-*.parquet")):
+            assert proc.poll() is None, "generate ended before it could be killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        kids = descendants(proc.pid)
+        assert len(kids) >= 2  # the two workers (and multiprocessing's resource tracker)
+        t0 = time.monotonic()
+        os.kill(proc.pid, sig)  # the parent only, as `kill PID` or an OOM killer would
+        _, err = proc.communicate(timeout=60)
+        while any(alive(k) for k in kids) and time.monotonic() - t0 < 10.0:
+            time.sleep(0.05)
+        survivors = [k for k in kids if alive(k)]
+        assert not survivors, f"{len(survivors)} of {len(kids)} children outlived the parent"
+    finally:
+        for k in kids:  # do not leave them behind if the test fails
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if sig == signal.SIGTERM:  # a clean exit: one line, no traceback
+        assert proc.returncode == 128 + signal.SIGTERM
+        lines = [ln for ln in err.splitlines() if "resource_tracker" not in ln and ln.strip()]
+        assert "Traceback" not in err and any("terminated (SIGTERM)" in ln for ln in lines)
+    assert not (out / MANIFEST_NAME).exists()
+    assert generate_main([*ARGS, "--out", str(out), "--workers", "2"]) == 0
+    assert files_of(out) == files_of(clean)
+
+
+def test_sigterm_without_pool_exits_cleanly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml, out = tmp_path / "mine.toml", tmp_path / "ds"
+    toml.write_text(FAST_TOML)
+    real = writer.write_shard
+
+    def terminated_at_shard_1(
+        root: object, config: object, k: int, *a: object, **kw: object
+    ) -> bool:
+        if k == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(root, config, k, *a, **kw)  # type: ignore[arg-type]
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with monkeypatch.context() as m:
+        m.setattr(writer, "write_shard", terminated_at_shard_1)
+        assert generate_main(fast_args(toml, out)) == 128 + signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) == previous
+    assert "terminated (SIGTERM)" in one_line_error(capsys.readouterr().err)
+    assert not list(out.rglob(".*.tmp-*"))  # nothing half-written
+    assert not (out / MANIFEST_NAME).exists() and (out / PLAN_NAME).exists()
+    assert generate_main(fast_args(toml, out)) == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import types
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -13,8 +14,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import scenegym  # noqa: F401  (registers the env)
-from scenegym.envs import ScenePredictionEnv
-from scenegym.envs.prediction import clear_scene_cache
+from scenegym.dataset import GenerateConfig, generate_dataset
+from scenegym.envs import ScenePredictionEnv, check_action, prediction, scenes
+from scenegym.envs.prediction import DEFAULT_EPISODE_STEPS, clear_scene_cache
 from scenegym.envs.reward import RewardConfig
 from scenegym.scenario import scenario_names
 from scenegym.scene import Scene
@@ -113,15 +115,20 @@ def test_reward_orders_actions(stored_dir: Path) -> None:
     ("field", "mutate", "match"),
     [
         ("scores", lambda a: a["scores"][:-1], "shape"),
-        ("boxes", lambda a: a["boxes"].astype(np.float64), "float32"),
+        ("scores", lambda a: a["scores"][:-1].tolist(), "shape"),
+        ("boxes", lambda a: a["boxes"].astype(np.complex64), "real numbers"),
+        ("boxes", lambda a: a["boxes"] > 0, "real numbers"),
+        ("scores", lambda a: ["high"] * 8, "real numbers"),
+        ("trajectories", lambda a: [[0.0] * 5, [1.0]], "array of numbers"),
         (
             "boxes",
             lambda a: np.where(np.eye(8, 5, dtype=bool), np.nan, a["boxes"]).astype(np.float32),
             "finite",
         ),
+        ("boxes", lambda a: np.where(np.eye(8, 5, dtype=bool), np.nan, a["boxes"]), "finite"),
         ("trajectories", lambda a: np.full_like(a["trajectories"], np.inf), "finite"),
+        ("trajectories", lambda a: np.full(a["trajectories"].shape, 1e300), "float32 range"),
         ("trajectories", lambda a: a["trajectories"][:, :10], "shape"),
-        ("scores", lambda a: a["scores"].tolist(), "numpy array"),
     ],
 )
 def test_malformed_action(stored_dir: Path, field, mutate, match) -> None:
@@ -137,6 +144,36 @@ def test_malformed_action(stored_dir: Path, field, mutate, match) -> None:
     del bad["boxes"]
     with pytest.raises(ValueError, match="keys"):
         env.step(bad)
+
+
+def test_actions_are_cast_to_float32(stored_dir: Path) -> None:
+    """float64 and integer arrays, nested lists and torch tensors score as the float32 action."""
+    torch = pytest.importorskip("torch")
+    env = ScenePredictionEnv(dataset=stored_dir, max_detections=8)
+    _, info = env.reset(seed=0, options={"scene": 0})
+    good = perfect_action(env, info)
+    variants = {
+        "float64": {k: v.astype(np.float64) for k, v in good.items()},
+        "lists": {k: v.tolist() for k, v in good.items()},
+        "tuples": {**good, "scores": tuple(good["scores"].tolist())},
+        "torch": {k: torch.from_numpy(v) for k, v in good.items()},
+        "torch64_grad": {
+            k: torch.tensor(v, dtype=torch.float64, requires_grad=True) for k, v in good.items()
+        },
+        "torch_bf16_scores": {**good, "scores": torch.from_numpy(good["scores"]).bfloat16()},
+        "int_scores": {**good, "scores": good["scores"].astype(np.int64)},  # 0 / 1
+    }
+    env.reset(seed=0, options={"scene": 0})
+    reference = env.step(good)
+    for name, action in variants.items():
+        env.reset(seed=0, options={"scene": 0})
+        assert env.step(action)[1] == reference[1], name
+        env.reset(seed=0, options={"scene": 0})
+        assert_same_rollout([env.step(action)], [reference])
+    # check_action hands back float32 numpy arrays; a float32 array is used as it is
+    det = check_action(variants["torch64_grad"], 8, env.preset.t_future)
+    assert all(type(v) is np.ndarray and v.dtype == np.float32 for v in det.values())
+    assert check_action(good, 8, env.preset.t_future).boxes is good["boxes"]
 
 
 def test_bad_arguments(stored_dir: Path, tmp_path: Path) -> None:
@@ -251,3 +288,161 @@ def test_render_procedural() -> None:
     n_x, n_y = env.unwrapped.preset.grid.shape
     assert img.dtype == np.uint8 and img.shape == (n_x * 2, n_y * 2, 3)
     env.close()
+
+
+def test_reset_seed_picks_the_scene(stored_dir: Path) -> None:
+    """reset(seed=s) is scene s (stored: s % n); unseeded resets then draw the next scenes
+    from np_random, the same sequence every time; options['scene'] wins over the seed."""
+    env = ScenePredictionEnv(dataset=stored_dir, max_detections=4)
+    for s in (0, 1, 2, 7):
+        assert env.reset(seed=s)[1]["scene_index"] == s % 2
+    assert env.reset(seed=1, options={"scene": 0})[1]["scene_index"] == 0
+    sequences = []
+    for _ in range(2):
+        env = ScenePredictionEnv(dataset=stored_dir, max_detections=4)
+        first = env.reset(seed=3)[1]["scene_index"]
+        sequences.append([first] + [env.reset()[1]["scene_index"] for _ in range(8)])
+    assert sequences[0] == sequences[1] and sequences[0][0] == 1
+    assert set(sequences[0]) == {0, 1}  # the unseeded draws visit both scenes
+
+    procedural = ScenePredictionEnv(scenario="roundabout", duration_s=SHORT_S, max_detections=4)
+    _, info = procedural.reset(seed=5)
+    assert info["scene_seed"] == 5 and info["scenario"] == "roundabout"
+    _, info = procedural.reset(seed=5, options={"scene": 6})
+    assert info["scene_seed"] == 6
+
+
+def test_registered_max_episode_steps(stored_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The spec carries max_episode_steps (a default episode's length); episodes still end
+    by `terminated`, and envs with longer episodes say what to pass to gymnasium.make."""
+    assert gymnasium.spec(ENV_ID).max_episode_steps == DEFAULT_EPISODE_STEPS == 200 - 5 - 30 + 1
+    default = gymnasium.make(ENV_ID, scenario="urban", preset="cpu")
+    assert default.spec.max_episode_steps == DEFAULT_EPISODE_STEPS
+    assert default.unwrapped.max_episode_steps == DEFAULT_EPISODE_STEPS
+    assert ScenePredictionEnv(preset="paper").max_episode_steps == 200 - 10 - 30 + 1
+    assert ScenePredictionEnv(duration_s=SHORT_S).max_episode_steps == 2
+    env = gymnasium.make(ENV_ID, dataset=str(stored_dir), max_detections=4)
+    assert env.unwrapped.max_episode_steps == 45 - 5 - 30 + 1  # the longer of 45, 41 frames
+    env.reset(seed=0, options={"scene": 0})
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+    assert (steps, terminated, truncated) == (11, True, False)
+    # Longer scenes than the registered limit: make(..., max_episode_steps=N) fits them, and
+    # an episode cut by the registered TimeLimit makes the next reset say so (here a limit of
+    # 5 steps stands for 166, so that the 11-step stored episodes stand for longer scenes).
+    fitted = gymnasium.make(ENV_ID, duration_s=30.0, max_episode_steps=266)
+    assert fitted.spec.max_episode_steps == 266 == fitted.unwrapped.max_episode_steps
+    monkeypatch.setattr(prediction, "DEFAULT_EPISODE_STEPS", 5)
+    cut = gymnasium.make(ENV_ID, dataset=str(stored_dir), max_detections=4, max_episode_steps=5)
+    cut.reset(seed=0)
+    for _ in range(5):
+        _, _, terminated, truncated, _ = cut.step(cut.action_space.sample())
+    assert (terminated, truncated) == (False, True)
+    with pytest.warns(UserWarning, match="pass max_episode_steps=11"):
+        cut.reset()
+    with warnings.catch_warnings():  # once
+        warnings.simplefilter("error")
+        for _ in range(5):
+            cut.step(cut.action_space.sample())
+        cut.reset()
+
+
+def test_spaces_pickle_small_and_equal() -> None:
+    env = ScenePredictionEnv(scenario="urban", preset="cpu")
+    env.observation_space.seed(4)
+    env.action_space.seed(5)
+    for space in (env.observation_space, env.action_space):
+        data = pickle.dumps(space)
+        assert len(data) < 4000, len(data)  # a plain Box: 7.7 MB for the observation space
+        clone = pickle.loads(data)
+        assert clone == space
+        for name, box in space.items():
+            assert isinstance(clone[name], gymnasium.spaces.Box)
+            assert clone[name].low.flags.writeable and clone[name].low.shape == box.low.shape
+            assert data_equivalence(clone[name].low, box.low, exact=True)
+            assert data_equivalence(clone[name].high, box.high, exact=True)
+            assert np.array_equal(clone[name].bounded_below, box.bounded_below)
+            assert np.array_equal(clone[name].bounded_above, box.bounded_above)
+        assert data_equivalence(clone.sample(), space.sample(), exact=True)  # same RNG state
+    assert len(pickle.dumps(env)) < 100_000
+
+
+def test_dataset_from_a_relative_scenario_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A dataset generated from a relative TOML path opens from any directory: the env reads
+    the scenario from the manifest, not from the file."""
+    work = tmp_path / "work"
+    work.mkdir()
+    toml = (Path(scenegym.__file__).parent / "scenarios" / "roundabout.toml").read_text()
+    (work / "my_roads.toml").write_text(toml)
+    monkeypatch.chdir(work)
+    config = GenerateConfig("my_roads.toml", scenes=1, seed=0, duration_s=SHORT_S)
+    generate_dataset("ds", config, progress=False)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    env = ScenePredictionEnv(dataset=work / "ds", max_detections=4)
+    assert env.scenario == "my_roads"
+    _, info = env.reset(seed=0)
+    assert info["scenario"] == "my_roads" and info["scene_index"] == 0
+    _, info = env.reset(options={"scenario": "my_roads"})
+    _, info = env.reset(options={"scenario": "my_roads.toml"})  # the name it was generated with
+    with pytest.raises(ValueError, match="my_roads"):
+        env.reset(options={"scenario": "urban"})
+
+
+@pytest.mark.parametrize("worker", ["process", "thread"])
+def test_prefetch_changes_nothing_but_the_time(
+    worker: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """prefetch generates the next unseeded resets' scenes in the background; the rollout is
+    exactly the one without it. The thread worker is the one of daemonic processes."""
+    monkeypatch.setattr(scenes, "_WORKER", None)
+    if worker == "thread":
+        monkeypatch.setattr(
+            scenes.multiprocessing,
+            "current_process",
+            lambda: types.SimpleNamespace(daemon=True),
+        )
+    rollouts = []
+    for prefetch in (0, 2):
+        clear_scene_cache()
+        env = ScenePredictionEnv(
+            scenario="roundabout", duration_s=SHORT_S, max_detections=4, prefetch=prefetch
+        )
+        env.action_space.seed(1)
+        trace = [env.reset(seed=9)]
+        if prefetch:
+            pending = dict(scenes._PENDING)
+            assert len(pending) == 2
+            for future in pending.values():
+                assert isinstance(future.result(timeout=120), Scene)  # done in the background
+            worker_obj = scenes._WORKER
+            assert worker_obj is not None and worker_obj.in_thread == (worker == "thread")
+            if worker == "process":
+                assert worker_obj.process.is_alive() and worker_obj.process.daemon
+        for _ in range(2):
+            terminated = False
+            while not terminated:
+                trace.append(env.step(env.action_space.sample()))
+                terminated = trace[-1][2]
+            trace.append(env.reset())
+            if prefetch:  # the scene came from the background worker, not from generation here
+                assert (env.scenario, trace[-1][1]["scene_seed"]) in {k[:2] for k in pending}
+        rollouts.append(trace)
+        if prefetch and worker == "process":  # a dead worker: the reset generates here
+            asked = {k[1] for k in scenes._PENDING}
+            worker_obj.process.kill()
+            worker_obj.process.join(timeout=30)
+            assert env.reset()[1]["scene_seed"] in asked
+            assert scenes._WORKER is not worker_obj  # and a new worker took over
+            assert scenes._WORKER is not None and scenes._WORKER.process.is_alive()
+        env.close()
+        assert not scenes._PENDING  # close cancels what it asked for
+    assert_same_rollout(*rollouts)
+    clear_scene_cache()
+    if scenes._WORKER is not None:
+        scenes._WORKER.tasks.close()  # the worker stops

@@ -101,3 +101,21 @@ def test_evaluate_errors(tmp_path, data_dir, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert main(["--ckpt", str(bad), "--data", str(data_dir)]) == 2
     assert "corrupt" in capsys.readouterr().err
+
+
+def test_evaluate_refuses_a_corrupted_checkpoint(ckpt, data_dir, tmp_path, capsys):
+    """One flipped byte in a weight: exit code 2 and a message naming the file, no metrics."""
+    state = torch.load(ckpt, weights_only=False)
+    weight = max(state["model"].values(), key=lambda t: t.numel())
+    data = bytes(weight.untyped_storage())
+    blob = bytearray(ckpt.read_bytes())
+    at = blob.find(data)
+    assert at >= 0
+    blob[at + len(data) // 2] ^= 0x01
+    bad = tmp_path / "flipped.pt"
+    bad.write_bytes(bytes(blob))
+    out = tmp_path / "metrics.json"
+    assert main(["--ckpt", str(bad), "--data", str(data_dir), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "checksum" in err and "Traceback" not in err
+    assert not out.exists()

@@ -9,13 +9,15 @@ import pytest
 import shapely
 from highway_env.road.lane import CircularLane, SineLane, StraightLane
 
+from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset, scene_seed
 from scenegym.geometry import box_corners
 from scenegym.maps import BLOCK_NAMES, build_map, sample_lane, sample_lane_reference
 from scenegym.maps.builder import l_connector, shift_connector
 from scenegym.maps.lanes import lane_headings
-from scenegym.maps.layers import SLIVER_AREA
-from scenegym.scenario import MapConfig, load_scenario
-from scenegym.scene import MAP_LAYERS
+from scenegym.maps.layers import SLIVER_AREA, fill_small_holes, lane_union
+from scenegym.scenario import MapConfig, load_scenario, scenario_names
+from scenegym.scene import MAP_LAYERS, MapLayers, Structures
+from scenegym.world import build_scene_map
 
 SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge")
 
@@ -68,9 +70,25 @@ def test_shift_connector_keeps_heading_at_both_ends():
     assert abs(lane.heading_at(0)) < 1e-9 and abs(lane.heading_at(lane.length)) < 1e-9
 
 
+def _check_layers_valid(map_layers):
+    """Every layer valid and of its kind; the lane surfaces overlay the drivable region."""
+    layers = map_layers.layers
+    for name in MAP_LAYERS:
+        geom = layers[name]
+        assert shapely.is_valid(geom), (name, shapely.is_valid_reason(geom))
+        kinds = ("Polygon", "MultiPolygon") if name in MapLayers.SURFACES else ("MultiLineString",)
+        assert geom.geom_type in kinds, (name, geom.geom_type)
+    map_layers.validate()
+    drivable, lanes = layers["drivable"], layers["lane_surfaces"]
+    on_road = drivable.intersection(lanes)  # raised a GEOS TopologyException on overlapping lanes
+    assert lanes.area <= drivable.area + 1e-6
+    assert on_road.area == pytest.approx(lanes.area, rel=1e-9, abs=1e-6), "lanes off the road"
+
+
 def _check_map(m, cfg):
     layers = m.layers.layers
     assert set(layers) == set(MAP_LAYERS)
+    _check_layers_valid(m.layers)
     drivable = layers["drivable"]
     assert drivable.is_valid and drivable.geom_type == "Polygon", "drivable must be connected"
     for ring in drivable.interiors:
@@ -119,9 +137,86 @@ def test_every_block_builds_alone(block):
         _check_map(m, cfg)
 
 
+@pytest.mark.parametrize("name", scenario_names())
+def test_every_layer_of_every_scenario_is_valid(name):
+    sc = load_scenario(name)
+    for seed in range(3):
+        m = build_scene_map(sc, seed, duration_s=2.0)
+        _check_layers_valid(m.layers)
+        # The lane surfaces are the union of the lanes: every lane centre is on them.
+        lanes = m.layers.layers["lane_surfaces"]
+        area = sum(info.length * info.width for info in m.lanes.values())
+        assert lanes.area <= area + 1e-6
+        for info in m.lanes.values():
+            s = np.linspace(0.05, info.length - 0.05, 5)
+            pts = sample_lane(info.lane, s, 0.0)
+            assert shapely.contains_xy(lanes, pts[:, 0], pts[:, 1]).all(), info.index
+
+
+def test_map_validate_names_an_invalid_layer():
+    good = build_map(load_scenario("urban").map, 0).layers
+    overlapping = shapely.MultiPolygon([shapely.box(0, 0, 4, 4), shapely.box(2, 0, 6, 4)])
+    bowtie = shapely.Polygon([(0, 0), (4, 4), (4, 0), (0, 4)])
+    short_line = shapely.MultiLineString([[(0, 0), (0, 0)]])
+    for name, geom, match in [
+        ("lane_surfaces", overlapping, "is not a valid MultiPolygon: Self-intersection"),
+        ("parking", bowtie, "is not a valid Polygon"),
+        ("markings", short_line, "is not a valid MultiLineString: Too few points"),
+        ("drivable", shapely.LineString([(0, 0), (1, 0)]), "must be a Polygon or MultiPolygon"),
+        ("centerlines", shapely.box(0, 0, 1, 1), "must be a LineString or MultiLineString"),
+        ("junctions", np.zeros(3), "must be a shapely geometry"),
+    ]:
+        bad = MapLayers({**good.layers, name: geom}, Structures.empty())
+        with pytest.raises(ValueError, match=rf"MapLayers.layers\['{name}'\] {match}"):
+            bad.validate()
+    # Empty layers may be any empty geometry.
+    MapLayers({n: shapely.GeometryCollection() for n in MAP_LAYERS}, Structures.empty()).validate()
+
+
+def test_lane_union_keeps_lanes_that_share_an_edge():
+    # Two lanes of one road (urban, seed 2): their common edge differs by ulps between the two
+    # outlines, and GEOS's floating-point union of them was one lane (the other silently lost).
+    a = [(332.4050250795846, -5.480513061941186), (290.39415006096664, -34.81504356789697)]
+    a += [(288.51287310991535, -32.12080952007485), (330.5237481285333, -2.78627901411907)]
+    b = [(330.5237481285333, -2.7862790141190716), (288.51287310991535, -32.12080952007485)]
+    b += [(286.63159615886406, -29.426575472252736), (328.64247117748204, -0.092044966296956)]
+    rings = [np.array(a), np.array(b)]
+    probes = np.array([[310.46, -18.80], [308.58, -16.11]])  # the two lane centres
+    for pts in (probes, np.array([[0.0, 0.0]])):  # a probe off the lanes forces snap-rounding
+        union = lane_union(rings, pts)
+        assert union.is_valid and union.geom_type == "Polygon"
+        assert union.area == pytest.approx(2 * 168.3735059647, rel=1e-9)
+    assert lane_union([], np.zeros((0, 2))).equals(shapely.MultiPolygon())
+
+
+def test_fill_small_holes_keeps_parts_valid():
+    # A part inside a dropped hole of another would overlap it once the hole is filled.
+    frame = shapely.Polygon(
+        shapely.box(0, 0, 10, 10).exterior.coords, [shapely.box(4, 4, 5, 5).exterior.coords]
+    )
+    island = shapely.box(4.25, 4.25, 4.75, 4.75)
+    out = fill_small_holes(shapely.MultiPolygon([frame, island]), max_area=2.0)
+    assert out.is_valid and out.equals(shapely.box(0, 0, 10, 10))
+    kept = fill_small_holes(shapely.MultiPolygon([frame, island]), max_area=0.5)
+    assert kept.is_valid and len(kept.geoms) == 2 and len(kept.geoms[0].interiors) == 1
+
+
+def test_stored_map_layers_are_valid_and_equal_the_generated(tmp_path):
+    config = GenerateConfig("intersection", scenes=1, seed=3, preset="cpu", duration_s=3.6)
+    generate_dataset(tmp_path / "ds", config, progress=False)
+    stored = open_dataset(tmp_path / "ds").scene(0).map
+    built = build_scene_map(load_scenario("intersection"), scene_seed(3, 0), 3.6).layers
+    _check_layers_valid(stored)
+    for name in MAP_LAYERS:
+        assert shapely.to_wkb(stored.layers[name]) == shapely.to_wkb(built.layers[name]), name
+    np.testing.assert_array_equal(stored.structures.boxes, built.structures.boxes)
+
+
 def test_map_is_deterministic_and_seed_dependent():
     cfg = load_scenario("urban").map
     a, b, c = build_map(cfg, 5), build_map(cfg, 5), build_map(cfg, 6)
+    for name in MAP_LAYERS:
+        assert shapely.to_wkb(a.layers.layers[name]) == shapely.to_wkb(b.layers.layers[name])
     assert a.layers.drivable.equals(b.layers.drivable)
     assert list(a.lanes) == list(b.lanes)
     np.testing.assert_array_equal(a.layers.structures.boxes, b.layers.structures.boxes)

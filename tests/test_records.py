@@ -71,6 +71,68 @@ def test_training_samples_collate_into_a_batch_dict() -> None:
         ).validate()
 
 
+def test_detections_from_action_casts_to_float32() -> None:
+    """float64/int arrays, nested lists and torch tensors (any dtype, with grad) become float32
+    numpy arrays; a float32 numpy array is used as it is."""
+    k, t = 2, 3
+    scores = np.array([0.25, 1.0])
+    boxes = np.arange(10, dtype=np.float64).reshape(k, 5) / 3
+    trajs = np.arange(30, dtype=np.float64).reshape(k, t, 5) / 7
+    want = (scores.astype(np.float32), boxes.astype(np.float32), trajs.astype(np.float32))
+    inputs = [
+        {"scores": scores, "boxes": boxes, "trajectories": trajs},
+        {"scores": scores.tolist(), "boxes": boxes.tolist(), "trajectories": trajs.tolist()},
+        {"scores": tuple(scores), "boxes": boxes, "trajectories": trajs.astype(np.float16)},
+        {
+            "scores": torch.tensor(scores, requires_grad=True),
+            "boxes": torch.from_numpy(boxes).float(),
+            "trajectories": torch.from_numpy(trajs),
+        },
+    ]
+    for action in inputs:
+        det = Detections.from_action(action, k, t).validate()
+        for got, expected in zip(det.values(), want, strict=True):
+            assert type(got) is np.ndarray and got.dtype == np.float32
+            tol = 1e-2 if got.shape == (k, t, 5) and action is inputs[2] else 0
+            np.testing.assert_allclose(got, expected, rtol=tol, atol=tol)
+    ints = Detections.from_action(
+        {"scores": np.array([0, 1]), "boxes": np.ones((k, 5), np.int32), "trajectories": trajs},
+        k,
+        t,
+    )
+    assert ints.scores.dtype == np.float32 and ints.scores.tolist() == [0.0, 1.0]
+    f32 = {"scores": want[0], "boxes": want[1], "trajectories": want[2]}
+    assert Detections.from_action(f32, k, t).boxes is want[1]
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("scores", np.array([np.nan, 0.5]), "finite"),
+        ("scores", [0.5, float("inf")], "finite"),
+        ("boxes", np.full((2, 5), 1e39), "float32 range"),
+        ("boxes", np.zeros((2, 4)), r"shape \[2, 5\]"),
+        ("boxes", [[0.0] * 5, [0.0] * 4], "array of numbers"),  # ragged
+        ("scores", ["a", "b"], "real numbers"),
+        ("scores", np.array([True, False]), "real numbers"),
+        ("scores", np.array([1 + 2j, 0j]), "real numbers"),
+        ("scores", [None, 0.5], "real numbers"),
+        ("scores", 0.5, r"shape \[2\]"),
+        ("trajectories", torch.zeros(2, 2, 5), r"shape \[2, 3, 5\]"),
+        ("trajectories", torch.full((2, 3, 5), float("nan")), "finite"),
+    ],
+)
+def test_detections_from_action_refuses(field: str, value: object, match: str) -> None:
+    action: dict[str, object] = {
+        "scores": np.zeros(2, np.float32),
+        "boxes": np.zeros((2, 5), np.float32),
+        "trajectories": np.zeros((2, 3, 5), np.float32),
+    }
+    action[field] = value
+    with pytest.raises(ValueError, match=rf"action\['{field}'\].*{match}"):
+        Detections.from_action(action, 2, 3)
+
+
 def test_detections_from_action_and_select() -> None:
     k, t = 3, 4
     action = {
@@ -88,6 +150,8 @@ def test_detections_from_action_and_select() -> None:
         Detections.from_action({**action, "boxes": np.zeros((2, 5), np.float32)}, k, t)
     with pytest.raises(ValueError, match=r"action\['scores'\] must be finite"):
         Detections.from_action({**action, "scores": np.full(k, np.nan, np.float32)}, k, t)
+    with pytest.raises(ValueError, match="exactly the keys"):
+        Detections.from_action({k2: v for k2, v in action.items() if k2 != "boxes"}, k, t)
     with pytest.raises(ValueError, match=r"Detections\.trajectories must have shape \[3, \*, 5\]"):
         Detections(det.scores, det.boxes, np.zeros((2, t, 5), np.float32)).validate()
     tensors = Detections(*(torch.from_numpy(v) for v in (det.scores, det.boxes, det.trajectories)))

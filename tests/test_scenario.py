@@ -131,6 +131,18 @@ def test_bad_files_and_names(tmp_path):
         load_scenario(42)  # type: ignore[arg-type]
 
 
+def test_non_utf8_file_is_named(tmp_path):
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ValueError) as err:
+        load_scenario(latin1)
+    msg = str(err.value)
+    assert str(latin1) in msg and "not UTF-8" in msg and "byte 11" in msg
+    utf8 = tmp_path / "utf8.toml"
+    utf8.write_text('name = "caf\xe9"\n', encoding="utf-8")
+    assert load_scenario(utf8).name == "caf\xe9"
+
+
 def test_defaults_are_valid():
     sc = Scenario(name="default")
     assert isinstance(sc.map, MapConfig) and isinstance(sc.traffic, TrafficConfig)

@@ -1,11 +1,13 @@
-"""``agents train``: the CLI, a smoke run on generated data, exact kill-and-resume, non-finite
-losses, DDP with two gloo processes, bf16 and clear errors on missing or corrupt datasets."""
+"""``agents train``: the CLI, a smoke run on generated data, exact kill-and-resume (also after a
+torn metrics line), checkpoint checksums, non-finite losses, DDP with two gloo processes, bf16
+and clear errors on missing or corrupt datasets."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -18,7 +20,17 @@ import tyro
 
 import agents.model.multixnet as mx
 from agents.config import LossConfig, ModelConfig, TrainConfig, is_resumable, resume_mismatch
-from agents.train import NonFiniteLossError, StepSampler, config_from_dict, main, train
+from agents.train import (
+    CheckpointChecksumError,
+    NonFiniteLossError,
+    StepSampler,
+    UnverifiedCheckpointWarning,
+    config_from_dict,
+    load_checkpoint,
+    main,
+    state_digest,
+    train,
+)
 
 
 @pytest.fixture(scope="module")
@@ -174,6 +186,99 @@ def test_kill_and_resume_is_identical(make_cfg, synthetic_batch, tmp_path):
     other = train(make_cfg(tmp_path / "c", seed=1, steps=2), dataset=data, progress=False)
     first = json.loads((tmp_path / "a" / "metrics.jsonl").read_text().splitlines()[1])
     assert {k: v for k, v in other["last"].items()} != {k: first[k] for k in other["last"]}
+
+
+class Killed(Exception):
+    pass
+
+
+def _kill_at_3(step: int, terms: dict) -> None:
+    if step == 3:  # after the step-2 checkpoint: step 3 is lost
+        raise Killed
+
+
+def test_resume_drops_a_torn_last_metrics_line(make_cfg, synthetic_batch, tmp_path):
+    data = SyntheticSamples(synthetic_batch, 4)
+    train(make_cfg(tmp_path / "a"), dataset=data, progress=False)
+    with pytest.raises(Killed):
+        train(make_cfg(tmp_path / "b"), dataset=data, progress=False, callback=_kill_at_3)
+    metrics = tmp_path / "b" / "metrics.jsonl"
+    with metrics.open("a") as f:  # killed while writing the step-4 line
+        f.write('{"step": 4, "lr": 0.00')
+    with pytest.warns(UserWarning, match=r"metrics\.jsonl:4: dropped the torn last line"):
+        train(make_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
+    assert metrics.read_text() == (tmp_path / "a" / "metrics.jsonl").read_text()
+    assert not list((tmp_path / "b").glob(".*tmp*"))
+
+
+def test_resume_refuses_a_corrupt_metrics_line_naming_file_and_line(
+    make_cfg, synthetic_batch, tmp_path
+):
+    data = SyntheticSamples(synthetic_batch, 4)
+    with pytest.raises(Killed):
+        train(make_cfg(tmp_path / "b"), dataset=data, progress=False, callback=_kill_at_3)
+    metrics = tmp_path / "b" / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    lines[1] = lines[1][:10] + "#" + lines[1][11:]
+    metrics.write_text("".join(ln + "\n" for ln in lines))
+    before = metrics.read_text()
+    with pytest.raises(ValueError, match=rf"{re.escape(str(metrics))}:2: not a JSON line"):
+        train(make_cfg(tmp_path / "b", resume=True), dataset=data, progress=False)
+    assert metrics.read_text() == before  # left as it was
+
+
+def _flip_a_weight_byte(path: Path) -> str:
+    """Flip one byte inside the data of the largest model tensor; return the tensor's name."""
+    state = torch.load(path, weights_only=False)
+    name, weight = max(state["model"].items(), key=lambda kv: kv[1].numel())
+    blob = bytearray(path.read_bytes())
+    data = bytes(weight.untyped_storage())  # as stored (channels-last weights are permuted)
+    at = blob.find(data)
+    assert at >= 0 and blob.find(data, at + 1) < 0
+    blob[at + len(data) // 2 + 1] ^= 0x40
+    path.write_bytes(bytes(blob))
+    return name
+
+
+def test_checkpoint_checksum_catches_a_flipped_byte(make_cfg, synthetic_batch, tmp_path):
+    train(
+        make_cfg(tmp_path / "a", steps=2),
+        dataset=SyntheticSamples(synthetic_batch, 2),
+        progress=False,
+    )
+    path = tmp_path / "a" / "checkpoint.pt"
+    good = load_checkpoint(path)
+    assert good["checksum"] == f"sha256:{state_digest(good)}"
+    name = _flip_a_weight_byte(path)
+    raw = torch.load(path, weights_only=False)  # torch itself does not notice
+    assert not torch.equal(raw["model"][name], good["model"][name])
+    with pytest.raises(CheckpointChecksumError, match=rf"{re.escape(str(path))}.*checksum"):
+        load_checkpoint(path)
+
+
+def test_checkpoint_without_checksum_loads_with_a_warning(make_cfg, synthetic_batch, tmp_path):
+    train(
+        make_cfg(tmp_path / "a", steps=2),
+        dataset=SyntheticSamples(synthetic_batch, 2),
+        progress=False,
+    )
+    path = tmp_path / "a" / "checkpoint.pt"
+    state = torch.load(path, weights_only=False)
+    del state["checksum"]
+    old = tmp_path / "old.pt"
+    torch.save(state, old)
+    with pytest.warns(UnverifiedCheckpointWarning, match=re.escape(str(old))):
+        loaded = load_checkpoint(old)
+    assert loaded["step"] == 2
+
+
+def test_resume_refuses_a_corrupt_checkpoint(make_cfg, synthetic_batch, tmp_path):
+    data = SyntheticSamples(synthetic_batch, 2)
+    train(make_cfg(tmp_path / "a", steps=2), dataset=data, progress=False)
+    path = tmp_path / "a" / "checkpoint.pt"
+    _flip_a_weight_byte(path)
+    with pytest.raises(CheckpointChecksumError, match=re.escape(str(path))):
+        train(make_cfg(tmp_path / "a", steps=4, resume=True), dataset=data, progress=False)
 
 
 def test_resume_refuses_a_different_config(make_cfg, synthetic_batch, tmp_path):

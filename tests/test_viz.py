@@ -566,8 +566,13 @@ def test_rerun_recorder_reads_actions_as_the_env_does(
     }
     with pytest.raises(ValueError, match="keys"):
         env.step(aliased)
-    with pytest.raises(ValueError, match="trajectories"):
-        env.step({**action, "trajectories": action["trajectories"].astype(np.float64)})
+    nan = action["trajectories"].astype(np.float64)
+    nan[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match=r"trajectories.*finite"):
+        env.step({**action, "trajectories": nan})
+    # what the env accepts, the recorder accepts: float64 arrays and lists are cast to float32
+    env.step({**action, "trajectories": action["trajectories"].astype(np.float64)})
+    env.step({k: v.tolist() for k, v in action.items()})
     env.close()
     with pytest.raises(ValueError, match="max_detections"):
         RerunRecorder(gymnasium.make("CartPole-v1"), tmp_path / "b.rrd")

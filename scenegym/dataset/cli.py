@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from types import FrameType
 from typing import Annotated, Literal
 
 from scenegym import cli_support
@@ -13,7 +18,6 @@ from scenegym.dataset.errors import DatasetError, ShardError
 from scenegym.dataset.manifest import GenerateConfig
 from scenegym.dataset.reader import open_dataset
 from scenegym.dataset.writer import generate_dataset
-from scenegym.scenario import load_scenario
 
 __all__ = ["GenerateArgs", "InfoArgs", "generate_main", "info_main"]
 
@@ -23,13 +27,15 @@ class GenerateArgs:
     """Generate scenes and write them as Parquet shards plus manifest.json.
 
     The same arguments give byte-identical shards whatever --workers or --backend; re-running
-    completes an interrupted directory and does nothing to a complete one.
+    completes an interrupted directory and does nothing to a complete one. A directory is tied to
+    its arguments and to the content of its scenario: another config, or an edited scenario file,
+    is refused (naming what differs) rather than mixed in.
     """
 
     scenario: Annotated[str, cli_support.conf.arg(metavar="NAME")]
     """Scenario name (scenarios/NAME.toml) or path."""
     scenes: Annotated[int, cli_support.conf.arg(metavar="N")]
-    """Number of scenes."""
+    """Number of scenes (at most 10000000)."""
     seed: Annotated[int, cli_support.conf.arg(metavar="S")]
     """Dataset seed (>= 0)."""
     out: Annotated[str, cli_support.conf.arg(metavar="DIR")]
@@ -46,7 +52,8 @@ class GenerateArgs:
     scenes_per_shard: int = 8
     """Scenes per shard."""
     duration: float = 20.0
-    """Scene length [s]."""
+    """Scene length [s]: at least T_h + T_f + 1 frames of the preset (3.6 s cpu, 4.1 s paper), at
+    most 600 s."""
     quiet: bool = False
     """No progress bar."""
 
@@ -63,10 +70,41 @@ class InfoArgs:
     """Print the summary as one JSON object."""
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived during ``generate`` (a BaseException, like KeyboardInterrupt, so that no
+    ``except Exception`` on the way swallows it)."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """Turn SIGTERM into ``Terminated`` in the main thread, so the pool is stopped and the command
+    exits cleanly; a second SIGTERM kills at once (the workers then die with the parent)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @cli_support.returns_exit_code
 def generate_main(argv: list[str] | None = None) -> int:
-    """Entry point of ``scenegym generate``; returns the exit code (0 ok, 2 bad input)."""
+    """Entry point of ``scenegym generate``; returns the exit code.
+
+    Exit codes: 0 ok, 1 a write failed (disk full...), 2 bad input (arguments, scenario, --out),
+    130 interrupted (Ctrl-C), 143 terminated (SIGTERM); the last two stop the workers, and
+    re-running the same command completes the directory.
+    """
     args = cli_support.parse(GenerateArgs, argv, prog="scenegym generate")
+    prog = "scenegym generate"
+    stopped = f"the workers were stopped; re-run the same command to complete {args.out!r}"
     try:
         config = GenerateConfig(
             scenario=args.scenario,
@@ -76,19 +114,31 @@ def generate_main(argv: list[str] | None = None) -> int:
             scenes_per_shard=args.scenes_per_shard,
             duration_s=args.duration,
         )
-        load_scenario(config.scenario)  # an unknown scenario fails before --out is touched
         t0 = time.perf_counter()
-        result = generate_dataset(
-            args.out,
-            config,
-            workers=args.workers,
-            backend=args.backend,
-            ray_address=args.ray_address,
-            progress=not args.quiet,
-        )
+        with _sigterm_raises():  # every argument is checked before --out is touched
+            result = generate_dataset(
+                args.out,
+                config,
+                workers=args.workers,
+                backend=args.backend,
+                ray_address=args.ray_address,
+                progress=not args.quiet,
+            )
+    except Terminated:
+        print(f"{prog}: terminated (SIGTERM); {stopped}", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; {stopped}", file=sys.stderr)
+        return 128 + signal.SIGINT
     except (ValueError, FileNotFoundError) as e:
-        print(f"scenegym generate: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        where = f" ({e.filename})" if e.filename else ""
+        print(
+            f"{prog}: error: writing {args.out!r} failed: {e.strerror or e}{where}", file=sys.stderr
+        )
+        return 1
     totals = result.manifest["totals"]
     if result.status == "complete":
         print(

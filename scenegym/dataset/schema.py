@@ -348,6 +348,7 @@ def scene_to_tables(
     ``timings``, if given, gets the seconds spent casting the LiDAR added under ``"lidar"``.
     """
     scene.validate()
+    scene.map.validate()  # an invalid geometry is never stored
     return _frames_table(scene, scene_id, timings), _maps_table(scene, scene_id)
 
 

@@ -5,15 +5,28 @@ The unit of work is a shard (``scenes_per_shard`` consecutive scenes). A shard d
 written to a temporary name then renamed, so shards are byte-identical whatever the number of
 workers or the backend, and a killed run can be completed by running it again. The manifest is
 written last: its presence marks a complete dataset.
+
+Before anything is written every argument is checked and the scenario resolved; the plan marker
+then records the directory's identity (the config and the scenario's resolved content), and a
+re-run with another identity is refused, naming what differs. Workers run the resolved scenario,
+not its file, so editing the file during a run changes nothing. Pool workers die with the
+process that started them (``PR_SET_PDEATHSIG`` on Linux, and a thread watching the parent).
 """
 
 from __future__ import annotations
 
 import collections
+import concurrent.futures
+import contextlib
+import ctypes
 import dataclasses
+import importlib.util
 import json
+import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -29,11 +42,16 @@ from scenegym.dataset.manifest import (
     MANIFEST_NAME,
     PLAN_NAME,
     GenerateConfig,
+    differences,
     dumps,
+    identity,
     read_manifest,
+    read_plan,
     scene_seed,
     sha256_file,
+    shard_name,
     shard_paths,
+    summarize_differences,
     write_atomic,
 )
 from scenegym.dataset.schema import (
@@ -49,7 +67,8 @@ from scenegym.dataset.schema import (
     scene_to_tables,
     write_parquet_bytes,
 )
-from scenegym.scenario import load_scenario
+from scenegym.progress import progress as progress_bar
+from scenegym.scenario import Scenario, load_scenario
 from scenegym.scene import ACTOR_CLASSES, Scene
 from scenegym.version import __version__
 from scenegym.world import generate_scene
@@ -64,6 +83,8 @@ __all__ = [
 ]
 
 BACKENDS = ("local", "ray")
+#: Shards queued per worker beyond the one it runs (bounds memory for huge datasets).
+_QUEUED_PER_WORKER = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,13 +161,21 @@ def encode_shard(
 
 
 def generate_shard_scenes(
-    config: GenerateConfig, shard: int, timings: dict[str, float] | None = None
+    config: GenerateConfig,
+    shard: int,
+    timings: dict[str, float] | None = None,
+    *,
+    scenario: Scenario | None = None,
 ) -> Iterable[tuple[int, Scene]]:
-    """Generate the scenes of ``shard`` lazily (one at a time, to bound memory)."""
+    """Generate the scenes of ``shard`` lazily (one at a time, to bound memory).
+
+    ``scenario`` is the resolved ``config.scenario`` (loaded now if None).
+    """
+    resolved = load_scenario(config.scenario) if scenario is None else scenario
     for index in config.shard_scenes(shard):
         t0 = time.perf_counter()
         scene = generate_scene(
-            config.scenario,
+            resolved,
             seed=scene_seed(config.seed, index),
             preset=config.preset,
             duration_s=config.duration_s,
@@ -172,18 +201,22 @@ def write_shard(
     config: GenerateConfig | dict[str, Any],
     shard: int,
     timings: dict[str, float] | None = None,
+    *,
+    scenario: Scenario | None = None,
 ) -> bool:
     """Generate and write shard ``shard`` of ``root`` unless it is already there.
 
     Idempotent: both files are written to temporary names and renamed (maps first, so the frames
-    file marks the shard as done). Returns True if it wrote the shard.
+    file marks the shard as done). ``scenario`` is the resolved ``config.scenario`` (loaded now
+    if None). Returns True if it wrote the shard.
     """
     if isinstance(config, dict):
         config = GenerateConfig.from_dict(config)
     frames_path, maps_path = shard_paths(Path(root), shard)
     if _shard_complete(frames_path, maps_path):
         return False
-    frames_bytes, maps_bytes = encode_shard(generate_shard_scenes(config, shard, timings), timings)
+    scenes = generate_shard_scenes(config, shard, timings, scenario=scenario)
+    frames_bytes, maps_bytes = encode_shard(scenes, timings)
     t0 = time.perf_counter()
     write_atomic(maps_path, maps_bytes)
     write_atomic(frames_path, frames_bytes)
@@ -215,20 +248,23 @@ def _shard_entry(root: Path, config: GenerateConfig, shard: int) -> dict[str, An
     }
 
 
-def _scenario_config(name: str) -> dict[str, Any] | None:
-    scenario = load_scenario(name)
-    if dataclasses.is_dataclass(scenario):
-        return json.loads(json.dumps(dataclasses.asdict(scenario), default=str))
-    return None
+def _scenario_config(scenario: str | Scenario) -> dict[str, Any]:
+    """The resolved content of a scenario as JSON values (part of a directory's identity)."""
+    resolved = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    return json.loads(json.dumps(dataclasses.asdict(resolved), default=str))
 
 
-def _build_manifest(root: Path, config: GenerateConfig) -> dict[str, Any]:
+def _build_manifest(
+    root: Path, config: GenerateConfig, scenario_config: dict[str, Any] | None = None
+) -> dict[str, Any]:
     shards = [_shard_entry(root, config, k) for k in range(config.n_shards)]
+    if scenario_config is None:
+        scenario_config = _scenario_config(config.scenario)
     return {
         "format": FORMAT_NAME,
         "schema_version": SCHEMA_VERSION,
         "config": config.to_dict(),
-        "scenario_config": _scenario_config(config.scenario),
+        "scenario_config": scenario_config,
         "writer": {"scenegym": __version__, "pyarrow": pa.__version__},
         "totals": {
             "scenes": config.scenes,
@@ -239,25 +275,69 @@ def _build_manifest(root: Path, config: GenerateConfig) -> dict[str, Any]:
     }
 
 
+def _is_temporary(name: str) -> bool:
+    return name.startswith(".") and ".tmp-" in name
+
+
 def _clean_temporaries(root: Path) -> None:
     for sub in ("frames", "maps", "."):
         d = root / sub
         if d.is_dir():
             for p in d.iterdir():
-                if p.name.startswith(".") and ".tmp-" in p.name:
+                if _is_temporary(p.name):
                     p.unlink(missing_ok=True)
 
 
-def _prepare(root: Path, config: GenerateConfig) -> str | None:
-    """Check ``root`` against ``config``; returns ``"complete"`` if there is nothing to do."""
-    if root.exists() and not root.is_dir():
-        raise DatasetError(f"--out {str(root)!r} exists and is not a directory")
+def _has_shards(root: Path) -> bool:
+    """Whether any shard file (complete or not, temporaries aside) is under ``root``."""
+    for sub in ("frames", "maps"):
+        d = root / sub
+        if d.is_dir() and any(not _is_temporary(p.name) for p in d.iterdir()):
+            return True
+    return False
+
+
+def _check_out(root: Path) -> None:
+    """Refuse an ``out`` that cannot be a directory, before anything is written."""
+    try:
+        if root.exists():
+            if not root.is_dir():
+                raise DatasetError(f"--out {str(root)!r} exists and is not a directory")
+            return
+        ancestor = root.absolute().parent
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+    except OSError as e:
+        raise DatasetError(f"--out {str(root)!r} cannot be used: {e.strerror or e}") from None
+    if not ancestor.is_dir():
+        raise DatasetError(
+            f"--out {str(root)!r} cannot be created: {str(ancestor)!r} is a file, not a directory"
+        )
+
+
+def _refusal(root: Path, kind: str, lines: list[str], advice: str) -> DatasetError:
+    return DatasetError(
+        f"--out {str(root)!r} {kind} generated with other settings: "
+        f"{summarize_differences(lines)}; {advice}"
+    )
+
+
+def _prepare(root: Path, config: GenerateConfig, scenario_config: dict[str, Any]) -> str | None:
+    """Check ``root`` against ``config`` and the scenario's content, then create it and write its
+    plan; returns ``"complete"`` if there is nothing to do (then nothing is written)."""
+    _check_out(root)
+    current = identity(config, scenario_config)
+    delete = f"or delete {str(root)!r} to regenerate it with these settings"
     if (root / MANIFEST_NAME).exists():
         manifest = read_manifest(root)
-        if manifest["config"] != config.to_dict():
-            raise DatasetError(
-                f"{str(root)!r} already holds a dataset generated with {manifest['config']}, "
-                f"not {config.to_dict()}; choose another --out"
+        recorded = {
+            "config": manifest.get("config"),
+            "scenario_config": manifest.get("scenario_config"),
+        }
+        lines = differences(recorded, current)
+        if lines:
+            raise _refusal(
+                root, "already holds a dataset", lines, f"choose another --out, {delete}"
             )
         for shard in manifest["shards"]:
             for key, size_key in (("frames", "bytes"), ("maps", "map_bytes")):
@@ -267,62 +347,137 @@ def _prepare(root: Path, config: GenerateConfig) -> str | None:
                         f"{str(root)!r} is a complete dataset whose shard {shard[key]} is missing "
                         f"or was modified; run 'scenegym info {root}' and regenerate it elsewhere"
                     )
-        (root / PLAN_NAME).unlink(missing_ok=True)  # left by a run killed after the manifest
+        with contextlib.suppress(OSError):  # left by a run killed after the manifest
+            (root / PLAN_NAME).unlink(missing_ok=True)
         return "complete"
-    plan_path = root / PLAN_NAME
-    if plan_path.exists():
-        try:
-            plan = json.loads(plan_path.read_text())
-        except json.JSONDecodeError:
-            plan = None
-        if plan is not None and plan.get("config") != config.to_dict():
+    plan = read_plan(root)
+    if plan is not None and _has_shards(root):
+        if "scenario_config" not in plan or "config" not in plan:
             raise DatasetError(
-                f"{str(root)!r} holds a partial dataset started with {plan.get('config')}, "
-                f"not {config.to_dict()}; re-run with those arguments or choose another --out"
+                f"--out {str(root)!r} holds a partial dataset whose plan does not record the "
+                "scenario's content (written by an older scenegym, or damaged), so its shards "
+                f"cannot be checked against these settings; choose another --out, {delete}"
             )
-    elif root.exists() and any(root.iterdir()):
+        lines = differences(plan, current)
+        if lines:
+            raise _refusal(
+                root,
+                "holds a partial dataset",
+                lines,
+                f"re-run with the settings it was started with to complete it, choose another "
+                f"--out, {delete}",
+            )
+    elif plan is None and root.exists() and any(root.iterdir()):
         raise DatasetError(
             f"--out {str(root)!r} is a non-empty directory that is not a scenegym dataset; "
             "choose an empty or new directory"
         )
-    root.mkdir(parents=True, exist_ok=True)
-    write_atomic(plan_path, dumps({"format": FORMAT_NAME, "config": config.to_dict()}))
+    # A plan without shards (a run stopped before its first shard) is simply replaced.
+    record = {"format": FORMAT_NAME, **current}
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        write_atomic(root / PLAN_NAME, dumps(record))
+    except OSError as e:
+        where = f" ({e.filename})" if e.filename and str(e.filename) != str(root) else ""
+        raise DatasetError(
+            f"--out {str(root)!r} cannot be created or written: {e.strerror or e}{where}"
+        ) from None
     _clean_temporaries(root)
     return None
 
 
-def _ray_task(root: str, config: dict[str, Any], shard: int) -> int:
-    write_shard(root, config, shard)
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """Pool worker start-up: die with the parent, leave Ctrl-C to it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+    if os.getppid() != parent:  # the parent died before the death signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+def _stop_pool(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Cancel what is queued and terminate the workers now (an error or a signal)."""
+    procs = list((pool._processes or {}).values())  # taken before shutdown forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+
+
+def _ray_task(root: str, config: dict[str, Any], shard: int, scenario: Scenario) -> int:
+    write_shard(root, config, shard, scenario=scenario)
     return shard
 
 
 def _run_local(
     root: Path,
     config: GenerateConfig,
+    scenario: Scenario,
     todo: list[int],
     workers: int,
     advance: Callable[[int], None],
 ) -> None:
-    if workers == 1 or len(todo) == 1:
+    size = min(workers, len(todo))
+    if size <= 1:
         for k in todo:
-            write_shard(root, config, k)
+            write_shard(root, config, k, scenario=scenario)
             advance(k)
         return
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
     # spawn: the parent may hold threads (torch, numba) that fork would copy in a broken state.
-    ctx = mp.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-        futures = {pool.submit(write_shard, str(root), config.to_dict(), k): k for k in todo}
-        for fut in cf.as_completed(futures):
-            fut.result()
-            advance(futures[fut])
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=size,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
+    )
+    try:
+        shards = iter(todo)
+        pending: dict[concurrent.futures.Future[bool], int] = {}
+
+        def submit() -> None:
+            k = next(shards, None)
+            if k is not None:
+                fut = pool.submit(write_shard, str(root), config.to_dict(), k, scenario=scenario)
+                pending[fut] = k
+
+        for _ in range(size * (1 + _QUEUED_PER_WORKER)):
+            submit()
+        while pending:
+            done, _ = concurrent.futures.wait(
+                pending, return_when=concurrent.futures.FIRST_COMPLETED
+            )
+            for fut in sorted(done, key=pending.__getitem__):
+                fut.result()
+                advance(pending.pop(fut))
+                submit()
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_ray(
     root: Path,
     config: GenerateConfig,
+    scenario: Scenario,
     todo: list[int],
     workers: int,
     address: str | None,
@@ -330,8 +485,8 @@ def _run_ray(
 ) -> None:
     try:
         import ray
-    except ImportError:
-        raise DatasetError("backend 'ray' needs ray: pip install 'scenegym[ray]'") from None
+    except ImportError as e:  # installed (checked before anything was written) but broken
+        raise DatasetError(f"backend 'ray' could not import ray: {e}") from None
     started = False
     if not ray.is_initialized():
         if address:
@@ -341,15 +496,43 @@ def _run_ray(
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=3)(_ray_task)
-        pending = {task.remote(str(root), config.to_dict(), k): k for k in todo}
+        cpus = int(ray.cluster_resources().get("CPU", workers))
+        shards = iter(todo)
+        pending: dict[Any, int] = {}
+
+        def submit() -> None:
+            k = next(shards, None)
+            if k is not None:
+                pending[task.remote(str(root), config.to_dict(), k, scenario)] = k
+
+        for _ in range(max(cpus, 1) * (1 + _QUEUED_PER_WORKER)):
+            submit()
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 ray.get(ref)
                 advance(pending.pop(ref))
+                submit()
     finally:
         if started:
             ray.shutdown()
+
+
+def _remaining_shards(root: Path, config: GenerateConfig) -> list[int]:
+    """Shards not yet complete under ``root``: one listing per folder, and the footers of only
+    the shards present (so that a fresh run of millions of shards starts at once)."""
+    present = []
+    for sub in ("frames", "maps"):
+        d = root / sub
+        present.append(set(os.listdir(d)) if d.is_dir() else set())
+    frames_names, maps_names = present
+    todo = []
+    for k in range(config.n_shards):
+        name = shard_name(k)
+        if name in frames_names and name in maps_names and _shard_complete(*shard_paths(root, k)):
+            continue
+        todo.append(k)
+    return todo
 
 
 def generate_dataset(
@@ -364,36 +547,53 @@ def generate_dataset(
     """Generate (or complete) the dataset directory ``out``.
 
     Args:
-        out: the dataset directory (created if needed). A complete directory with the same
-            config is left alone; a partial one is completed; anything else is refused.
+        out: the dataset directory (created if needed). A complete directory of the same config
+            and scenario content is left alone; a partial one is completed; anything else (another
+            config, an edited scenario file, a foreign directory) is refused.
         config: what to generate.
         workers: processes (local) or CPUs of the local Ray instance; does not change the bytes.
         backend: ``"local"`` (a process pool) or ``"ray"`` (one Ray task per shard; on a cluster
             ``out`` must be on a filesystem every node sees).
         ray_address: address of a running Ray cluster (``ray.init(address=...)``); None starts a
             local instance with ``workers`` CPUs.
-        progress: show a tqdm bar (scenes) on stderr.
+        progress: show a progress bar (scenes) on stderr.
+
+    Every argument is checked, and the scenario resolved, before anything is written.
 
     Raises:
-        ValueError: bad ``workers`` or ``backend``.
-        DatasetError: ``out`` holds something else.
+        ValueError: bad ``workers``, ``backend`` or ``config`` (a scene too short for a training
+            sample, an unknown or invalid scenario), the message naming the field.
+        DatasetError: ``out`` cannot be created or written, holds something else, or holds a
+            dataset of another config or scenario content (the message names what differs).
     """
     if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        raise ValueError(f"backend (--backend) must be one of {list(BACKENDS)}, got {backend!r}")
+    integral = isinstance(workers, (int, np.integer)) or (
+        isinstance(workers, float) and workers.is_integer()
+    )
+    if isinstance(workers, bool) or not integral or workers < 1:
+        raise ValueError(f"workers (--workers) must be a positive integer, got {workers!r}")
+    workers = int(workers)
+    if not isinstance(config, GenerateConfig):
+        raise ValueError(f"config must be a GenerateConfig, got {type(config).__name__}")
+    config.check_generate()
+    scenario = load_scenario(config.scenario)
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise DatasetError("backend 'ray' needs ray: pip install 'scenegym[ray]'")
+    scenario_config = _scenario_config(scenario)
     root = Path(out)
-    if _prepare(root, config) == "complete":
+    if _prepare(root, config, scenario_config) == "complete":
         return GenerateResult("complete", (), read_manifest(root))
-    todo = [k for k in range(config.n_shards) if not _shard_complete(*shard_paths(root, k))]
-    from tqdm.auto import tqdm
-
-    done_scenes = config.scenes - sum(len(config.shard_scenes(k)) for k in todo)
-    with tqdm(
+    todo = _remaining_shards(root, config)
+    remaining = set(todo)
+    done_scenes = sum(
+        len(config.shard_scenes(k)) for k in range(config.n_shards) if k not in remaining
+    )
+    with progress_bar(
         total=config.scenes,
         initial=done_scenes,
         unit="scene",
-        desc=f"generate {config.scenario}",
+        desc=f"generate {Path(config.scenario).stem}",
         disable=not progress,
         file=sys.stderr,
     ) as bar:
@@ -402,10 +602,10 @@ def generate_dataset(
             bar.update(len(config.shard_scenes(k)))
 
         if backend == "local":
-            _run_local(root, config, todo, int(workers), advance)
-        else:
-            _run_ray(root, config, todo, int(workers), ray_address, advance)
-    manifest = _build_manifest(root, config)
+            _run_local(root, config, scenario, todo, workers, advance)
+        elif todo:
+            _run_ray(root, config, scenario, todo, workers, ray_address, advance)
+    manifest = _build_manifest(root, config, scenario_config)
     write_atomic(root / MANIFEST_NAME, dumps(manifest))
     (root / PLAN_NAME).unlink(missing_ok=True)
     return GenerateResult("generated", tuple(todo), manifest)

@@ -8,7 +8,7 @@ reward scores the action against the frame's ground truth (``RewardConfig`` docu
 
 from __future__ import annotations
 
-import collections
+import copy
 import math
 import os
 from typing import Any
@@ -21,47 +21,36 @@ from scenegym.bev import BEV_MAP_LAYERS, featurize
 from scenegym.dataset.reader import open_dataset
 from scenegym.envs.render import render_bev
 from scenegym.envs.reward import RewardConfig, check_action, score_action
+from scenegym.envs.scenes import clear_scene_cache, generated_scene, prefetch
+from scenegym.envs.spaces import CompactBox
 from scenegym.presets import Preset, get_preset
 from scenegym.records import Detections, Targets
 from scenegym.scenario import load_scenario
 from scenegym.scene import Scene
 from scenegym.sweeps import SweepHistory
 from scenegym.targets import make_targets, sample_frames
-from scenegym.world import generate_scene
+from scenegym.world import n_frames_for
 
-__all__ = ["ScenePredictionEnv", "clear_scene_cache"]
+__all__ = ["DEFAULT_EPISODE_STEPS", "ScenePredictionEnv", "clear_scene_cache", "episode_steps"]
 
 ObsType = dict[str, Any]  # "lidar", "map", "drivable": uint8 arrays
-ActType = dict[str, Any]  # "scores", "boxes", "trajectories": float32 arrays
+ActType = dict[str, Any]  # "scores", "boxes", "trajectories": real arrays, read as float32
 
 MAX_LENGTH = 30.0  # [m] bound of a detection's length in the action space
 MAX_WIDTH = 6.0  # [m]
 TRAJ_MARGIN = 150.0  # [m] how far beyond the grid a waypoint may lie (3 s at 50 m/s)
+DEFAULT_DURATION_S = 20.0  # [s] length of generated scenes
 
 
-#: Generated scenes by ``(scenario, seed, preset, duration_s)``, shared by the envs of a process.
-#: Generation is deterministic in that key, so reusing a scene changes nothing but the time:
-#: ``check_env`` and ``reset(seed=s)`` loops regenerate the same scene many times otherwise.
-_SCENE_CACHE: collections.OrderedDict[tuple[Any, ...], Scene] = collections.OrderedDict()
-SCENE_CACHE_SIZE = 8
+def episode_steps(n_frames: int, preset: str | Preset = "cpu") -> int:
+    """Steps of an episode on a scene of ``n_frames`` frames: ``F - T_h - T_f + 1`` (or 0)."""
+    p = get_preset(preset)
+    return len(sample_frames(n_frames, p.t_history, p.t_future))
 
 
-def clear_scene_cache() -> None:
-    """Forget the generated scenes kept for reuse (e.g. to time or test generation itself)."""
-    _SCENE_CACHE.clear()
-
-
-def _generated_scene(scenario: str, seed: int, preset: str, duration_s: float) -> Scene:
-    key = (scenario, seed, preset, duration_s)
-    scene = _SCENE_CACHE.get(key)
-    if scene is None:
-        scene = generate_scene(scenario, seed=seed, preset=preset, duration_s=duration_s)
-        _SCENE_CACHE[key] = scene
-        while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
-            _SCENE_CACHE.popitem(last=False)
-    else:
-        _SCENE_CACHE.move_to_end(key)
-    return scene
+#: Steps of an episode of the default env (a generated 20 s scene at the ``cpu`` preset: 166),
+#: registered as ``max_episode_steps`` of ``scenegym/ScenePrediction-v0``.
+DEFAULT_EPISODE_STEPS = episode_steps(n_frames_for(DEFAULT_DURATION_S), "cpu")
 
 
 class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
@@ -73,11 +62,28 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
 
     Action (``spaces.Dict`` of float32 Boxes), ego frame of the observed frame:
         ``scores [K]`` in [0, 1], ``boxes [K, 5]`` ``(x, y, l, w, theta)``,
-        ``trajectories [K, T_f, 5]`` the boxes at t = 1..T_f. A malformed action (missing key,
-        wrong shape or dtype, NaN or inf) raises ``ValueError`` naming the field.
+        ``trajectories [K, T_f, 5]`` the boxes at t = 1..T_f. Any real-valued arrays of these
+        shapes are accepted and cast to float32 (numpy arrays of any integer or float dtype,
+        nested lists, torch tensors on any device); a malformed action (missing or extra key,
+        non-numeric values, wrong shape, NaN or inf) raises ``ValueError`` naming the field
+        (``scenegym.records.Detections.from_action``).
 
-    Episode: frames ``T_h-1 .. F-1-T_f`` of one scene (those with a full history and future);
-    ``terminated`` after the last; never ``truncated``.
+    Episode: frames ``T_h-1 .. F-1-T_f`` of one scene (those with a full history and future),
+    ``episode_steps(F, preset)`` steps; ``terminated`` after the last. The env never truncates;
+    ``gymnasium.make`` adds ``TimeLimit(DEFAULT_EPISODE_STEPS)``, the registered
+    ``max_episode_steps`` (166: a default 20 s scene at the ``cpu`` preset), which never cuts
+    a default episode short (its last step is both terminated and truncated). Episodes of longer
+    scenes (``self.max_episode_steps`` above 166) need
+    ``gymnasium.make(..., max_episode_steps=env.unwrapped.max_episode_steps)`` (or ``-1``);
+    a reset after an episode cut at 166 steps warns once.
+
+    Scenes: ``reset(seed=s)`` starts on scene ``s`` (generated with seed ``s``; with
+    ``dataset``, stored scene ``s % n`` of ``n``) and seeds ``np_random`` with ``s``; a
+    ``reset()`` without a seed draws the next scene from ``np_random`` (a generation seed in
+    ``[0, 2**31 - 1)``, or a stored index), so ``reset(seed=s)`` followed by unseeded resets
+    replays the same scenes every time. ``options={"scene": i}`` picks the scene instead (it
+    wins over ``seed``, which still seeds ``np_random``). Every reset draws one number from
+    ``np_random``, used or not.
 
     ``info`` (reset and step) holds ``gt`` for the observed frame: ``boxes [A_MAX, 5]``,
     ``future [A_MAX, T_f, 5]``, ``future_valid``, ``inside`` (I*), ``valid``, ``classes``, ``ids``,
@@ -97,6 +103,17 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         reward: scoring of an action; default ``RewardConfig()``.
         verify_dataset: check the shard checksums of ``dataset`` at construction (a corrupted
             shard raises ``scenegym.dataset.ChecksumError`` naming it).
+        prefetch: generate the scenes of the next ``prefetch`` unseeded resets in the
+            background (a worker subprocess; a thread inside a daemonic process such as an
+            ``AsyncVectorEnv`` worker) so that those resets need not wait 5-10 s for generation.
+            Prefetched scenes are the scenes those resets would generate (generation is
+            deterministic): nothing but the time changes. Procedural episodes only. A script
+            using it needs the ``if __name__ == "__main__":`` guard of multiprocessing.
+
+    Attributes:
+        max_episode_steps: steps of the longest episode (procedural: every episode; stored:
+            the longest of the dataset's scenes).
+        scenario: the scenario name (with ``dataset``, the manifest's; its TOML is not read).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -108,9 +125,10 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         dataset: str | os.PathLike[str] | None = None,
         max_detections: int = 32,
         render_mode: str | None = None,
-        duration_s: float = 20.0,
+        duration_s: float = DEFAULT_DURATION_S,
         reward: RewardConfig | None = None,
         verify_dataset: bool = True,
+        prefetch: int = 0,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -123,6 +141,12 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
             raise ValueError(f"max_detections must be a positive integer, got {max_detections}")
         if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)):
             raise ValueError(f"duration_s must be a finite number [s], got {duration_s!r}")
+        if (
+            isinstance(prefetch, bool)
+            or not isinstance(prefetch, (int, np.integer))
+            or prefetch < 0
+        ):
+            raise ValueError(f"prefetch must be a non-negative integer, got {prefetch!r}")
         self.preset = get_preset(preset)
         self.render_mode = render_mode
         self.max_detections = int(max_detections)
@@ -136,20 +160,26 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
                 f"duration_s must give at least T_h + T_f + 1 = {min_frames} frames "
                 f"(>= {min_frames * self.preset.dt:.1f} s), got {self.duration_s}"
             )
+        self.prefetch = int(prefetch)
         self.dataset_dir = None if dataset is None else os.fspath(dataset)
         self._store: Any = None
         if self.dataset_dir is not None:
+            # The manifest holds everything: the scenario's TOML (maybe a path relative to
+            # where the dataset was generated) is not read again.
             self._store = open_dataset(self.dataset_dir, verify=verify_dataset)
-            scenario = self._store.config.scenario
-        self.scenario = _check_scenario(scenario)
-
+            self.scenario = _stored_scenario_name(self._store)
+            lengths = [episode_steps(f, self.preset) for f in self._store.scene_frames()]
+            self.max_episode_steps = max(lengths)
+        else:
+            self.scenario = _check_scenario(scenario)
+            self.max_episode_steps = episode_steps(n_frames_for(self.duration_s), self.preset)
         n_x, n_y = self.preset.grid.shape
         v_th = self.preset.n_z * self.preset.t_history
         self.observation_space = spaces.Dict(
             {
-                "lidar": spaces.Box(0, 1, (v_th, n_x, n_y), np.uint8),
-                "map": spaces.Box(0, 1, (len(BEV_MAP_LAYERS), n_x, n_y), np.uint8),
-                "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
+                "lidar": CompactBox(0, 1, (v_th, n_x, n_y), np.uint8),
+                "map": CompactBox(0, 1, (len(BEV_MAP_LAYERS), n_x, n_y), np.uint8),
+                "drivable": CompactBox(0, 1, (n_x, n_y), np.uint8),
             }
         )
         g, k, t_f = self.preset.grid, self.max_detections, self.preset.t_future
@@ -158,18 +188,10 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         margin = np.array([TRAJ_MARGIN, TRAJ_MARGIN, 0, 0, 0], np.float32)
         self.action_space = spaces.Dict(
             {
-                "scores": spaces.Box(0.0, 1.0, (k,), np.float32),
-                "boxes": spaces.Box(
-                    np.broadcast_to(box_lo, (k, 5)),
-                    np.broadcast_to(box_hi, (k, 5)),
-                    (k, 5),
-                    np.float32,
-                ),
-                "trajectories": spaces.Box(
-                    np.broadcast_to(box_lo - margin, (k, t_f, 5)),
-                    np.broadcast_to(box_hi + margin, (k, t_f, 5)),
-                    (k, t_f, 5),
-                    np.float32,
+                "scores": CompactBox(0.0, 1.0, (k,), np.float32),
+                "boxes": CompactBox(box_lo, box_hi, (k, 5), np.float32),
+                "trajectories": CompactBox(
+                    box_lo - margin, box_hi + margin, (k, t_f, 5), np.float32
                 ),
             }
         )
@@ -180,6 +202,9 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         self._sweeps = SweepHistory(self.preset.t_history)
         self._obs_cache: tuple[int, Any] | None = None
         self._last_action: Detections | None = None
+        self._prefetched: set[tuple[Any, ...]] = set()
+        self._steps = 0  # steps of the current episode
+        self._warned_time_limit = False
 
     # Pickling: scenes are regenerated (or re-read) from their key, exactly.
     def __getstate__(self) -> dict[str, Any]:
@@ -187,6 +212,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         state["_scene"] = None
         state["_sweeps"] = SweepHistory(self.preset.t_history)
         state["_obs_cache"] = None
+        state["_prefetched"] = set()
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -198,7 +224,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         if key[0] == "stored":
             return self._store.scene(key[1])
         _, scenario, seed = key
-        return _generated_scene(scenario, seed, self.preset.name, self.duration_s)
+        return generated_scene(scenario, seed, self.preset.name, self.duration_s)
 
     @property
     def frame(self) -> int:
@@ -216,11 +242,14 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         """Start an episode on a new scene.
 
         Args:
-            seed: seeds ``self.np_random``, from which the scene (seed or stored index) is drawn.
+            seed: the scene: generated with seed ``seed`` (procedural) or stored scene
+                ``seed % n`` (with ``dataset``); it also seeds ``self.np_random``, from which
+                the scenes of later unseeded resets are drawn.
             options: ``{"scenario": name}`` picks the scenario of this (procedural) episode;
                 ``{"scene": i}`` picks stored scene ``i`` (with ``dataset``) or uses ``i`` as
-                the generation seed (procedural).
+                the generation seed (procedural), whatever ``seed``.
         """
+        self._warn_if_time_limited()
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = set(options) - {"scenario", "scene"}
@@ -228,13 +257,16 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
             raise ValueError(f"options may hold 'scenario' and 'scene', got {sorted(unknown)}")
         scenario = self.scenario
         if "scenario" in options:
-            scenario = _check_scenario(options["scenario"])
-            if self._store is not None and scenario != self.scenario:
+            if self._store is None:
+                scenario = _check_scenario(options["scenario"])
+            elif options["scenario"] not in (self.scenario, self._store.config.scenario):
                 raise ValueError(
                     f"options['scenario'] must be {self.scenario!r} for the stored dataset "
-                    f"{self.dataset_dir!r}, got {scenario!r}"
+                    f"{self.dataset_dir!r}, got {options['scenario']!r}"
                 )
         draw = int(self.np_random.integers(0, 2**31 - 1))
+        if seed is not None:
+            draw = int(seed)
         scene_opt = options.get("scene")
         if scene_opt is not None and (
             isinstance(scene_opt, bool) or not isinstance(scene_opt, (int, np.integer))
@@ -255,6 +287,8 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
             self._scene_key = key
             self._sweeps.clear()
             self._obs_cache = None
+        if self.prefetch and self._store is None:
+            self._prefetch_next()
         t_h, t_f = self.preset.t_history, self.preset.t_future
         self._frames = sample_frames(self._scene.n_frames, t_h, t_f)
         if len(self._frames) == 0:
@@ -263,9 +297,35 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
                 f"T_h + T_f + 1 = {t_h + t_f + 1}"
             )
         self._frame = self._frames[0]
+        self._steps = 0
         self._last_action = None
         obs, drivable = self._observe(self._frame)
         return obs, self._info(self._frame, drivable)
+
+    def _warn_if_time_limited(self) -> None:
+        """Warn once when an episode was left after exactly the registered TimeLimit."""
+        cut = (
+            self._steps == DEFAULT_EPISODE_STEPS
+            and self._scene is not None
+            and self._frame <= self._frames[-1]
+        )
+        if cut and self.spec is not None and not self._warned_time_limit:
+            self._warned_time_limit = True
+            gymnasium.logger.warn(
+                f"an episode was reset after {self._steps} steps, before its end: the TimeLimit "
+                f"of max_episode_steps={DEFAULT_EPISODE_STEPS} that gymnasium.make adds "
+                f"truncates the episodes of this env, which last up to {self.max_episode_steps} "
+                f"steps; pass max_episode_steps={self.max_episode_steps} (or -1) to "
+                "gymnasium.make"
+            )
+
+    def _prefetch_next(self) -> None:
+        """Start generating the scenes of the next ``prefetch`` unseeded resets."""
+        rng = copy.deepcopy(self.np_random)  # the draws those resets will make
+        seeds = [int(rng.integers(0, 2**31 - 1)) for _ in range(self.prefetch)]
+        keys = [(self.scenario, s, self.preset.name, self.duration_s) for s in seeds]
+        prefetch(keys, self._prefetched)
+        self._prefetched = set(keys)
 
     def step(self, action: ActType) -> tuple[ObsType, float, bool, bool, dict[str, Any]]:
         if self._scene is None or self._frame < 0:
@@ -279,6 +339,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         reward, metrics = score_action(act, targets, drivable, self.preset.grid, self.reward_config)
         self._last_action = act.copy()
         self._frame = frame + 1
+        self._steps += 1
         terminated = self._frame > self._frames[-1]
         obs, drivable = self._observe(self._frame)
         info = self._info(self._frame, drivable)
@@ -333,6 +394,18 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
         self._scene = None
         self._sweeps.clear()
         self._obs_cache = None
+        prefetch([], self._prefetched)
+        self._prefetched = set()
+
+
+def _stored_scenario_name(store: Any) -> str:
+    """The scenario name of a stored dataset, from its manifest (as its scenes record it)."""
+    config = store.manifest.get("scenario_config")
+    name = config.get("name") if isinstance(config, dict) else None
+    if name:
+        return str(name)
+    given = str(store.config.scenario)  # a name, or a TOML path: its stem is the name
+    return os.path.splitext(os.path.basename(given))[0] if given.endswith(".toml") else given
 
 
 def _check_scenario(name: Any) -> str:

@@ -63,11 +63,14 @@ class RewardConfig:
 
 
 def check_action(action: Any, k: int, t_future: int) -> Detections:
-    """Validate an action (a dict of float32 numpy arrays); returns it as :class:`Detections`.
+    """Validate an action and return it as float32 :class:`Detections`.
+
+    The action is a dict of arrays of real numbers (numpy arrays of any integer or float dtype,
+    nested lists, torch tensors), cast to float32 (``Detections.from_action``).
 
     Raises:
-        ValueError: naming the field, for a missing/extra key, a wrong shape or dtype (float32
-            expected), or a NaN/inf value.
+        ValueError: naming the field, for a missing/extra key, non-numeric values, a wrong
+            shape, or a NaN/inf value.
     """
     return Detections.from_action(action, k, t_future)
 

@@ -317,7 +317,6 @@ class MapBuilder:
         self.exits: list[LaneIndex] = []
         self._nodes = 0
 
-    # -- nodes and lanes ---------------------------------------------------------------------
     def node(self, tag: str = "n") -> str:
         self._nodes += 1
         return f"{tag}{self._nodes}"
@@ -373,7 +372,6 @@ class MapBuilder:
             self.link(a, b)
         return idx[0], idx[-1]
 
-    # -- surfaces ------------------------------------------------------------------------------
     def add_strip(self, target: list, path, lo: float, hi: float) -> None:
         """Register the surface between offsets ``lo < hi`` of a path in ``target``."""
         s = path.stations()
@@ -389,7 +387,6 @@ class MapBuilder:
     def lane_ring(self, lane: AbstractLane, extra: float = 0.0) -> np.ndarray:
         return lane_polygon_ring(lane, float(lane.width_at(0.0)) + 2 * extra, extend=JOIN_OVERLAP)
 
-    # -- road segments -------------------------------------------------------------------------
     def road_segment(
         self,
         sock: Socket,

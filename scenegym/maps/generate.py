@@ -145,10 +145,12 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
         b.terminate(sock)
     layers = build_layers(b)
     structures = build_structures(b, layers, float(config.structure_density))
+    map_layers = MapLayers(layers, structures)
+    map_layers.validate()  # an invalid geometry is never stored
     return RoadMap(
         network=b.network,
         lanes=b.lanes,
-        layers=MapLayers(layers, structures),
+        layers=map_layers,
         parking_spots=b.parking_spots,
         entries=b.entries,
         exits=b.exits,

@@ -9,32 +9,109 @@ import shapely
 
 from scenegym.geometry import box_corners
 from scenegym.maps.builder import MapBuilder
-from scenegym.maps.lanes import lane_stations, sample_lane
+from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_stations, sample_lane
 from scenegym.scene import MAP_LAYERS, MATERIALS, Structures
 
-__all__ = ["build_layers", "build_structures", "fill_small_holes"]
+__all__ = [
+    "LANE_DECIMALS",
+    "LANE_SLIVER_AREA",
+    "SLIVER_AREA",
+    "build_layers",
+    "build_structures",
+    "fill_small_holes",
+    "lane_union",
+]
 
 #: Interior rings of the drivable region smaller than this are slivers, not islands [m^2].
 SLIVER_AREA = 2.0
 
+#: Interior rings of the union of the lanes smaller than this are rounding slivers along the
+#: edges neighbouring lanes share (the smallest real gap between lanes is about 5e-3) [m^2].
+LANE_SLIVER_AREA = 1e-6
+
+#: Lane outlines are rounded to this many decimals [m] before they are united (1 nm).
+LANE_DECIMALS = 9
+
+#: Stations (fractions of its length) of the points on each lane's centre line that the union of
+#: the lanes is checked to contain.
+PROBE_FRACTIONS = np.array([0.25, 0.5, 0.75])
+
 
 def fill_small_holes(geom, max_area: float = SLIVER_AREA):
-    """Drop interior rings smaller than ``max_area`` from a (Multi)Polygon."""
+    """Drop interior rings smaller than ``max_area`` from a (Multi)Polygon; the result is valid.
+
+    A part that lay inside a dropped hole would overlap its filled parent, so the parts are
+    united again where a hole was dropped from a MultiPolygon.
+    """
     parts = getattr(geom, "geoms", [geom])
     out = []
+    dropped = False
     for poly in parts:
         if poly.is_empty or poly.geom_type != "Polygon":
             continue
         holes = [r for r in poly.interiors if shapely.Polygon(r).area >= max_area]
+        dropped |= len(holes) < len(poly.interiors)
         out.append(shapely.Polygon(poly.exterior, holes))
     if len(out) == 1:
         return out[0]
+    if dropped:
+        return _polygonal(shapely.union_all(out))
     return shapely.MultiPolygon(out)
 
 
+def _polygonal(geom):
+    """The polygonal parts of ``geom``: a Polygon, or a MultiPolygon (empty when there are none)."""
+    if geom.geom_type in ("Polygon", "MultiPolygon"):
+        return geom if not geom.is_empty else shapely.MultiPolygon()
+    parts = [p for p in shapely.get_parts(geom) if p.geom_type in ("Polygon", "MultiPolygon")]
+    if not parts:
+        return shapely.MultiPolygon()
+    return _polygonal(shapely.union_all(parts))
+
+
 def _polys(rings: list[np.ndarray]) -> list:
+    """Polygons of closed rings; a self-intersecting ring becomes its ``make_valid`` area."""
     polys = [shapely.Polygon(r) for r in rings]
-    return [shapely.make_valid(p) if not p.is_valid else p for p in polys]
+    return [p if p.is_valid else _polygonal(shapely.make_valid(p)) for p in polys]
+
+
+def _shared_stations(lanes: dict[LaneIndex, LaneInfo]) -> list[np.ndarray]:
+    """Stations to sample each lane at (``lane_stations``), in the order of ``lanes``.
+
+    The curved lanes of one road piece (one ``(from, to)`` edge of the network, side by side)
+    are sampled at the same fractions of their lengths, so that neighbours share the vertices
+    of their common edge: otherwise their chords differ by up to a few centimetres and leave
+    slivers between the lanes, which also make the union of the lanes slow.
+    """
+    own = [lane_stations(info.lane) for info in lanes.values()]
+    count: dict[tuple[str, str], int] = {}
+    for idx, s in zip(lanes, own):
+        if len(s) > 2:
+            count[idx[:2]] = max(count.get(idx[:2], 0), len(s))
+    return [
+        s if len(s) <= 2 else np.linspace(0.0, float(info.lane.length), count[idx[:2]])
+        for (idx, info), s in zip(lanes.items(), own)
+    ]
+
+
+def lane_union(rings: list[np.ndarray], probes: np.ndarray):
+    """The union of lane outlines: a valid Polygon or MultiPolygon (empty when there are none).
+
+    Neighbouring lanes share edges (and consecutive lanes their ends) whose vertices differ by a
+    few ulps, and GEOS's floating-point overlay can silently drop a lane at such near-coincident
+    edges. Rounding the outlines to ``LANE_DECIMALS`` makes those vertices equal; the union must
+    then contain every probe point, else it is taken again with snap-rounding on the same grid
+    (robust, about three times slower). Holes under ``LANE_SLIVER_AREA`` are filled.
+
+    Args:
+        rings: float64 ``[N_i, 2]`` closed outlines of the lanes, world frame [m].
+        probes: float64 ``[P, 2]`` points inside the lanes (away from their edges) [m].
+    """
+    polys = _polys([np.round(r, LANE_DECIMALS) for r in rings])
+    union = shapely.union_all(polys)
+    if len(probes) and not shapely.contains_xy(union, probes[:, 0], probes[:, 1]).all():
+        union = shapely.union_all(polys, grid_size=10.0**-LANE_DECIMALS)
+    return fill_small_holes(_polygonal(union), LANE_SLIVER_AREA)
 
 
 def build_layers(b: MapBuilder) -> dict:
@@ -45,15 +122,15 @@ def build_layers(b: MapBuilder) -> dict:
     ]
     # Pieces overlap by a few centimetres at their joins, so a plain union is seamless.
     drivable = fill_small_holes(shapely.union_all(road + junction))
-    lane_polys, centers, edges = [], [], []
-    for info in b.lanes.values():
+    lane_polys, centers, edges, probes = [], [], [], []
+    for info, s in zip(b.lanes.values(), _shared_stations(b.lanes)):
         lane = info.lane
         w = info.width
-        s = lane_stations(lane)
         c = sample_lane(lane, s, 0.0)
         left = sample_lane(lane, s, w / 2)
         right = sample_lane(lane, s, -w / 2)
         lane_polys.append(np.concatenate([left, right[::-1]]))
+        probes.append(sample_lane(lane, PROBE_FRACTIONS * info.length, 0.0))
         centers.append(c)
         edges.append(left)
         edges.append(right)
@@ -65,9 +142,12 @@ def build_layers(b: MapBuilder) -> dict:
         sidewalks = sidewalks.difference(drivable)
         if not parking.is_empty:
             sidewalks = sidewalks.difference(parking)
+    # Neighbouring lanes share edges and junction lanes cross, so the surface is the union of
+    # the lanes (a MultiPolygon of overlapping parts is not valid).
+    lane_surfaces = lane_union(lane_polys, np.concatenate(probes) if probes else np.zeros((0, 2)))
     layers = {
         "drivable": drivable,
-        "lane_surfaces": shapely.MultiPolygon([shapely.Polygon(r) for r in lane_polys]),
+        "lane_surfaces": lane_surfaces,
         "lane_boundaries": shapely.MultiLineString(edges),
         "markings": shapely.MultiLineString(b.markings)
         if b.markings

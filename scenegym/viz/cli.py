@@ -144,8 +144,9 @@ def replay_main(argv: list[str] | None = None) -> int:
     """Entry point of ``scenegym replay``; returns the exit code (0 ok, 2 bad input)."""
     args = cli_support.parse(ReplayArgs, argv, prog="scenegym replay")
     try:
+        cli_support.check_output_path(args.out, label="--out")
         scene = load_stored_scene(args.directory, args.scene)
-    except ReplayError as exc:
+    except (ReplayError, cli_support.OutputPathError) as exc:
         print(f"scenegym replay: {exc}", file=sys.stderr)
         return 2
     start = time.perf_counter()

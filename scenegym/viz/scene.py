@@ -20,6 +20,7 @@ import rerun as rr
 from scenegym.bev import featurize
 from scenegym.geometry import boxes_world_to_frame
 from scenegym.presets import Preset, get_preset
+from scenegym.progress import progress as progress_bar
 from scenegym.scene import ACTOR_CLASSES, MATERIALS, Scene
 from scenegym.sweeps import SweepHistory
 from scenegym.viz.bev import log_bev
@@ -206,7 +207,7 @@ def log_scene(
             with the ground-truth boxes (``bev/gt``).
         preset: preset of the BEV tensors; the scene's preset if None.
         meshes: log the filled map layers as meshes.
-        progress: show a tqdm progress bar.
+        progress: show a progress bar.
 
     Returns:
         The number of frames logged.
@@ -226,9 +227,7 @@ def log_scene(
     log_scene_static(rec, scene, meshes=meshes)
     it: Iterable[int] = frame_list
     if progress:
-        from tqdm import tqdm
-
-        it = tqdm(frame_list, desc=f"rerun {scene.scenario}/{scene.seed}", unit="frame")
+        it = progress_bar(frame_list, desc=f"rerun {scene.scenario}/{scene.seed}", unit="frame")
     for f in it:
         sweeps = None if history is None else history.window(scene, f)
         log_frame(
