@@ -1,7 +1,7 @@
-"""Unwritable outputs fail fast: ``scenegym.cli_support.check_output_path`` and the commands that
-use it (``agents train``, ``evaluate``, ``compare``, ``scenegym replay``). Each command, given an
-output it cannot write, exits with code 2 and one line naming the path, before any work: the
-work functions are replaced by ones that fail the test if they are reached.
+"""Unwritable outputs fail fast: ``scenegym.cli_support.check_output_path`` and every command
+(``agents train``, ``evaluate``, ``compare``, ``scenegym replay``, ``scenegym generate``). Each
+command, given an output it cannot write, exits with code 2 and one line naming the path, before
+any work: the work functions are replaced by ones that fail the test if they are reached.
 
 Tests may run as root, where permission bits do not stop writes: the unwritable paths are under
 an existing *file*, under ``/proc`` and under ``/sys`` (a read-only directory only when not root).
@@ -21,6 +21,7 @@ import torch
 import agents.compare
 import agents.evaluate
 import agents.train
+import scenegym.dataset.cli
 import scenegym.viz.cli
 from agents.config import ModelConfig, TrainConfig
 from scenegym import cli as scenegym_cli
@@ -214,6 +215,18 @@ def test_replay_fails_fast_on_an_unwritable_out(
     for out in outs:
         argv = ["replay", str(tiny_data), "--scene", "0", "--out", str(out), "--quiet"]
         assert scenegym_cli.main(argv) == 2, out
+        captured = capsys.readouterr()
+        _one_line_naming(captured.err, out)
+        assert not captured.out
+
+
+def test_generate_fails_fast_on_an_unwritable_out(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(scenegym.dataset.cli, "generate_dataset", _reached("generating"))
+    for out in _unwritable_dirs(tmp_path):
+        argv = ["generate", "--scenario", "urban", "--scenes", "1", "--seed", "0"]
+        assert scenegym_cli.main([*argv, "--out", str(out), "--quiet"]) == 2, out
         captured = capsys.readouterr()
         _one_line_naming(captured.err, out)
         assert not captured.out

@@ -352,11 +352,11 @@ def test_unusable_out_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[s
     err = one_line_error(capsys.readouterr().err)
     assert "afile/sub" in err and "is a file, not a directory" in err
     assert generate_main(fast_args(toml, tmp_path / "afile")) == 2
-    assert "exists and is not a directory" in one_line_error(capsys.readouterr().err)
+    assert "it is a file, not a directory" in one_line_error(capsys.readouterr().err)
     if Path("/sys/kernel").is_dir():  # sysfs refuses mkdir, even to root
         assert generate_main(fast_args(toml, Path("/sys/scenegym-test/x"))) == 2
         err = one_line_error(capsys.readouterr().err)
-        assert "/sys/scenegym-test/x" in err and "cannot be created" in err
+        assert "/sys/scenegym-test/x" in err and "cannot create files in" in err
     if os.geteuid() != 0:  # root writes into read-only directories
         locked = tmp_path / "locked"
         locked.mkdir(mode=0o500)

@@ -36,6 +36,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from scenegym.cli_support import OutputPathError, check_output_path
 from scenegym.dataset.errors import DatasetError
 from scenegym.dataset.manifest import (
     FORMAT_NAME,
@@ -298,21 +299,11 @@ def _has_shards(root: Path) -> bool:
 
 
 def _check_out(root: Path) -> None:
-    """Refuse an ``out`` that cannot be a directory, before anything is written."""
+    """Refuse an ``out`` that cannot be a writable directory, before anything is written."""
     try:
-        if root.exists():
-            if not root.is_dir():
-                raise DatasetError(f"--out {str(root)!r} exists and is not a directory")
-            return
-        ancestor = root.absolute().parent
-        while not ancestor.exists():
-            ancestor = ancestor.parent
-    except OSError as e:
-        raise DatasetError(f"--out {str(root)!r} cannot be used: {e.strerror or e}") from None
-    if not ancestor.is_dir():
-        raise DatasetError(
-            f"--out {str(root)!r} cannot be created: {str(ancestor)!r} is a file, not a directory"
-        )
+        check_output_path(root, directory=True, label="--out")
+    except OutputPathError as e:
+        raise DatasetError(str(e)) from None
 
 
 def _refusal(root: Path, kind: str, lines: list[str], advice: str) -> DatasetError:
