@@ -49,7 +49,14 @@ from agents.config import (
     ModelConfig,
     TrainConfig,
 )
-from agents.evaluate import METRIC_KEYS, PERCENT, evaluate_model, load_model, write_json_atomic
+from agents.evaluate import (
+    METRIC_KEYS,
+    PERCENT,
+    evaluate_model,
+    load_model,
+    write_json_atomic,
+    write_prediction_replay,
+)
 from agents.train import CachedDataset, load_checkpoint, open_dataset, train
 from scenegym import cli_support
 from scenegym.dataset import read_manifest
@@ -100,6 +107,11 @@ class CompareConfig:
     """bf16 autocast for training."""
     preset: str = "cpu"
     """BEV preset of the model; must match the dataset's ('paper' for GPU users)."""
+    rrd: str | None = None
+    """Write a Rerun replay of the test samples with the seed-0 model of each Table 1 loss as a
+    layer (world/predictions/<loss>) over the same scenes."""
+    rrd_frames: int = 100
+    """Samples logged to --rrd (the first ones of the test set)."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -110,8 +122,10 @@ class CompareConfig:
             )
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"CompareConfig.steps must be >= 1, got {self.steps}")
-        if self.l2_tolerance < 0 or self.eval_samples < 0:
-            raise ValueError("CompareConfig.l2_tolerance and eval_samples must be >= 0")
+        if self.rrd is not None and not self.rrd.endswith(".rrd"):
+            raise ValueError(f"--rrd must end in .rrd, got {self.rrd!r}")
+        if self.l2_tolerance < 0 or self.eval_samples < 0 or self.rrd_frames < 0:
+            raise ValueError("CompareConfig.l2_tolerance, eval_samples, rrd_frames must be >= 0")
 
 
 def _mean_std(values: list[float | None]) -> dict[str, float | None]:
@@ -268,6 +282,8 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     for name in ("results.json", "results.md"):
         cli_support.check_output_path(out / name, label="--out")
     cli_support.check_output_path(cfg.work, directory=True, label="--work")
+    if cfg.rrd:
+        cli_support.check_output_path(cfg.rrd, label="--rrd")
     runner = _Runner(cfg)
     seeds = list(range(cfg.seeds))
     print(
@@ -294,6 +310,16 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
         runs = [runner.run("ellipse", trunc, chosen["ellipse"], s, "test") for s in seeds]
         per_seed[f"ellipse_t{trunc}"] = runs
         table2[trunc] = summarize(runs)
+
+    if cfg.rrd:
+        models = {}
+        for kind in TABLE1:
+            ckpt = Path(runner.train_config(kind, "1", chosen[kind], 0).out) / "checkpoint.pt"
+            models[kind] = load_model(str(ckpt), torch.device(cfg.device))[0]
+        n = write_prediction_replay(
+            models, runner.test_set, cfg.rrd, frames=cfg.rrd_frames, device=cfg.device
+        )
+        print(f"  wrote {cfg.rrd} ({n} samples, {len(models)} models)", flush=True)
 
     results = {"seeds": cfg.seeds, "command": command, "table1": table1, "table2": table2}
     wall = time.perf_counter() - t0

@@ -14,6 +14,7 @@ import math
 import os
 import sys
 import time
+import types
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +26,33 @@ from agents.model import MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.metrics import Evaluator, match_detections, orfp
+from scenegym.presets import get_preset
 from scenegym.progress import progress as progress_bar
 from scenegym.records import Detections
-from scenegym.viz import log_predictions, new_recording
+from scenegym.scene import ACTOR_CLASSES
+from scenegym.viz import (
+    Recording,
+    default_blueprint,
+    log_bev,
+    log_frame,
+    log_predictions,
+    log_scene_static,
+    new_recording,
+    set_frame,
+)
+from scenegym.viz.bev import log_bev_predictions
+from scenegym.viz.recording import prediction_plots, scene_plots
 
-__all__ = ["EvalConfig", "evaluate", "evaluate_model", "format_table", "main", "METRIC_KEYS"]
+__all__ = [
+    "EvalConfig",
+    "METRIC_KEYS",
+    "PredictionReplay",
+    "evaluate",
+    "evaluate_model",
+    "format_table",
+    "main",
+    "write_prediction_replay",
+]
 
 #: The metrics of the paper's tables, in order, with their display names.
 METRIC_KEYS: dict[str, str] = {
@@ -57,7 +80,8 @@ class EvalConfig:
     out: str | None = None
     """Write the metrics to this JSON file."""
     rrd: str | None = None
-    """Write predictions vs ground truth to this Rerun file (scenegym.viz.log_predictions)."""
+    """Write a Rerun replay: the scenes (map, LiDAR, ground truth), the BEV inputs and the
+    predictions with their off-road waypoints (agents.evaluate.PredictionReplay)."""
     rrd_frames: int = 200
     """Frames logged to --rrd (the first ones of the split)."""
     batch_size: int = 4
@@ -117,7 +141,8 @@ def evaluate_model(
     Args:
         model: a MultiXNet (switched to eval mode here).
         dataset: a ``SceneDataset`` (or any dataset of training samples).
-        rrd: optional Rerun file of predictions vs ground truth for the first ``rrd_frames``.
+        rrd: optional Rerun file of the first ``rrd_frames`` samples: their scenes, the model's
+            inputs and its predictions against the ground truth (:class:`PredictionReplay`).
 
     Returns:
         ``agents.metrics.EvaluationResult.as_dict()`` plus ``samples`` and ``seconds``.
@@ -127,9 +152,7 @@ def evaluate_model(
     grid = model.grid
     horizon = model.t_future
     evaluator = Evaluator(grid, iou_threshold=iou, target_recall=target_recall, horizon=horizon)
-    rec = None
-    if rrd:
-        rec = new_recording("agents-evaluate", rrd)
+    replay = PredictionReplay(rrd, ["model"]) if rrd else None
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     t0 = time.perf_counter()
     seen = 0
@@ -146,44 +169,170 @@ def evaluate_model(
             scores = det.scores.cpu()
             traj = det.trajectories.cpu()
             evaluator.add(boxes, scores, traj, gt_boxes, gt_future, drivable, gt_fv)
-            if rec is not None and seen < rrd_frames:
-                _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid)
+            if replay is not None and seen < rrd_frames:
+                replay.log(dataset, batch, i, {"model": det}, grid)
             seen += 1
-    if rec is not None:
-        rec.close()
+    if replay is not None:
+        replay.close()
     result = evaluator.result().as_dict()
     result["samples"] = seen
     result["seconds"] = time.perf_counter() - t0
     return result
 
 
-def _log_frame(rec, dataset, batch, i, det, gt_boxes, gt_future, gt_fv, grid) -> None:
-    """One frame to Rerun, in the world frame of the stored scene (the ego pose comes from it)."""
-    boxes, scores, traj = det.boxes.cpu(), det.scores.cpu(), det.trajectories.cpu()
-    frame = int(batch["frame"][i])
-    pose = [0.0, 0.0, 0.0]
-    base = getattr(dataset, "dataset", dataset)  # unwrap a Subset
-    if hasattr(base, "scene"):
-        scene = base.scene(int(batch["scene_index"][i]))
-        b = scene.boxes[frame, scene.ego_index]
-        pose = [float(b[0]), float(b[1]), float(b[4])]
-    gt_f = torch.where(gt_fv[..., None], gt_future, torch.full_like(gt_future, float("nan")))
-    # BoxORFP flags of each detection against the ground truth it matches (NaN: unmatched).
-    match = torch.from_numpy(match_detections(boxes, scores, gt_boxes))
-    gt_m = torch.full_like(traj, float("nan"))
-    ok = match >= 0
-    if ok.any():
-        gt_m[ok] = gt_f[match[ok]]
-    flags = torch.as_tensor(orfp(traj, gt_m, batch["drivable"][i], grid, policy="box"))
-    log_predictions(
-        rec,
-        frame,
-        np.asarray(pose),
-        Detections(scores.numpy(), boxes.numpy(), traj.numpy()),
-        gt_boxes.numpy(),
-        gt_f.numpy(),
-        flags.numpy().astype(bool),
-    )
+def _base_dataset(dataset: Any) -> Any:
+    """The dataset under ``Subset`` (``.dataset``) and ``CachedDataset`` (``.base``) wrappers."""
+    for _ in range(8):
+        if hasattr(dataset, "scene"):
+            return dataset
+        inner = getattr(dataset, "dataset", None) or getattr(dataset, "base", None)
+        if inner is None:
+            return dataset
+        dataset = inner
+    return dataset
+
+
+def _label(classes: Any, ids: Any, j: int) -> str:
+    return f"{ACTOR_CLASSES[int(classes[j])]} #{int(ids[j])}"
+
+
+class PredictionReplay:
+    """A Rerun replay of one or more models' predictions over the scenes they were run on.
+
+    Per sample: the scene (its map once per scene, then the frame's SDV, LiDAR, ground truth:
+    ``scenegym.viz.log_scene_static`` / ``log_frame``), the model's inputs (``bev/*``) and, per
+    model ``name``, its detections and trajectories with the off-road false-positive waypoints
+    in red (``world/predictions/<name>/*`` and ``bev/predictions/<name>/*``), labelled with
+    the class and id of the ground truth each matches and its score. Scenes follow one another
+    on the ``frame`` timeline (scene ``k`` starts after the frames of scene ``k - 1``).
+
+    Args:
+        path: the ``.rrd`` file, written when :meth:`close` is called.
+        names: the model names, one layer each (``world/predictions/<name>``).
+        app_id: the Rerun application id.
+    """
+
+    def __init__(
+        self, path: str | os.PathLike[str], names: list[str], *, app_id: str = "agents-evaluate"
+    ) -> None:
+        self.path, self.names, self.app_id = path, list(names), app_id
+        self.rec: Recording | None = None
+        self.scene_key: int | None = None
+        self.offset = 0
+        self.next_offset = 0
+        self.samples = 0
+
+    def _open(self, focus: Any, bev: bool) -> Recording:
+        plots = scene_plots() + prediction_plots(self.names)
+        bp = default_blueprint(focus=focus, plots=plots, bev=bev)
+        return new_recording(self.app_id, self.path, blueprint=bp)
+
+    def log(
+        self, dataset: Any, batch: dict[str, Any], i: int, dets: dict[str, Detections], grid: Any
+    ) -> None:
+        """Log sample ``i`` of ``batch`` (from ``dataset``) with each model's detections."""
+        base = _base_dataset(dataset)
+        frame = int(batch["frame"][i])
+        scene = base.scene(int(batch["scene_index"][i])) if hasattr(base, "scene") else None
+        preset = get_preset(getattr(base, "preset", None) or (scene.preset if scene else "cpu"))
+        pose = np.zeros(3) if scene is None else scene.ego_pose(frame)
+        if self.rec is None:
+            self.rec = self._open(pose if scene is not None else None, bev=True)
+        rec = self.rec
+        t = frame
+        if scene is not None:
+            key = int(batch["scene_index"][i])
+            if key != self.scene_key:
+                self.scene_key = key
+                self.offset = self.next_offset
+                self.next_offset = self.offset + scene.n_frames
+                set_frame(rec, self.offset + frame, scene.dt)
+                log_scene_static(rec, scene, static=False)
+            t = self.offset + frame
+            log_frame(rec, scene, frame, timeline_frame=t)
+        set_frame(rec, t)
+        valid = batch["gt_valid"][i].bool()
+        gt_boxes = batch["gt_boxes"][i][valid]
+        gt_future = batch["gt_future"][i][valid]
+        gt_fv = batch["gt_future_valid"][i][valid].bool()
+        classes, ids = batch["gt_classes"][i][valid], batch["gt_ids"][i][valid]
+        gt_labels = [_label(classes, ids, j) for j in range(gt_boxes.shape[0])]
+        gt_f = torch.where(gt_fv[..., None], gt_future, torch.full_like(gt_future, float("nan")))
+        inputs = types.SimpleNamespace(
+            lidar=batch["lidar"][i], map=batch["map"][i], drivable=batch["drivable"][i]
+        )
+        log_bev(rec, inputs, preset=preset, gt_boxes=gt_boxes.numpy(), gt_future=gt_f.numpy())
+        for name, det in dets.items():
+            boxes, scores = det.boxes.cpu(), det.scores.cpu()
+            traj = det.trajectories.cpu()
+            # BoxORFP flags of each detection against the ground truth it matches (NaN: none).
+            match = torch.from_numpy(match_detections(boxes, scores, gt_boxes))
+            gt_m = torch.full_like(traj, float("nan"))
+            ok = match >= 0
+            if ok.any():
+                gt_m[ok] = gt_f[match[ok]]
+            flags = np.asarray(orfp(traj, gt_m, batch["drivable"][i], grid, policy="box"), bool)
+            labels = [
+                (_label(classes, ids, int(m)) if m >= 0 else "unmatched") + f" {float(sc):.2f}"
+                for m, sc in zip(match.tolist(), scores)
+            ]
+            record = Detections(scores.numpy(), boxes.numpy(), traj.numpy())
+            log_predictions(
+                rec,
+                t,
+                pose,
+                record,
+                gt_boxes.numpy(),
+                gt_f.numpy(),
+                flags,
+                name=name,
+                labels=labels,
+                gt_labels=gt_labels,
+            )
+            log_bev_predictions(
+                rec, record, preset=preset, name=name, orfp_flags=flags, labels=labels
+            )
+        self.samples += 1
+
+    def close(self) -> None:
+        """Write the file (nothing if no sample was logged)."""
+        if self.rec is not None:
+            self.rec.close()
+
+
+@torch.no_grad()
+def write_prediction_replay(
+    models: dict[str, Any],
+    dataset: Any,
+    path: str | os.PathLike[str],
+    *,
+    frames: int = 200,
+    batch_size: int = 4,
+    device: torch.device | str = "cpu",
+    app_id: str = "agents-compare",
+) -> int:
+    """Run several models over the first ``frames`` samples of ``dataset`` into one replay.
+
+    Each model's predictions are a layer ``world/predictions/<name>`` (and
+    ``bev/predictions/<name>``) over the same scene entities (:class:`PredictionReplay`).
+
+    Returns:
+        The number of samples logged.
+    """
+    device = torch.device(device)
+    for m in models.values():
+        m.eval()
+    grid = next(iter(models.values())).grid
+    replay = PredictionReplay(path, list(models), app_id=app_id)
+    subset = Subset(dataset, range(min(frames, len(dataset))))
+    loader = DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
+    for batch in loader:
+        inputs = {k: v.to(device) for k, v in batch.items()}
+        outs = {name: m(inputs) for name, m in models.items()}
+        for i in range(batch["frame"].shape[0]):
+            replay.log(dataset, batch, i, {name: out[i] for name, out in outs.items()}, grid)
+    replay.close()
+    return replay.samples
 
 
 def _fmt(key: str, value: Any) -> str:

@@ -9,6 +9,8 @@ Variants, all on the same scene, in the same run:
 - ``batched-full``: ``log_scene`` (one batched Boxes3D / LineStrips3D per frame), every return.
 - ``batched`` (the replay default): as above with the LiDAR thinned to one return per
   ``DEFAULT_LIDAR_VOXEL`` voxel.
+- ``batched-bev`` (``scenegym replay --bev``): as ``batched`` plus the BEV inputs of every frame
+  (featurized, PNG-encoded) with the ground truth drawn over them.
 - ``batched-no-lidar``: map, SDV, boxes and futures only.
 
 The LiDAR range images are cast once before timing (the sensor is not what is measured); the
@@ -106,6 +108,8 @@ def run_variant(name: str, scene: Scene, out: Path, t_future: int) -> dict[str, 
             log_scene(rec, scene, lidar_voxel=None)
         elif name == "batched":
             log_scene(rec, scene, lidar_voxel=DEFAULT_LIDAR_VOXEL)
+        elif name == "batched-bev":
+            log_scene(rec, scene, lidar_voxel=DEFAULT_LIDAR_VOXEL, with_bev=True)
         elif name == "batched-no-lidar":
             log_scene(rec, scene, with_lidar=False)
         else:
@@ -133,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     scene = cached(scene)
     t_future = get_preset("cpu").t_future
     pts = [scene.lidar(f).shape[0] for f in range(0, scene.n_frames, 10)]
-    variants = ["naive", "batched-full", "batched", "batched-no-lidar"]
+    variants = ["naive", "batched-full", "batched", "batched-bev", "batched-no-lidar"]
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in variants:

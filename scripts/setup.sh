@@ -6,10 +6,22 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-# open3d (benchmarks, dev extra) needs libusb at import time.
-if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then
+# Debian packages: open3d (benchmarks, dev extra) needs libusb at import time; the replay
+# screenshots (scripts/screenshots.sh, tests/test_screenshots.py) need Xvfb and a Vulkan driver
+# (Mesa's lavapipe renders on the CPU).
+libs=$(ldconfig -p 2>/dev/null || true) # (not piped into grep -q: pipefail and SIGPIPE)
+apt_missing=()
+[[ $libs == *libusb-1.0* ]] || apt_missing+=(libusb-1.0-0)
+command -v xvfb-run >/dev/null 2>&1 || apt_missing+=(xvfb)
+command -v xauth >/dev/null 2>&1 || apt_missing+=(xauth)
+[[ $libs == *libvulkan.so.1* ]] || apt_missing+=(libvulkan1)
+ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 || apt_missing+=(mesa-vulkan-drivers)
+if [ ${#apt_missing[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    (apt-get update -qq && apt-get install -y -qq libusb-1.0-0 >/dev/null) || echo "warning: could not install libusb-1.0-0" >&2
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${apt_missing[@]}" >/dev/null) ||
+      echo "warning: could not install ${apt_missing[*]}" >&2
+  else
+    echo "setup: missing Debian packages ${apt_missing[*]} (as root: apt-get install ${apt_missing[*]}); tests/test_screenshots.py fails without the display ones unless SCENEGYM_NO_DISPLAY_TESTS=1" >&2
   fi
 fi
 stamp=.venv/.scenegym-setup

@@ -4,13 +4,22 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from agents.compare import main, summarize
+from scenegym.viz.recording import empty_views, entity_rows
 
 METRICS = {"l2_avg", "l2_3s", "ctr_orfp_avg", "ctr_orfp_3s", "box_orfp_avg", "box_orfp_3s", "ap"}
+
+
+def verify(path: Path) -> None:
+    rerun = Path(sys.executable).with_name("rerun")
+    out = subprocess.run([str(rerun), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +48,17 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
         "--work",
         str(work),
     ]
-    assert main(args) == 0
+    rrd = tmp_path / "compare.rrd"
+    assert main(args + ["--rrd", str(rrd), "--rrd-frames", "2"]) == 0
+    verify(rrd)
+    rows = entity_rows(rrd)
+    for kind in ("vanilla", "offroad", "ellipse", "point_dtr"):
+        for e in ("boxes", "trajectories", "orfp"):
+            assert rows[f"/world/predictions/{kind}/{e}"][0] == 2, (kind, e)
+        assert rows[f"/bev/predictions/{kind}/boxes"][0] == 2
+    for entity in ("/world/lidar", "/world/actors/gt", "/bev/map", "/world/map/drivable"):
+        assert rows[entity][0] >= 1, entity
+    assert empty_views(rrd) == []
     results = json.loads((out / "results.json").read_text())
     assert set(results) == {"seeds", "command", "table1", "table2"}
     assert results["seeds"] == 1 and results["command"].startswith("agents compare --quick")

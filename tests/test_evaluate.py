@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
+from rerun.chunk import RrdReader
 
 from agents.evaluate import evaluate_model, format_table, main
 from agents.train import main as train_main
 from agents.train import open_dataset
 from scenegym.presets import get_preset
 from scenegym.records import Detections
+from scenegym.viz.recording import blueprint_views, empty_views, entity_rows
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +30,12 @@ def ckpt(data_dir, tmp_path_factory, tiny_model_args) -> Path:
     args = ["--data", str(data_dir), "--out", str(out), "--steps", "4", "--batch-size", "2"]
     assert train_main(args + ["--loss", "vanilla"] + tiny_model_args) == 0
     return out / "checkpoint.pt"
+
+
+def verify(path: Path) -> None:
+    rerun = Path(sys.executable).with_name("rerun")
+    out = subprocess.run([str(rerun), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
 
 
 class Oracle(torch.nn.Module):
@@ -119,3 +129,49 @@ def test_evaluate_refuses_a_corrupted_checkpoint(ckpt, data_dir, tmp_path, capsy
     err = capsys.readouterr().err
     assert str(bad) in err and "checksum" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_prediction_replay_carries_the_scene(data_dir, tmp_path):
+    """The --rrd replay: map, LiDAR, ground truth and BEV inputs beside the predictions."""
+    rrd = tmp_path / "oracle.rrd"
+    ds = open_dataset(data_dir, "all")
+    evaluate_model(Oracle(shift=1.0), ds, rrd=str(rrd), rrd_frames=3, progress=False)
+    verify(rrd)
+    rows = entity_rows(rrd)
+    for entity in ("/world/map/drivable", "/world/map/drivable/mesh", "/world/map/lane_boundaries"):
+        assert rows[entity][0] >= 1, entity
+    for entity in (
+        "/world/ego",
+        "/world/lidar",
+        "/world/actors/gt",
+        "/world/actors/gt_future",
+        "/world/predictions/model/boxes",
+        "/world/predictions/model/trajectories",
+        "/world/predictions/model/orfp",
+        "/world/predictions/gt/boxes",
+        "/world/predictions/gt/future",
+        "/bev/map",
+        "/bev/drivable",
+        "/bev/lidar",
+        "/bev/gt",
+        "/bev/gt_future",
+        "/bev/predictions/model/boxes",
+        "/bev/predictions/model/trajectories",
+        "/metrics/model/detections",
+        "/metrics/scene/ego_speed",
+    ):
+        assert rows[entity][0] == 3, entity
+    assert empty_views(rrd) == []
+    plots = {n: v["queries"] for n, v in blueprint_views(rrd).items() if v["origin"] == "metrics"}
+    assert plots["Ego speed [m/s]"] == ["/metrics/scene/ego_speed"]
+    assert plots["Detections [count]"] == ["/metrics/model/detections"]
+    assert plots["LiDAR returns [count]"] == ["/metrics/scene/lidar_points"]
+    # Labels: class, id and score of the matched ground truth.
+    labels = []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path == "/world/predictions/model/boxes":
+            batch = chunk.to_record_batch()
+            labels += batch.column(batch.schema.names.index("Boxes3D:labels")).to_pylist()
+    first = labels[0][0]
+    assert "#" in first and first.split()[0] in ("car", "suv", "truck", "bus"), first
+    assert first.endswith(" 1.00"), first

@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import gymnasium
 import numpy as np
 import pytest
@@ -40,6 +41,7 @@ from scenegym.viz import (
 )
 from scenegym.viz.cli import replay_main
 from scenegym.viz.palette import colormap
+from scenegym.viz.recording import blueprint_views, empty_views
 from scenegym.viz.shapes import future_strips, future_strips_reference
 from scenegym.world import generate_scene
 
@@ -153,11 +155,15 @@ def read_rows(path: Path) -> dict[str, dict[str, object]]:
     return dict(rows)
 
 
+def assert_every_view_has_data(path: Path) -> None:
+    assert empty_views(path) == [], blueprint_views(path)
+
+
 def test_scene_replay_entities_timelines_rows(
     make_scene: Callable[..., Scene], tmp_path: Path
 ) -> None:
     scene = make_scene()
-    out = replay_scene_to_rrd(scene, tmp_path / "scene.rrd")
+    out = replay_scene_to_rrd(scene, tmp_path / "scene.rrd", with_bev=True)
     assert out == tmp_path / "scene.rrd" and out.exists()
     assert not list(tmp_path.glob(".*.tmp")), "temporary file left behind"
     verify(out)
@@ -180,16 +186,22 @@ def test_scene_replay_entities_timelines_rows(
             schema = chunk.to_record_batch().schema
             assert str(schema.field("frame").type) == "int64"
             assert str(schema.field("time").type).startswith("duration")
-    blueprints = RrdReader(out).blueprints()
-    assert len(blueprints) == 1
-    views = {}
-    for chunk in RrdReader(out).stream(store=blueprints[0]):
-        batch = chunk.to_record_batch()
-        if "ViewBlueprint:display_name" in batch.schema.names:
-            name = batch.column(batch.schema.names.index("ViewBlueprint:display_name"))
-            origin = batch.column(batch.schema.names.index("ViewBlueprint:space_origin"))
-            views[name.to_pylist()[-1][0]] = origin.to_pylist()[-1][0]
-    assert views == {"3D": "world", "BEV": "bev", "Metrics": "metrics"}
+    views = blueprint_views(out)
+    assert {name: v["origin"] for name, v in views.items()} == {
+        "3D": "world",
+        "BEV": "bev",
+        "Ego speed [m/s]": "metrics",
+        "Actors [count]": "metrics",
+        "LiDAR returns [count]": "metrics",
+    }
+    assert_every_view_has_data(out)
+    # The 3D eye follows the SDV from about 60 m, starting at its first pose.
+    eye = views["3D"]["eye"]
+    assert eye["EyeControls3D:tracking_entity"] == ["world/ego"]
+    target = np.array(eye["EyeControls3D:look_target"][0])
+    position = np.array(eye["EyeControls3D:position"][0])
+    assert 40 < np.linalg.norm(position - target) < 80
+    assert np.linalg.norm(target[:2] - scene.ego_pose(0)[:2]) < 15
 
 
 def _column(path: Path, entity: str, component: str) -> list:
@@ -268,6 +280,10 @@ def test_no_lidar_scene(make_scene: Callable[..., Scene], tmp_path: Path) -> Non
     out = replay_scene_to_rrd(scene, tmp_path / "nolidar.rrd", with_lidar=False)
     rows = read_rows(out)
     assert "/world/lidar" not in rows and rows["/world/actors/gt"]["rows"] == scene.n_frames
+    # Without BEV and LiDAR their view and plot are left out: no empty panel.
+    views = blueprint_views(out)
+    assert "BEV" not in views and "LiDAR returns [count]" not in views
+    assert_every_view_has_data(out)
 
 
 def test_predictions_and_orfp(tmp_path: Path) -> None:
@@ -330,14 +346,22 @@ def test_bev_images(tmp_path: Path) -> None:
     rows = read_rows(path)
     for e in ("/bev/map", "/bev/drivable", "/bev/lidar", "/bev/gt"):
         assert rows[e]["rows"] == 1, e
-    buf = _column(path, "/bev/lidar", "Image:buffer")[0]
-    img = np.array(buf, dtype=np.uint8).reshape(n_x, n_y)
+    img = _png(_column(path, "/bev/lidar", "EncodedImage:blob")[0])
+    assert img.shape == (n_x, n_y)
     # x forward is up, y left is left: cell [i, j] -> pixel [n_x-1-i, n_y-1-j].
     assert img[n_x - 1 - 150, n_y - 1 - 20] == 255
     assert 0 < img[n_x - 1 - 10, n_y - 1 - 10] < 255
     assert (img > 0).sum() == 2
     with pytest.raises(ValueError, match="lidar"):
         log_bev(rec, type("S", (), {"lidar": lidar[:3], "map": bev_map, "drivable": drivable}))
+
+
+def _png(blob: object) -> np.ndarray:
+    """A PNG blob read back from an ``EncodedImage`` column, decoded (grey or BGR)."""
+    data = np.asarray(blob[0] if isinstance(blob, list) and isinstance(blob[0], list) else blob)
+    img = cv2.imdecode(data.astype(np.uint8), cv2.IMREAD_UNCHANGED)
+    assert img is not None
+    return img
 
 
 def test_scalar_logger(tmp_path: Path) -> None:
@@ -588,8 +612,9 @@ def test_log_scene_with_bev_featurizer(make_scene: Callable[..., Scene], tmp_pat
     for e in ("/bev/map", "/bev/drivable", "/bev/lidar", "/bev/gt"):
         assert rows[e]["rows"] == 3 and rows[e]["timelines"] == {"frame", "time"}, e
     # The drivable mask of frame 0 holds the cross junction: some but not all cells drivable.
-    buf = np.array(_column(path, "/bev/drivable", "Image:buffer")[0], dtype=np.uint8)
+    buf = _png(_column(path, "/bev/drivable", "EncodedImage:blob")[0])
     assert 0 < (buf == 255).mean() < 1
+    assert rows["/bev/gt_future"]["rows"] == 3
 
 
 def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ from scenegym import cli_support
 from scenegym.dataset import open_dataset
 from scenegym.scene import Scene
 from scenegym.viz.points import DEFAULT_LIDAR_VOXEL
-from scenegym.viz.recording import new_recording
+from scenegym.viz.recording import default_blueprint, new_recording, scene_plots
 from scenegym.viz.scene import log_scene
 
 __all__ = ["ReplayArgs", "ReplayError", "load_stored_scene", "replay_main", "replay_scene_to_rrd"]
@@ -45,14 +45,17 @@ def replay_scene_to_rrd(
         with_lidar: log the LiDAR sweeps.
         lidar_voxel: LiDAR thinning voxel [m]; None or 0 keeps every return.
         color_by: LiDAR colouring, ``"height"`` or ``"intensity"``.
-        with_bev: also log the BEV tensors of every frame.
+        with_bev: also log the BEV tensors of every frame (the model's inputs, ``bev/*``); a
+            scene without LiDAR has none.
         progress: show a tqdm progress bar.
 
     Returns:
         The path written.
     """
     rid = recording_id or f"{scene.scenario}-{scene.seed}"
-    rec = new_recording(app_id, out_path, recording_id=rid)
+    bev = with_bev and scene.lidar_source is not None
+    blueprint = default_blueprint(focus=scene.ego_pose(0), plots=scene_plots(with_lidar), bev=bev)
+    rec = new_recording(app_id, out_path, recording_id=rid, blueprint=blueprint)
     try:
         rec.send_recording_name(f"{scene.scenario} seed {scene.seed} ({scene.preset})")
         log_scene(
@@ -61,7 +64,7 @@ def replay_scene_to_rrd(
             with_lidar=with_lidar,
             color_by=color_by,
             lidar_voxel=lidar_voxel,
-            with_bev=with_bev,
+            with_bev=bev,
             progress=progress,
         )
     except BaseException:
@@ -112,7 +115,8 @@ def _scene_count(dataset: object) -> int | None:
 class ReplayArgs:
     """Write a Rerun recording (.rrd) of a stored scene.
 
-    Map, SDV, LiDAR, ground-truth boxes and futures on the 'frame' and 'time' timelines.
+    Map, SDV, LiDAR, ground-truth boxes and futures, BEV inputs on the 'frame' and 'time'
+    timelines.
     """
 
     directory: Annotated[str, cli_support.conf.Positional, cli_support.conf.arg(metavar="DIR")]
@@ -128,7 +132,7 @@ class ReplayArgs:
     color_by: Literal["height", "intensity"] = "height"
     """LiDAR colouring."""
     bev: bool = False
-    """Also log the BEV tensors of every frame."""
+    """Also log the BEV tensors of every frame (the model's inputs, about 15 ms a frame)."""
     quiet: bool = False
     """No progress bar."""
 

@@ -76,20 +76,24 @@ def _mesh_of(geometry: Any, z: float) -> tuple[np.ndarray, np.ndarray]:
     return verts, triangles
 
 
-def log_map(rec: rr.RecordingStream, map_layers: MapLayers, *, meshes: bool = True) -> None:
-    """Log the vector map once, as static data.
+def log_map(
+    rec: rr.RecordingStream, map_layers: MapLayers, *, meshes: bool = True, static: bool = True
+) -> None:
+    """Log the vector map once, as static data (or at the current time).
 
     Args:
         rec: the recording.
         map_layers: the scene's map (world frame).
         meshes: also log the filled layers (``FILLED_LAYERS``) as triangle meshes.
+        static: log static data; False logs at the current time, so that the next scene of a
+            recording of several can replace the map (every entity is logged, empty if need be).
     """
     for name in MAP_LAYERS:
         geom = map_layers.layers[name]
         z = _LAYER_Z[name]
         color = LAYER_COLORS[name]
         strips = _strips_of(geom, z + _OUTLINE_LIFT)
-        rec.log(f"world/map/{name}", rr.LineStrips3D(strips, colors=[color]), static=True)
+        rec.log(f"world/map/{name}", rr.LineStrips3D(strips, colors=[color]), static=static)
         if meshes and name in FILLED_LAYERS:
             verts, tris = _mesh_of(geom, z)
             rec.log(
@@ -100,7 +104,7 @@ def log_map(rec: rr.RecordingStream, map_layers: MapLayers, *, meshes: bool = Tr
                     albedo_factor=[*color, 255],
                     face_rendering="DoubleSided",
                 ),
-                static=True,
+                static=static,
             )
     st = map_layers.structures
     if len(st):
@@ -115,5 +119,7 @@ def log_map(rec: rr.RecordingStream, map_layers: MapLayers, *, meshes: bool = Tr
                 class_ids=mat.astype(np.uint16),
                 fill_mode="Solid",
             ),
-            static=True,
+            static=static,
         )
+    elif not static:
+        rec.log("world/map/structures", rr.Boxes3D(half_sizes=np.zeros((0, 3))))

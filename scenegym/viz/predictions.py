@@ -9,6 +9,7 @@ Inputs are in the ego frame of the frame (x forward, y left, metres; boxes ``(x,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,8 @@ def log_predictions(
     dt: float = 0.1,
     box_height: float = 1.6,
     score_threshold: float | None = None,
+    labels: Sequence[str] | None = None,
+    gt_labels: Sequence[str] | None = None,
 ) -> dict[str, float]:
     """Log one frame of detections and predicted trajectories against the ground truth.
 
@@ -73,6 +76,8 @@ def log_predictions(
         box_height: height of the drawn boxes [m].
         score_threshold: if given, only detections with ``score >= score_threshold`` are drawn
             (and counted).
+        labels: ``K`` labels of the detections (e.g. class, id and score); the scores if None.
+        gt_labels: ``N`` labels of the ground-truth boxes (e.g. class and id); none if None.
 
     Returns:
         ``{"detections": K drawn, "orfp_rate": mean flag of those drawn (NaN without waypoints)}``.
@@ -106,9 +111,13 @@ def log_predictions(
     gf = None if gt_future is None else as_numpy(gt_future)
     if gf is not None and (gf.ndim != 3 or gf.shape[2] != 5):
         raise ValueError(f"gt_future must be [N, T_f, 5], got {list(gf.shape)}")
+    text = [f"{s:.2f}" for s in sc] if labels is None else [str(t) for t in labels]
+    if len(text) != k:
+        raise ValueError(f"labels must name the K={k} detections, got {len(text)}")
     if score_threshold is not None:
         keep = sc >= score_threshold
         boxes, traj, sc, flags = boxes[keep], traj[keep], sc[keep], flags[keep]
+        text = [t for t, kept in zip(text, keep) if kept]
 
     set_frame(rec, frame, dt)
     base = f"world/predictions/{name}"
@@ -116,9 +125,7 @@ def log_predictions(
     wb = _boxes_to_world(boxes, pose)
     rec.log(
         f"{base}/boxes",
-        boxes3d(
-            wb, _slab(wb.shape[0], box_height), colors=[color], labels=[f"{s:.2f}" for s in sc]
-        ),
+        boxes3d(wb, _slab(wb.shape[0], box_height), colors=[color], labels=text),
     )
     wt = _boxes_to_world(traj, pose)  # [K, T_f, 5]
     centres = np.concatenate([wb[:, None, :2], wt[:, :, :2]], axis=1).transpose(1, 0, 2)
@@ -133,10 +140,14 @@ def log_predictions(
     )
     if gt_boxes is not None:
         gb = as_numpy(gt_boxes).reshape(-1, 5)
-        gw = _boxes_to_world(gb[np.all(np.isfinite(gb), axis=-1)], pose)
+        finite = np.all(np.isfinite(gb), axis=-1)
+        if gt_labels is not None and len(gt_labels) != gb.shape[0]:
+            raise ValueError(f"gt_labels must name the {gb.shape[0]} ground-truth boxes")
+        gw = _boxes_to_world(gb[finite], pose)
+        glabels = None if gt_labels is None else [str(t) for t, f in zip(gt_labels, finite) if f]
         rec.log(
             "world/predictions/gt/boxes",
-            boxes3d(gw, _slab(gw.shape[0], box_height), colors=[GT_FUTURE_COLOR]),
+            boxes3d(gw, _slab(gw.shape[0], box_height), colors=[GT_FUTURE_COLOR], labels=glabels),
         )
     if gf is not None:
         gfw = _boxes_to_world(gf, pose)[..., :2].transpose(1, 0, 2)  # [T_f', N, 2]
@@ -147,6 +158,5 @@ def log_predictions(
         )
     rate = float(flags.mean()) if flags.size else float("nan")
     rec.log(f"metrics/{name}/detections", rr.Scalars(float(boxes.shape[0])))
-    if flags.size:
-        rec.log(f"metrics/{name}/orfp_rate", rr.Scalars(rate))
+    rec.log(f"metrics/{name}/orfp_rate", rr.Scalars(rate))  # NaN (a gap) without waypoints
     return {"detections": float(boxes.shape[0]), "orfp_rate": rate}

@@ -8,22 +8,33 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import math
 import os
 import re
 import uuid
 import weakref
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 __all__ = [
     "FRAME_TIMELINE",
     "TIME_TIMELINE",
+    "MetricPlot",
     "Recording",
     "default_blueprint",
+    "env_plots",
+    "eye_controls",
     "new_recording",
+    "blueprint_views",
+    "empty_views",
+    "entity_rows",
+    "prediction_plots",
+    "scene_plots",
     "set_frame",
 ]
 
@@ -36,21 +47,97 @@ _APP_ID_BAD = re.compile(r"[^A-Za-z0-9_-]")
 _OPEN: weakref.WeakSet[Recording] = weakref.WeakSet()
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """The default layout: a 3D view of ``world``, a BEV view of ``bev`` and a metrics time series.
+#: A metrics plot: its title and the entity paths (absolute, ``/metrics/...``) it shows.
+MetricPlot = tuple[str, tuple[str, ...]]
+
+#: Eye of the 3D view relative to the SDV [m]: this far behind it, this high, looking this far
+#: ahead (about 60 m from the SDV).
+_EYE_BEHIND, _EYE_HEIGHT, _EYE_AHEAD = 35.0, 45.0, 10.0
+
+
+def scene_plots(with_lidar: bool = True) -> list[MetricPlot]:
+    """The plots of ``metrics/scene/*`` (``scenegym.viz.scene.log_frame``), one per unit."""
+    plots: list[MetricPlot] = [
+        ("Ego speed [m/s]", ("/metrics/scene/ego_speed",)),
+        ("Actors [count]", ("/metrics/scene/actors",)),
+    ]
+    if with_lidar:
+        plots.append(("LiDAR returns [count]", ("/metrics/scene/lidar_points",)))
+    return plots
+
+
+def prediction_plots(names: Sequence[str]) -> list[MetricPlot]:
+    """The plots of ``metrics/<name>/*`` (``scenegym.viz.predictions.log_predictions``)."""
+    return [
+        ("Detections [count]", tuple(f"/metrics/{n}/detections" for n in names)),
+        ("Off-road waypoints [fraction]", tuple(f"/metrics/{n}/orfp_rate" for n in names)),
+    ]
+
+
+def env_plots() -> list[MetricPlot]:
+    """The plots of ``metrics/env/*`` (``scenegym.viz.RerunRecorder``), one per unit."""
+    env = "/metrics/env"
+    return [
+        ("Reward", (f"{env}/reward", f"{env}/l2_term", f"{env}/fp_term")),
+        ("Env l2 [m]", (f"{env}/l2", f"{env}/l2_3s")),
+        ("Env rates [fraction]", (f"{env}/recall", f"{env}/precision", f"{env}/orfp_box")),
+        (
+            "Env counts",
+            (f"{env}/n_gt", f"{env}/n_detections", f"{env}/n_matched", f"{env}/n_false_positives"),
+        ),
+    ]
+
+
+def eye_controls(focus: Iterable[float] | None = None) -> rrb.EyeControls3D:
+    """An orbital eye that follows ``world/ego``, about 60 m behind and above the SDV.
+
+    Args:
+        focus: ``(x, y, theta)`` world pose of the SDV at the first frame [m, rad]; without it
+            the eye only tracks the SDV, at the viewer's default distance.
+    """
+    if focus is None:
+        return rrb.EyeControls3D(kind="Orbital", tracking_entity="world/ego")
+    x, y, theta = (float(v) for v in list(focus)[:3])
+    c, s = math.cos(theta), math.sin(theta)
+    return rrb.EyeControls3D(
+        kind="Orbital",
+        tracking_entity="world/ego",
+        position=[x - _EYE_BEHIND * c, y - _EYE_BEHIND * s, _EYE_HEIGHT],
+        look_target=[x + _EYE_AHEAD * c, y + _EYE_AHEAD * s, 0.0],
+        eye_up=[0.0, 0.0, 1.0],
+    )
+
+
+def default_blueprint(
+    *,
+    focus: Iterable[float] | None = None,
+    plots: Sequence[MetricPlot] | None = None,
+    bev: bool = True,
+) -> rrb.Blueprint:
+    """The default layout: a 3D view following the SDV, the BEV inputs and one plot per unit.
+
+    Args:
+        focus: ``(x, y, theta)`` of the SDV at the first frame, where the 3D eye starts
+            (:func:`eye_controls`).
+        plots: the metrics plots; :func:`scene_plots` if None. Each is a ``TimeSeriesView`` of
+            its entities only, so that values of different units never share an axis.
+        bev: include the BEV view (a recording without ``bev/*`` leaves it out).
 
     Returns:
-        A ``rerun.blueprint.Blueprint`` (3D view on the left; BEV images above the metrics plots on
-        the right).
+        A ``rerun.blueprint.Blueprint``: the 3D view of ``world`` on the left; on the right the
+        BEV view of ``bev`` above the metrics plots (origin ``metrics``).
     """
+    plot_views = [
+        rrb.TimeSeriesView(name=name, origin="metrics", contents=list(paths))
+        for name, paths in (scene_plots() if plots is None else plots)
+    ]
+    right: rrb.Container = rrb.Vertical(*plot_views)
+    if bev:
+        right = rrb.Vertical(rrb.Spatial2DView(name="BEV", origin="bev"), right, row_shares=[3, 2])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="3D", origin="world"),
-            rrb.Vertical(
-                rrb.Spatial2DView(name="BEV", origin="bev"),
-                rrb.TimeSeriesView(name="Metrics", origin="metrics"),
-                row_shares=[3, 2],
-            ),
+            rrb.Spatial3DView(name="3D", origin="world", eye_controls=eye_controls(focus)),
+            right,
             column_shares=[3, 2],
         ),
         collapse_panels=False,
@@ -183,3 +270,61 @@ def set_frame(rec: rr.RecordingStream, frame: int, dt: float = 0.1) -> None:
         raise ValueError(f"dt must be positive, got {dt!r}")
     rec.set_time(FRAME_TIMELINE, sequence=int(frame))
     rec.set_time(TIME_TIMELINE, duration=int(frame) * float(dt))
+
+
+def entity_rows(path: str | os.PathLike[str]) -> dict[str, tuple[int, int]]:
+    """Per entity of a recording file: ``(temporal rows, static rows)``."""
+    rows: dict[str, tuple[int, int]] = {}
+    for chunk in RrdReader(Path(path)).stream():
+        t, st = rows.get(chunk.entity_path, (0, 0))
+        n = int(chunk.num_rows)
+        rows[chunk.entity_path] = (t, st + n) if chunk.is_static else (t + n, st)
+    return rows
+
+
+def blueprint_views(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """Per view of a file's blueprint, by display name: ``origin``, ``queries`` (its contents)
+    and, for a 3D view, ``eye`` (the ``EyeControls3D`` components)."""
+    stores = RrdReader(Path(path)).blueprints()
+    if not stores:
+        return {}
+    by_id: dict[str, dict[str, Any]] = {}
+    for chunk in RrdReader(Path(path)).stream(store=stores[0]):
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view" or len(parts) < 2:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+
+        def last(column: str, names: list[str] = names, batch: Any = batch) -> Any:
+            return batch.column(names.index(column)).to_pylist()[-1]
+
+        view = by_id.setdefault(parts[1], {"queries": ["$origin/**"]})
+        if "ViewBlueprint:display_name" in names:
+            view["name"] = last("ViewBlueprint:display_name")[0]
+            view["origin"] = last("ViewBlueprint:space_origin")[0]
+        if "ViewContents:query" in names:
+            view["queries"] = last("ViewContents:query")
+        eye = [n for n in names if n.startswith("EyeControls3D:")]
+        if eye:
+            view["eye"] = {n: last(n) for n in eye}
+    return {str(v["name"]): v for v in by_id.values() if "name" in v}
+
+
+def _matches(entity: str, query: str, origin: str) -> bool:
+    query = query.replace("$origin", "/" + origin.strip("/"))
+    if query.endswith("/**"):
+        return entity == query[:-3] or entity.startswith(query[:-2])
+    return entity == query
+
+
+def empty_views(path: str | os.PathLike[str]) -> list[str]:
+    """Names of the views of a file's blueprint that no logged entity of the file fills."""
+    filled = [e for e, (t, st) in entity_rows(path).items() if t or st]
+    return [
+        name
+        for name, view in blueprint_views(path).items()
+        if not any(
+            _matches(e, str(q), str(view["origin"])) for e in filled for q in view["queries"]
+        )
+    ]

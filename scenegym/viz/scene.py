@@ -43,13 +43,17 @@ _DEFAULT_T_FUTURE = 30  # future waypoints drawn for a scene of an unknown prese
 _GT_FUTURE_Z = 0.1  # [m] height of the ground-truth strips
 
 
-def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = True) -> None:
+def log_scene_static(
+    rec: rr.RecordingStream, scene: Scene, *, meshes: bool = True, static: bool = True
+) -> None:
     """Everything about a scene that does not change: axes, legends, map, SDV box, series styles.
 
     Args:
         rec: the recording.
         scene: the scene.
         meshes: log the filled map layers as meshes too.
+        static: log the map and the SDV box as static data; False logs them at the current
+            time, for a recording of several scenes one after the other on one timeline.
     """
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     legend = rr.AnnotationContext(
@@ -62,7 +66,7 @@ def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = Tr
         rr.AnnotationContext([(i, m, MATERIAL_COLORS[m]) for i, m in enumerate(MATERIALS)]),
         static=True,
     )
-    log_map(rec, scene.map, meshes=meshes)
+    log_map(rec, scene.map, meshes=meshes, static=static)
     ego = scene.ego_index
     size = scene.boxes[:, ego, 2:4]
     size = size[np.all(np.isfinite(size), axis=-1)]
@@ -71,7 +75,7 @@ def log_scene_static(rec: rr.RecordingStream, scene: Scene, *, meshes: bool = Tr
     rec.log(
         "world/ego/box",
         boxes3d(ego_box, np.asarray(scene.z[ego : ego + 1]), colors=[EGO_COLOR], labels=["SDV"]),
-        static=True,
+        static=static,
     )
     for key, color in (("ego_speed", EGO_COLOR), ("actors", (200, 200, 200))):
         rec.log(f"metrics/scene/{key}", rr.SeriesLines(colors=[color], names=[key]), static=True)
@@ -104,6 +108,28 @@ def _others(scene: Scene, frame: int) -> np.ndarray:
     return np.flatnonzero(sel)
 
 
+def _gt_in_grid(scene: Scene, frame: int, preset: Preset) -> tuple[np.ndarray, np.ndarray]:
+    """Ego-frame boxes ``[N, 5]`` and futures ``[N, T_f, 5]`` (NaN where invalid) of the actors
+    other than the SDV whose centre lies in the grid at ``frame``."""
+    pose = scene.ego_pose(frame)
+    idx = _others(scene, frame)
+    boxes = boxes_world_to_frame(scene.boxes[frame, idx], pose)
+    g = preset.grid
+    inside = (
+        (boxes[:, 0] >= g.x_min)
+        & (boxes[:, 0] < g.x_max)
+        & (boxes[:, 1] >= g.y_min)
+        & (boxes[:, 1] < g.y_max)
+    )
+    idx, boxes = idx[inside], boxes[inside]
+    stop = min(frame + preset.t_future + 1, scene.n_frames)
+    future = np.where(
+        scene.valid[frame + 1 : stop, idx, None], scene.boxes[frame + 1 : stop, idx], np.nan
+    )
+    future = boxes_world_to_frame(future.reshape(-1, 5), pose).reshape(future.shape)
+    return boxes, future.transpose(1, 0, 2)
+
+
 def log_frame(
     rec: rr.RecordingStream,
     scene: Scene,
@@ -114,6 +140,7 @@ def log_frame(
     lidar_voxel: float | None = DEFAULT_LIDAR_VOXEL,
     t_future: int | None = None,
     lidar_points: np.ndarray | None = None,
+    timeline_frame: int | None = None,
 ) -> dict[str, int]:
     """Log one frame: SDV pose, LiDAR, ground-truth boxes and futures, per-frame scalars.
 
@@ -128,6 +155,8 @@ def log_frame(
         lidar_voxel: thin the sweep to one point per voxel of this edge [m]; None or 0 keeps all.
         t_future: ground-truth future waypoints drawn per actor; the preset's ``T_f`` if None.
         lidar_points: float32 ``[P, 4]`` ego-frame sweep to log instead of ``scene.lidar(frame)``.
+        timeline_frame: the ``frame`` timeline value to log at; ``frame`` if None (a recording
+            of several scenes puts each after the previous one).
 
     Returns:
         Counts logged: ``{"actors": ..., "lidar_points": ...}``.
@@ -140,7 +169,7 @@ def log_frame(
         raise ValueError(f"frame must be an integer in [0, {scene.n_frames}), got {frame!r}")
     frame = int(frame)
     tf = _t_future(scene, t_future)
-    set_frame(rec, frame, scene.dt)
+    set_frame(rec, frame if timeline_frame is None else timeline_frame, scene.dt)
     pose = scene.ego_pose(frame)
     rec.log(
         "world/ego",
@@ -242,6 +271,6 @@ def log_scene(
         if sweeps is not None:
             assert pre is not None
             sample = featurize(scene, f, pre, sweeps=sweeps)
-            gt = boxes_world_to_frame(scene.boxes[f, _others(scene, f)], scene.ego_pose(f))
-            log_bev(rec, sample, preset=pre, gt_boxes=gt)
+            gt, gt_future = _gt_in_grid(scene, f, pre)
+            log_bev(rec, sample, preset=pre, gt_boxes=gt, gt_future=gt_future)
     return len(frame_list)
