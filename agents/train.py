@@ -574,7 +574,7 @@ def train(
                 if distributed:
                     dist.barrier()
             bar.update(1)
-            bar.set_postfix(total=f"{last['total']:.3f}")
+            bar.set_postfix(total=f"{last['total']:.3f}", refresh=False)
             if callback is not None:
                 callback(step, last)
     finally:
