@@ -7,10 +7,11 @@ Variants, all on the same scene, in the same run:
 - ``naive`` (baseline): one log call per actor for the boxes and futures (an entity per actor),
   every LiDAR return.
 - ``batched-full``: ``log_scene`` (one batched Boxes3D / LineStrips3D per frame), every return.
-- ``batched`` (the replay default): as above with the LiDAR thinned to one return per
+- ``batched`` (``scenegym replay --no-bev``): as above with the LiDAR thinned to one return per
   ``DEFAULT_LIDAR_VOXEL`` voxel.
-- ``batched-bev`` (``scenegym replay --bev``): as ``batched`` plus the BEV inputs of every frame
+- ``batched-bev`` (the replay default): as ``batched`` plus the BEV inputs of every 2nd frame
   (featurized, PNG-encoded) with the ground truth drawn over them.
+- ``batched-bev-all``: the BEV of every frame.
 - ``batched-no-lidar``: map, SDV, boxes and futures only.
 
 The LiDAR range images are cast once before timing (the sensor is not what is measured); the
@@ -109,6 +110,8 @@ def run_variant(name: str, scene: Scene, out: Path, t_future: int) -> dict[str, 
         elif name == "batched":
             log_scene(rec, scene, lidar_voxel=DEFAULT_LIDAR_VOXEL)
         elif name == "batched-bev":
+            log_scene(rec, scene, lidar_voxel=DEFAULT_LIDAR_VOXEL, with_bev=True, bev_every=2)
+        elif name == "batched-bev-all":
             log_scene(rec, scene, lidar_voxel=DEFAULT_LIDAR_VOXEL, with_bev=True)
         elif name == "batched-no-lidar":
             log_scene(rec, scene, with_lidar=False)
@@ -137,7 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     scene = cached(scene)
     t_future = get_preset("cpu").t_future
     pts = [scene.lidar(f).shape[0] for f in range(0, scene.n_frames, 10)]
-    variants = ["naive", "batched-full", "batched", "batched-bev", "batched-no-lidar"]
+    variants = [
+        "naive",
+        "batched-full",
+        "batched",
+        "batched-bev",
+        "batched-bev-all",
+        "batched-no-lidar",
+    ]
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in variants:
@@ -158,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['ms_per_frame']:>10.2f}{r['time_ratio_vs_naive']:>9.2f}"
             f"{r['size_ratio_vs_naive']:>10.2f}"
         )
-    d = results["batched"]
+    d = results["batched-bev"]
     scale = 20.0 / scene_s
     ok_mb = d["file_mb"] * scale <= TARGET_MB
     ok_s = d["log_s"] * scale <= TARGET_S

@@ -20,6 +20,7 @@ from gymnasium import spaces
 from rerun.chunk import RrdReader
 
 import scenegym
+from scenegym.bev import BEV_MAP_LAYERS
 from scenegym.cli import main as scenegym_main
 from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset
 from scenegym.geometry import frame_to_world
@@ -39,6 +40,7 @@ from scenegym.viz import (
     voxel_downsample,
     voxel_downsample_reference,
 )
+from scenegym.viz.bev import map_composite, map_composite_reference
 from scenegym.viz.cli import replay_main
 from scenegym.viz.palette import colormap
 from scenegym.viz.recording import blueprint_views, empty_views
@@ -691,3 +693,14 @@ def _static(path: Path, entity: str, component: str) -> list:
             if names:
                 return batch.column(batch.schema.names.index(names[0])).to_pylist()[-1]
     raise AssertionError(f"{entity} {component} not found")
+
+
+def test_map_composite_matches_reference() -> None:
+    rng = np.random.default_rng(0)
+    names = list(BEV_MAP_LAYERS)
+    drivable = (rng.random((60, 50)) < 0.5).astype(np.float32)
+    bev_map = (rng.random((len(names), 60, 50)) < 0.3).astype(np.uint8)
+    got = map_composite(drivable, bev_map, names)
+    assert got.dtype == np.uint8 and got.shape == (60, 50, 3)
+    np.testing.assert_array_equal(got, map_composite_reference(drivable, bev_map, names))
+    assert len(np.unique(got.reshape(-1, 3), axis=0)) > 20  # many blends exercised

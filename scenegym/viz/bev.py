@@ -9,6 +9,7 @@ kB a frame) unless ``encode=False``. ``bev/gt`` and ``bev/gt_future`` (the groun
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -91,6 +92,43 @@ def _layer_names(names: Sequence[str] | None, m: int) -> list[str]:
     return out
 
 
+def map_composite_reference(
+    drivable: np.ndarray, bev_map: np.ndarray, names: Sequence[str]
+) -> np.ndarray:
+    """Plain version of :func:`map_composite`: blend the layers pixel set by pixel set."""
+    rgb = np.full(drivable.shape + (3,), _BACKGROUND, dtype=np.float32)
+    rgb[drivable > 0] = LAYER_COLORS["drivable"]
+    for name, channel in zip(names, bev_map):
+        color = np.asarray(LAYER_COLORS.get(name, _OTHER_LAYER_COLOR), dtype=np.float32)
+        m = channel > 0
+        rgb[m] = 0.45 * rgb[m] + 0.55 * color
+    return rgb.astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=8)
+def _composite_table(names: tuple[str, ...]) -> np.ndarray:
+    """uint8 ``[2^(M+1), 3]``: the blended colour of every set of (drivable, layer 1..M) bits."""
+    n = len(names) + 1
+    codes = np.arange(1 << n)
+    bits = ((codes[:, None] >> np.arange(n)[None, :]) & 1).astype(np.float32)  # [2^n, n]
+    return map_composite_reference(bits[:, 0], bits[:, 1:].T, names)
+
+
+def map_composite(drivable: np.ndarray, bev_map: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """RGB uint8 ``[n_x, n_y, 3]`` of the map channels blended over the drivable mask.
+
+    The colour of a cell depends only on which of its ``M + 1`` masks are set, so it is looked up
+    in a table of the ``2^(M+1)`` blends (the same arithmetic as
+    :func:`map_composite_reference`, to the bit).
+    """
+    if len(names) > 15:
+        return map_composite_reference(drivable, bev_map, names)
+    code = (drivable > 0).astype(np.uint16)
+    for i, channel in enumerate(bev_map):
+        code |= (channel > 0).astype(np.uint16) << (i + 1)
+    return _composite_table(tuple(names))[code]
+
+
 def log_bev(
     rec: rr.RecordingStream,
     bev_sample: Any,
@@ -129,9 +167,9 @@ def log_bev(
     pre = get_preset(preset)
     if frame is not None:
         set_frame(rec, frame, dt)
-    lidar = as_numpy(bev_sample.lidar, np.float32)
-    bev_map = as_numpy(bev_sample.map, np.float32)
-    drivable = as_numpy(bev_sample.drivable, np.float32)
+    lidar = as_numpy(bev_sample.lidar, None)
+    bev_map = as_numpy(bev_sample.map, None)
+    drivable = as_numpy(bev_sample.drivable, None)
     shape = pre.grid.shape
     if drivable.shape != shape:
         raise ValueError(f"bev_sample.drivable must be {list(shape)}, got {list(drivable.shape)}")
@@ -146,13 +184,10 @@ def log_bev(
         )
     names = _layer_names(map_layer_names, bev_map.shape[0])
 
-    rgb = np.full(shape + (3,), _BACKGROUND, dtype=np.float32)
-    rgb[drivable > 0] = LAYER_COLORS["drivable"]
-    for name, channel in zip(names, bev_map):
-        color = np.asarray(LAYER_COLORS.get(name, _OTHER_LAYER_COLOR), dtype=np.float32)
-        m = channel > 0
-        rgb[m] = 0.45 * rgb[m] + 0.55 * color
-    rec.log("bev/map", _image(_to_image(rgb.astype(np.uint8)), encode, draw_order=0.0))
+    rec.log(
+        "bev/map",
+        _image(_to_image(map_composite(drivable, bev_map, names)), encode, draw_order=0.0),
+    )
     mask = _to_image((drivable > 0).astype(np.uint8) * 255)
     rec.log("bev/drivable", _image(mask, encode, draw_order=-1.0))
     t_h = lidar.shape[0] // pre.n_z

@@ -32,7 +32,8 @@ def replay_scene_to_rrd(
     with_lidar: bool = True,
     lidar_voxel: float | None = DEFAULT_LIDAR_VOXEL,
     color_by: str = "height",
-    with_bev: bool = False,
+    with_bev: bool = True,
+    bev_every: int = 2,
     progress: bool = False,
 ) -> Path:
     """Write a whole scene to ``out_path`` (atomically: a temporary file, then a rename).
@@ -45,8 +46,10 @@ def replay_scene_to_rrd(
         with_lidar: log the LiDAR sweeps.
         lidar_voxel: LiDAR thinning voxel [m]; None or 0 keeps every return.
         color_by: LiDAR colouring, ``"height"`` or ``"intensity"``.
-        with_bev: also log the BEV tensors of every frame (the model's inputs, ``bev/*``); a
-            scene without LiDAR has none.
+        with_bev: also log the BEV tensors (the model's inputs, ``bev/*``); a scene without
+            LiDAR has none.
+        bev_every: log the BEV of every this many frames (2: at 5 Hz, which keeps a 20 s replay
+            under 2 s to write).
         progress: show a tqdm progress bar.
 
     Returns:
@@ -65,6 +68,7 @@ def replay_scene_to_rrd(
             color_by=color_by,
             lidar_voxel=lidar_voxel,
             with_bev=bev,
+            bev_every=bev_every,
             progress=progress,
         )
     except BaseException:
@@ -131,8 +135,8 @@ class ReplayArgs:
     """Thin each sweep to one return per voxel of M metres; 0 keeps all."""
     color_by: Literal["height", "intensity"] = "height"
     """LiDAR colouring."""
-    bev: bool = False
-    """Also log the BEV tensors of every frame (the model's inputs, about 15 ms a frame)."""
+    bev: bool = True
+    """Log the BEV tensors (the model's inputs) of every 2nd frame; --no-bev for a lighter file."""
     quiet: bool = False
     """No progress bar."""
 

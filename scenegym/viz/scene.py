@@ -219,6 +219,7 @@ def log_scene(
     color_by: str = "height",
     lidar_voxel: float | None = DEFAULT_LIDAR_VOXEL,
     with_bev: bool = False,
+    bev_every: int = 1,
     preset: str | Preset | None = None,
     meshes: bool = True,
     progress: bool = False,
@@ -234,6 +235,8 @@ def log_scene(
         lidar_voxel: LiDAR thinning voxel [m]; None or 0 keeps every return.
         with_bev: also featurize each frame (``scenegym.bev.featurize``) and log the BEV images
             with the ground-truth boxes (``bev/gt``).
+        bev_every: with ``with_bev``, log the BEV of every this many frames (the viewer shows the
+            latest one in between; 2 halves the cost of a replay's BEV).
         preset: preset of the BEV tensors; the scene's preset if None.
         meshes: log the filled map layers as meshes.
         progress: show a progress bar.
@@ -247,6 +250,8 @@ def log_scene(
             raise ValueError(f"frames must lie in [0, {scene.n_frames}), got {f}")
     if color_by not in COLOR_BY:
         raise ValueError(f"color_by must be one of {list(COLOR_BY)}, got {color_by!r}")
+    if isinstance(bev_every, bool) or not isinstance(bev_every, int) or bev_every < 1:
+        raise ValueError(f"bev_every must be a positive integer, got {bev_every!r}")
     pre: Preset | None = None
     history: SweepHistory | None = None
     if with_bev:
@@ -257,7 +262,7 @@ def log_scene(
     it: Iterable[int] = frame_list
     if progress:
         it = progress_bar(frame_list, desc=f"rerun {scene.scenario}/{scene.seed}", unit="frame")
-    for f in it:
+    for k, f in enumerate(it):
         sweeps = None if history is None else history.window(scene, f)
         log_frame(
             rec,
@@ -268,7 +273,7 @@ def log_scene(
             lidar_voxel=lidar_voxel,
             lidar_points=None if sweeps is None else sweeps[f],
         )
-        if sweeps is not None:
+        if sweeps is not None and k % bev_every == 0:
             assert pre is not None
             sample = featurize(scene, f, pre, sweeps=sweeps)
             gt, gt_future = _gt_in_grid(scene, f, pre)
