@@ -9,6 +9,7 @@ imports another. They are session-scoped and stateless, so module-scoped fixture
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import shutil
@@ -392,16 +393,23 @@ def tiny_data(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
 
     It is kept in pytest's cache between runs when the cache is enabled (a cached copy that no
     longer opens, say after a schema change, is regenerated), else in a temporary directory.
+    The xdist workers share the cached copy: a file lock makes one of them generate it while the
+    others wait.
     """
     cache = getattr(request.config, "cache", None)
     if cache is None:
         return _generate_tiny(tmp_path_factory.mktemp("tiny") / "urban")
-    root = Path(cache.mkdir("agents-tiny-urban")) / "urban"
-    try:
-        SceneDataset(root, split="all")
-    except Exception:
-        shutil.rmtree(root, ignore_errors=True)
-        _generate_tiny(root)
+    folder = Path(cache.mkdir("agents-tiny-urban"))
+    root = folder / "urban"
+    with open(folder / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            SceneDataset(root, split="all")
+        except Exception:
+            shutil.rmtree(root, ignore_errors=True)
+            _generate_tiny(root)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
     return root
 
 
