@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import gymnasium
 
-from scenegym.envs.prediction import DEFAULT_EPISODE_STEPS
 from scenegym.geometry import Grid, box_corners
 from scenegym.presets import PRESETS, Preset, get_preset
 from scenegym.scene import Scene
+from scenegym.targets import DEFAULT_EPISODE_STEPS
 from scenegym.version import __version__
 from scenegym.world import generate_scene
 

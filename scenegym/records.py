@@ -123,14 +123,6 @@ class Targets(_MappingRecord):
             )
         return self
 
-    @property
-    def n_slots(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def prefixed(self, prefix: str = "gt_") -> dict[str, Any]:
-        """The arrays keyed ``prefix + field`` (``gt_boxes``, ``gt_future``...), without ``n_actors``."""
-        return {prefix + key: getattr(self, key) for key in self._keys}
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class TrainingSample(_MappingRecord):

@@ -5,10 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 from scenegym.geometry import Grid, box_corners, boxes_world_to_frame
+from scenegym.presets import Preset, get_preset
 from scenegym.records import Targets
 from scenegym.scene import Scene
+from scenegym.world import n_frames_for
 
-__all__ = ["A_MAX", "make_targets", "sample_frames"]
+__all__ = [
+    "A_MAX",
+    "DEFAULT_DURATION_S",
+    "DEFAULT_EPISODE_STEPS",
+    "episode_steps",
+    "make_targets",
+    "sample_frames",
+]
+
+#: [s] length of generated scenes (``generate_scene``'s and the env's default).
+DEFAULT_DURATION_S = 20.0
 
 #: Actor slots of a training sample / env info (padded).
 A_MAX = 64
@@ -19,6 +31,17 @@ def sample_frames(n_frames: int, t_history: int, t_future: int, stride: int = 1)
     if isinstance(stride, bool) or int(stride) != stride or stride < 1:
         raise ValueError(f"stride must be a positive integer, got {stride!r}")
     return range(t_history - 1, n_frames - t_future, int(stride))
+
+
+def episode_steps(n_frames: int, preset: str | Preset = "cpu") -> int:
+    """Steps of an env episode on a scene of ``n_frames`` frames: ``F - T_h - T_f + 1`` (or 0)."""
+    p = get_preset(preset)
+    return len(sample_frames(n_frames, p.t_history, p.t_future))
+
+
+#: Steps of an episode of the default env (a generated 20 s scene at the ``cpu`` preset: 166),
+#: registered as ``max_episode_steps`` of ``scenegym/ScenePrediction-v0``.
+DEFAULT_EPISODE_STEPS = episode_steps(n_frames_for(DEFAULT_DURATION_S), "cpu")
 
 
 def make_targets(

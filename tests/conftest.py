@@ -283,12 +283,6 @@ def scene_factory() -> Callable[..., Scene]:
 
 
 @pytest.fixture(scope="session")
-def map_factory() -> Callable[..., MapLayers]:
-    """``build_map(layers=None, structures=None)``: missing layers empty."""
-    return build_map
-
-
-@pytest.fixture(scope="session")
 def hand_scene() -> Callable[..., Scene]:
     """``hand_scene(seed=0, n_frames=45, n_actors=6)``: the straight road of the dataset tests."""
     return _hand_scene

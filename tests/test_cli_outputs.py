@@ -21,7 +21,7 @@ import torch
 import agents.compare
 import agents.evaluate
 import agents.train
-import scenegym.dataset.cli
+import scenegym.dataset.writer
 import scenegym.viz.cli
 from agents.config import ModelConfig, TrainConfig
 from scenegym import cli as scenegym_cli
@@ -223,7 +223,7 @@ def test_replay_fails_fast_on_an_unwritable_out(
 def test_generate_fails_fast_on_an_unwritable_out(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setattr(scenegym.dataset.cli, "generate_dataset", _reached("generating"))
+    monkeypatch.setattr(scenegym.dataset.writer, "_run_local", _reached("generating"))
     for out in _unwritable_dirs(tmp_path):
         argv = ["generate", "--scenario", "urban", "--scenes", "1", "--seed", "0"]
         assert scenegym_cli.main([*argv, "--out", str(out), "--quiet"]) == 2, out

@@ -29,8 +29,7 @@ def _targets(a: int = 4, t: int = 3, *, torch_out: bool = False) -> Targets:
 
 def test_targets_validate_names_the_field() -> None:
     t = _targets().validate()
-    assert t.n_slots == 4 and set(t) == set(Targets._keys) and "n_actors" not in t
-    assert set(t.prefixed()) == {f"gt_{k}" for k in Targets._keys}
+    assert set(t) == set(Targets._keys) and "n_actors" not in t
     bad = Targets(**{**dict(t), "future": np.zeros((4, 2, 5), np.float32)}, n_actors=2)
     with pytest.raises(ValueError, match=r"Targets\.future_valid must have shape \[4, 2\]"):
         bad.validate()

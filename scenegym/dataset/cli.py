@@ -114,8 +114,6 @@ def generate_main(argv: list[str] | None = None) -> int:
             scenes_per_shard=args.scenes_per_shard,
             duration_s=args.duration,
         )
-        config.check_generate()
-        cli_support.check_output_path(args.out, directory=True, label="--out")
         t0 = time.perf_counter()
         with _sigterm_raises():  # every argument is checked before --out is touched
             result = generate_dataset(

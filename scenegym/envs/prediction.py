@@ -28,7 +28,13 @@ from scenegym.records import Detections, Targets
 from scenegym.scenario import load_scenario
 from scenegym.scene import Scene
 from scenegym.sweeps import SweepHistory
-from scenegym.targets import make_targets, sample_frames
+from scenegym.targets import (
+    DEFAULT_DURATION_S,
+    DEFAULT_EPISODE_STEPS,
+    episode_steps,
+    make_targets,
+    sample_frames,
+)
 from scenegym.world import n_frames_for
 
 __all__ = ["DEFAULT_EPISODE_STEPS", "ScenePredictionEnv", "clear_scene_cache", "episode_steps"]
@@ -39,18 +45,6 @@ ActType = dict[str, Any]  # "scores", "boxes", "trajectories": real arrays, read
 MAX_LENGTH = 30.0  # [m] bound of a detection's length in the action space
 MAX_WIDTH = 6.0  # [m]
 TRAJ_MARGIN = 150.0  # [m] how far beyond the grid a waypoint may lie (3 s at 50 m/s)
-DEFAULT_DURATION_S = 20.0  # [s] length of generated scenes
-
-
-def episode_steps(n_frames: int, preset: str | Preset = "cpu") -> int:
-    """Steps of an episode on a scene of ``n_frames`` frames: ``F - T_h - T_f + 1`` (or 0)."""
-    p = get_preset(preset)
-    return len(sample_frames(n_frames, p.t_history, p.t_future))
-
-
-#: Steps of an episode of the default env (a generated 20 s scene at the ``cpu`` preset: 166),
-#: registered as ``max_episode_steps`` of ``scenegym/ScenePrediction-v0``.
-DEFAULT_EPISODE_STEPS = episode_steps(n_frames_for(DEFAULT_DURATION_S), "cpu")
 
 
 class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
