@@ -14,14 +14,18 @@ from scenegym.sweeps import SweepProjector, column_poses, track_motion
 
 __all__ = [
     "ACTOR_CLASSES",
+    "VEHICLE_CLASSES",
     "MATERIALS",
     "MapLayers",
     "Structures",
     "Scene",
 ]
 
-#: Actor class names; ``Scene.classes`` indexes this tuple.
-ACTOR_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
+#: Actor class names; ``Scene.classes`` indexes this tuple: the vehicle kinds, then the
+#: vulnerable road users (DESIGN.md section 5).
+ACTOR_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus", "pedestrian", "cyclist")
+#: The vehicle kinds among ``ACTOR_CLASSES`` (the paper's tables are on vehicles).
+VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
 
 #: Surface materials; ``Structures.material`` and LiDAR intensity tables index this tuple.
 MATERIALS: tuple[str, ...] = (

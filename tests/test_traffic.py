@@ -83,7 +83,8 @@ def test_actor_sizes_are_realistic(name):
         assert spec.length[0] <= length <= spec.length[1]
         assert spec.width[0] <= width <= spec.width[1]
         assert spec.height[0] <= height <= spec.height[1]
-        assert length > width
+        if name != "pedestrian":  # a pedestrian's box is about as long as it is wide
+            assert length > width
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.special
 
 from scenegym.presets import LidarConfig
-from scenegym.scene import ACTOR_CLASSES, MapLayers
+from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers
 from scenegym.sensors.materials import MaterialRaster, material_index
 from scenegym.sensors.raycast import (
     BOX,
@@ -72,7 +72,7 @@ ACTOR_PARTS: dict[str, tuple[tuple[float, float, float, float, float, int], ...]
 #: painted roof); a bus or truck cab (a band of windows, plate and lamps low on the ends).
 SURFACE_PLAIN, SURFACE_BODY, SURFACE_CABIN, SURFACE_BUS = 0, 1, 2, 3
 
-_VEHICLES = ("car", "suv", "truck", "bus")
+_VEHICLES = VEHICLE_CLASSES
 
 _METHODS: dict[str, Callable[..., RayHits]] = {
     "numba": cast_rays,

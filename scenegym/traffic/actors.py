@@ -60,6 +60,20 @@ ACTOR_SPECS: dict[str, ActorClassSpec] = {
     "bus": ActorClassSpec(
         "bus", (10.5, 12.2), (2.50, 2.55), (3.00, 3.30), 0.8, (11.6, 2.53, 3.15), (0.5, 0.02, 0.1)
     ),
+    # nuScenes box statistics: pedestrians 0.73 x 0.67 x 1.77 m; a bicycle with its rider
+    # about 1.75 x 0.65 x 1.70 m. speed_factor is unused for them (their own speed models).
+    "pedestrian": ActorClassSpec(
+        "pedestrian",
+        (0.45, 1.0),
+        (0.45, 0.9),
+        (1.2, 2.0),
+        1.0,
+        (0.73, 0.67, 1.74),
+        (0.1, 0.08, 0.12),
+    ),
+    "cyclist": ActorClassSpec(
+        "cyclist", (1.5, 2.0), (0.5, 0.8), (1.5, 1.95), 1.0, (1.76, 0.64, 1.72), (0.08, 0.05, 0.08)
+    ),
 }
 assert tuple(ACTOR_SPECS) == ACTOR_CLASSES
 

@@ -23,12 +23,15 @@ __all__ = [
 
 RGB = tuple[int, int, int]
 
-#: RGB per actor class (``scenegym.scene.ACTOR_CLASSES`` order: car, suv, truck, bus).
+#: RGB per actor class (``scenegym.scene.ACTOR_CLASSES`` order: car, suv, truck, bus,
+#: pedestrian, cyclist).
 CLASS_COLORS: tuple[RGB, ...] = (
     (70, 140, 255),
     (0, 200, 200),
     (255, 165, 0),
     (200, 90, 255),
+    (255, 105, 180),
+    (255, 235, 60),
 )
 #: The SDV's box.
 EGO_COLOR: RGB = (40, 230, 80)
