@@ -78,6 +78,7 @@ from scenegym import cli_support
 from scenegym.dataset import read_manifest
 from scenegym.dataset.manifest import scene_seed
 from scenegym.evaluation import METRICS
+from scenegym.scene import CLASS_GROUPS
 
 __all__ = ["CompareConfig", "compare", "main", "summarize"]
 
@@ -167,6 +168,11 @@ class CompareConfig:
         for name in ("stride", "test_stride", "val_scenes", "resamples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"CompareConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+#: Metrics of the per-class table (``results["per_class"][model][class]``): each class's
+#: detections on its actors at its own 0.8-recall operating point.
+PER_CLASS_KEYS = ("ap", "max_recall", "num_gt", "l2_avg", "l2_3s", "constant_velocity_l2_3s")
 
 
 def summarize(results: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
@@ -546,6 +552,17 @@ def _results(
         for name in models
         if name != "ellipse_t1" and cfg.oracle
     }
+    per_class = {
+        name: {
+            group: {
+                key: mean_std([(r.get("per_class") or {}).get(group, {}).get(key) for r in runs])
+                for key in PER_CLASS_KEYS
+            }
+            for group in CLASS_GROUPS
+        }
+        for name, runs in per_seed.items()
+        if _table_key(name)[0] == "table1"
+    }
     test_path = cfg.test_data or cfg.data
     manifest = read_manifest(test_path).get("config", {})
     return {
@@ -579,6 +596,7 @@ def _results(
         "recall_reached": reached,
         "subsets": subsets,
         "oracle": oracle,
+        "per_class": per_class,
     }
 
 

@@ -18,6 +18,7 @@ import tyro
 
 from scenegym.bev import BEV_MAP_LAYERS
 from scenegym.presets import PRESETS, get_preset
+from scenegym.scene import CLASS_GROUPS
 
 __all__ = [
     "ARCHITECTURE_FIELDS",
@@ -115,6 +116,10 @@ class ModelConfig:
 
     preset: str = "cpu"
     """BEV preset (the grid, T_h, T_f): one of 'cpu', 'paper'."""
+    classes: tuple[str, ...] = CLASS_GROUPS
+    """Detected classes, each with its own objectness and box head (names from
+    scenegym.scene.CLASS_GROUPS: vehicle, pedestrian, cyclist); actors of other classes are
+    background."""
     lidar_channels: int = 0
     """LiDAR input channels V*T_h; 0 means from the preset."""
     map_channels: int = 0
@@ -172,6 +177,16 @@ class ModelConfig:
         if self.preset not in PRESETS:
             raise ValueError(
                 f"ModelConfig.preset must be one of {sorted(PRESETS)}, got {self.preset!r}"
+            )
+        object.__setattr__(self, "classes", tuple(str(c) for c in self.classes))
+        if (
+            not self.classes
+            or len(set(self.classes)) != len(self.classes)
+            or not set(self.classes) <= set(CLASS_GROUPS)
+        ):
+            raise ValueError(
+                f"ModelConfig.classes must be distinct names from {list(CLASS_GROUPS)}, "
+                f"got {list(self.classes)}"
             )
         object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
@@ -232,6 +247,7 @@ class ModelConfig:
 #: (``TrainConfig.init``) only when they agree; the others only change how it is trained or decoded.
 ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "preset",
+    "classes",
     "lidar_channels",
     "map_channels",
     "widths",

@@ -29,12 +29,12 @@ from agents.model import MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.compliance import VectorMap
-from scenegym.evaluation import Evaluator
+from scenegym.evaluation import METRICS, Evaluator
 from scenegym.metrics import match_detections, orfp
 from scenegym.presets import get_preset
 from scenegym.progress import progress as progress_bar
 from scenegym.records import Detections
-from scenegym.scene import ACTOR_CLASSES
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, class_group
 from scenegym.viz import (
     Recording,
     default_blueprint,
@@ -72,6 +72,7 @@ METRIC_KEYS: dict[str, str] = {
     "edge_dist_3s": "Edge dist @3s [m]",
     "ap": "AP@0.5 [%]",
 }
+assert tuple(METRIC_KEYS) == (*METRICS, "ap"), "display names of scenegym.evaluation.METRICS"
 PERCENT = {
     "ctr_orfp_avg",
     "ctr_orfp_3s",
@@ -180,6 +181,14 @@ def evaluate_model(
     evaluator = Evaluator(
         grid, iou_threshold=iou, target_recall=target_recall, horizon=horizon, dt=dt
     )
+    # Per class (MultiXNet's vehicle / pedestrian / cyclist): detection and l2 of that class's
+    # detections on that class's actors. The main evaluator is the vehicle one (the paper's).
+    per_class = {
+        name: evaluator
+        if name == "vehicle"
+        else Evaluator(grid, iou_threshold=iou, target_recall=target_recall, horizon=horizon, dt=dt)
+        for name in CLASS_GROUPS
+    }
     replay = PredictionReplay(rrd, ["model"]) if rrd else None
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     maps: dict[int, VectorMap] = {}
@@ -192,34 +201,74 @@ def evaluate_model(
         else:  # any module that returns Detections per sample
             dets, oracle_traj = model(inputs), None
         for i, det in enumerate(dets):
-            valid = batch["gt_valid"][i].bool()
             scene_index = int(batch["scene_index"][i])
             vmap = _vector_map(base, scene_index, int(batch["frame"][i]), maps)
-            evaluator.add(
-                det.boxes.cpu(),
-                det.scores.cpu(),
-                det.trajectories.cpu(),
-                batch["gt_boxes"][i][valid],
-                batch["gt_future"][i][valid],
-                batch["drivable"][i],
-                batch["gt_future_valid"][i][valid].bool(),
-                gt_velocity=batch["gt_velocity"][i][valid],
-                gt_yaw_rate=batch["gt_yaw_rate"][i][valid],
-                vector_map=vmap,
-                oracle_traj=None if oracle_traj is None else oracle_traj[i].cpu(),
-                scene=scene_index,
-            )
+            det_group, gt_group = _class_groups(det, batch, i)
+            for g, name in enumerate(CLASS_GROUPS):
+                valid = batch["gt_valid"][i].bool() & (gt_group == g)
+                keep = det_group == g
+                full = name == "vehicle"  # the paper's protocol, with every extra
+                per_class[name].add(
+                    det.boxes.cpu()[keep],
+                    det.scores.cpu()[keep],
+                    det.trajectories.cpu()[keep],
+                    batch["gt_boxes"][i][valid],
+                    batch["gt_future"][i][valid],
+                    batch["drivable"][i],
+                    batch["gt_future_valid"][i][valid].bool(),
+                    gt_velocity=batch["gt_velocity"][i][valid],
+                    gt_yaw_rate=batch["gt_yaw_rate"][i][valid],
+                    vector_map=vmap if full else None,
+                    oracle_traj=(
+                        oracle_traj[i].cpu()[valid[batch["gt_valid"][i].bool()]]
+                        if full and oracle_traj is not None
+                        else None
+                    ),
+                    scene=scene_index,
+                )
             if replay is not None and seen < rrd_frames:
                 replay.log(dataset, batch, i, {"model": det}, grid)
             seen += 1
     if replay is not None:
         replay.close()
     result = evaluator.result().as_dict()
+    result["per_class"] = {name: _class_summary(ev) for name, ev in per_class.items()}
     result["samples"] = seen
     result["seconds"] = time.perf_counter() - t0
     if records is not None:
         _write_npz_atomic(records, evaluator.records())
     return result
+
+
+def _class_groups(det: Any, batch: dict[str, Any], i: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``CLASS_GROUPS`` indices of sample ``i``'s detections ``[K]`` (all vehicles when the
+    model gives no classes) and of its ground-truth slots ``[A]``."""
+    k = int(det.scores.shape[0])
+    det_group = (
+        torch.zeros(k, dtype=torch.long)
+        if getattr(det, "classes", None) is None
+        else torch.as_tensor(det.classes).cpu().long()
+    )
+    if "gt_classes" in batch:
+        gt_group = torch.from_numpy(class_group(batch["gt_classes"][i].numpy()))
+    else:
+        gt_group = torch.zeros(batch["gt_valid"][i].shape, dtype=torch.long)
+    return det_group, gt_group
+
+
+#: Keys of each class's summary in ``result["per_class"]``.
+CLASS_SUMMARY_KEYS = ("ap", "max_recall", "reached_recall", "score_threshold", "num_gt", "num_tp")
+
+
+def _class_summary(evaluator: Evaluator) -> dict[str, Any]:
+    """One class's detection (AP, the 0.8-recall operating point) and l2 at it, with the
+    constant-velocity l2 on the same actors."""
+    r = evaluator.result()
+    out = {key: getattr(r, key) for key in CLASS_SUMMARY_KEYS}
+    out["l2_avg"], out["l2_3s"] = r.l2_avg, r.l2_3s
+    cv = (r.baselines or {}).get("constant_velocity") or {}
+    out["constant_velocity_l2_3s"] = cv.get("l2_3s")
+    return out
 
 
 def _scene_dt(base: Any) -> float:
@@ -454,6 +503,32 @@ def format_table(result: dict[str, Any]) -> str:
             f"{result.get('iou_threshold', 0.5)} (max {result.get('max_recall', 0.0):.1%}); "
             "prediction metrics are not computed"
         )
+    per_class = result.get("per_class") or {}
+    if per_class:
+        lines += ["", _class_table(per_class)]
+    return "\n".join(lines)
+
+
+def _class_table(per_class: dict[str, dict[str, Any]]) -> str:
+    """Per class: AP, max recall, the 0.8-recall threshold and l2 there (the table above is on
+    vehicles, as the paper's)."""
+    rows = [["class", "AP [%]", "max recall [%]", "thr @0.8", "actors", "l2 @3s", "cv l2 @3s"]]
+    for name, m in per_class.items():
+        thr = m.get("score_threshold")
+        rows.append(
+            [
+                name,
+                _fmt("ap", m.get("ap")) if m.get("num_gt") else "n/a",
+                f"{100 * (m.get('max_recall') or 0.0):.1f}",
+                "not reached" if thr is None else f"{thr:.4f}",
+                str(m.get("num_gt", 0)),
+                _fmt("l2_3s", m.get("l2_3s")),
+                _fmt("l2_3s", m.get("constant_velocity_l2_3s")),
+            ]
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
 

@@ -194,6 +194,32 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
             "",
         ]
         lines += _table("model", results["oracle"], pred_keys)
+    if results.get("per_class"):
+        lines += [
+            "",
+            "## Per class (MultiXNet's classes; each at its own 0.8-recall operating point)",
+            "",
+            "Tables 1 and 2 are on vehicles, as in the paper. Here each class's detections are "
+            "matched to that class's actors; l2 is on its true positives at the score where it "
+            "reaches 0.8 recall (n/a: never reached), beside constant velocity from the true "
+            "track on the same actors.",
+            "",
+            "| model | class | AP [%] | max recall [%] | actors | l2 Avg [m] | l2 @3s [m] | "
+            "const. vel. l2 @3s [m] |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, by_class in results["per_class"].items():
+            for group, m in by_class.items():
+                n = (m.get("num_gt") or {}).get("mean")
+                cells = [
+                    _fmt("ap", (m.get("ap") or {}).get("mean")),
+                    _fmt("ap", (m.get("max_recall") or {}).get("mean")),
+                    "n/a" if n is None else f"{n:.0f}",
+                ] + [
+                    _fmt(k, (m.get(k) or {}).get("mean"))
+                    for k in ("l2_avg", "l2_3s", "constant_velocity_l2_3s")
+                ]
+                lines.append(f"| {_NAMES.get(name, name)} | {group} | " + " | ".join(cells) + " |")
     lines += ["", "## Per-seed recall", ""]
     for name, runs in per_seed.items():
         rec = ", ".join(

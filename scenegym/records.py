@@ -18,6 +18,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from scenegym.scene import CLASS_GROUPS
+
 __all__ = ["Array", "Targets", "TrainingSample", "Detections"]
 
 #: A numpy array or a torch tensor (records built by the learner hold tensors).
@@ -195,11 +197,14 @@ class Detections(_MappingRecord):
         scores: float32 ``[K]`` in [0, 1].
         boxes: float32 ``[K, 5]`` current boxes.
         trajectories: float32 ``[K, T_f, 5]`` predicted boxes at t = 1..T_f.
+        classes: int64 ``[K]`` indices into ``scenegym.scene.CLASS_GROUPS`` (vehicle,
+            pedestrian, cyclist); None: every detection is a vehicle.
     """
 
     scores: Array
     boxes: Array
     trajectories: Array
+    classes: Array = None
 
     _keys: ClassVar[tuple[str, ...]] = ("scores", "boxes", "trajectories")
 
@@ -221,12 +226,38 @@ class Detections(_MappingRecord):
         keys = list(cls._keys)
         if not isinstance(action, Mapping):
             raise ValueError(f"action must be a dict with keys {keys}, got {type(action).__name__}")
-        if set(action) != set(keys):
+        if set(action) - {"classes"} != set(keys):
             got = sorted(action, key=str)
-            raise ValueError(f"action must have exactly the keys {keys}, got {got}")
+            raise ValueError(
+                f"action must have exactly the keys {keys} (and optionally 'classes'), got {got}"
+            )
         shapes = {"scores": (k,), "boxes": (k, 5), "trajectories": (k, t_future, 5)}
         values = {name: cls._action_array(name, action[name], shapes[name]) for name in keys}
-        return cls(values["scores"], values["boxes"], values["trajectories"])
+        classes = None
+        if "classes" in action:
+            classes = cls._action_classes(action["classes"], k)
+        return cls(values["scores"], values["boxes"], values["trajectories"], classes)
+
+    @staticmethod
+    def _action_classes(value: Any, k: int) -> np.ndarray:
+        """``action["classes"]`` as int64 ``[K]`` indices into ``CLASS_GROUPS``."""
+        module = type(value).__module__
+        if module == "torch" or module.startswith("torch."):
+            value = value.detach().cpu().numpy()
+        array = np.asarray(value)
+        n = len(CLASS_GROUPS)
+        if array.shape != (k,) or array.dtype.kind not in "iu" and k > 0:
+            raise ValueError(
+                f"action['classes'] must be {k} integers indexing {list(CLASS_GROUPS)}, got "
+                f"shape {list(array.shape)} of dtype {array.dtype}"
+            )
+        array = array.astype(np.int64)
+        if array.size and (array.min() < 0 or array.max() >= n):
+            raise ValueError(
+                f"action['classes'] must index {list(CLASS_GROUPS)} (0..{n - 1}), got values "
+                f"in [{array.min()}, {array.max()}]"
+            )
+        return array
 
     @staticmethod
     def _action_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -271,11 +302,15 @@ class Detections(_MappingRecord):
         _check("Detections", "scores", self.scores, (None,), "float32")
         _check("Detections", "boxes", self.boxes, (k, 5), "float32")
         _check("Detections", "trajectories", self.trajectories, (k, None, 5), "float32")
+        if self.classes is not None:
+            _check("Detections", "classes", self.classes, (k,), "int64")
         return self
 
     def select(self, index: Any) -> Detections:
         """The detections at ``index`` (a boolean mask or integer indices over K)."""
-        return Detections(self.scores[index], self.boxes[index], self.trajectories[index])
+        classes = None if self.classes is None else self.classes[index]
+        return Detections(self.scores[index], self.boxes[index], self.trajectories[index], classes)
 
     def copy(self) -> Detections:
-        return Detections(self.scores.copy(), self.boxes.copy(), self.trajectories.copy())
+        classes = None if self.classes is None else self.classes.copy()
+        return Detections(self.scores.copy(), self.boxes.copy(), self.trajectories.copy(), classes)

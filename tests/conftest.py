@@ -35,6 +35,25 @@ from scenegym.sensors import make_lidar_source
 
 LidarFn = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
+
+def _share_the_cores() -> None:
+    """Under xdist, give each worker (and the processes it starts) its share of the cores:
+    with torch's default of one thread per core, ``-n 2`` on 2 cores runs 4 spinning threads
+    (and numba as many) and the learner's tests slow down several times."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers <= 1:
+        return
+    share = str(max(1, (os.cpu_count() or 1) // workers))
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, share)
+    torch.set_num_threads(int(share))
+    import numba  # already imported (the LiDAR), so its pool is sized at runtime
+
+    numba.set_num_threads(min(int(share), numba.config.NUMBA_NUM_THREADS))
+
+
+_share_the_cores()
+
 REPO = Path(__file__).resolve().parents[1]
 
 #: A network small enough for the tests (a few ms per step), and the same as CLI flags.

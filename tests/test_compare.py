@@ -105,10 +105,18 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
             assert set(row) == METRICS
             assert all(set(v) == {"mean", "std"} for v in row.values())
             assert row["ap"]["mean"] is not None
+    # the per-class table: Table 1's models, each class at its own operating point
+    assert set(results["per_class"]) == set(results["table1"])
+    for by_class in results["per_class"].values():
+        assert set(by_class) == {"vehicle", "pedestrian", "cyclist"}
+        assert by_class["vehicle"]["num_gt"]["mean"] > 0
+    vanilla_class = results["per_class"]["vanilla"]["vehicle"]
+    assert vanilla_class["ap"] == results["table1"]["vanilla"]["ap"]
     # Table 2's truncation 1 is Table 1's ellipse model
     assert results["table2"]["1"] == results["table1"]["ellipse"]
     md = (out / "results.md").read_text()
     assert "## Table 1" in md and "## Table 2" in md and results["command"] in md
+    assert "## Per class" in md
     assert "Machine:" in md and "wall time" in md
     # a second invocation reuses every run
     assert main(args) == 0

@@ -16,6 +16,7 @@ from agents.train import main as train_main
 from agents.train import open_dataset
 from scenegym.presets import get_preset
 from scenegym.records import Detections
+from scenegym.scene import CLASS_GROUPS, class_group
 from scenegym.viz.recording import blueprint_views, empty_views, entity_rows
 
 
@@ -41,10 +42,11 @@ def verify(path: Path) -> None:
 class Oracle(torch.nn.Module):
     """Returns the ground truth as its detections and trajectories (optionally shifted)."""
 
-    def __init__(self, shift: float = 0.0, drop: int = 0) -> None:
+    def __init__(self, shift: float = 0.0, drop: int = 0, label: int | None = None) -> None:
         super().__init__()
         p = get_preset("cpu")
         self.grid, self.t_future, self.shift, self.drop = p.grid, p.t_future, shift, drop
+        self.label = label  # None: no classes; -1: the true class; else this CLASS_GROUPS index
 
     def forward(self, batch):
         out = []
@@ -55,8 +57,30 @@ class Oracle(torch.nn.Module):
             traj[..., 1] += self.shift
             keep = max(0, boxes.shape[0] - self.drop)
             scores = torch.linspace(1.0, 0.5, boxes.shape[0])[:keep]
-            out.append(Detections(scores, boxes[:keep], traj[:keep]).validate())
+            classes = None
+            if self.label is not None:
+                true = torch.from_numpy(class_group(batch["gt_classes"][i][v].numpy()))
+                classes = true if self.label < 0 else torch.full_like(true, self.label)
+                classes = classes[:keep]
+            out.append(Detections(scores, boxes[:keep], traj[:keep], classes).validate())
         return out
+
+
+def test_per_class_evaluation_matches_detections_to_their_class(data_dir):
+    """Each class's detections are scored on that class's actors only: labelled with the true
+    class the oracle is perfect everywhere; labelled all 'cyclist' it finds no vehicle."""
+    ds = open_dataset(data_dir, "all")
+    right = evaluate_model(Oracle(label=-1), ds, progress=False, oracle=False)
+    counts = {name: m["num_gt"] for name, m in right["per_class"].items()}
+    assert counts["vehicle"] == right["num_gt"] > 0
+    for m in right["per_class"].values():
+        if m["num_gt"]:
+            assert m["ap"] == pytest.approx(1.0) and m["l2_3s"] == pytest.approx(0.0, abs=1e-4)
+    wrong = evaluate_model(Oracle(label=CLASS_GROUPS.index("cyclist")), ds, progress=False)
+    assert wrong["ap"] == 0.0 and not wrong["reached_recall"]
+    assert wrong["per_class"]["vehicle"]["num_tp"] == 0
+    assert wrong["per_class"]["cyclist"]["num_gt"] == counts["cyclist"]
+    assert "pedestrian" in format_table(right)
 
 
 def test_oracle_gets_perfect_scores(data_dir):

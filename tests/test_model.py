@@ -3,6 +3,7 @@ decoding, the frame transform, the forward contract and overfitting one batch.""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,6 +12,8 @@ import torch
 from shapely.geometry import Polygon
 
 from agents.config import LossConfig, ModelConfig
+from agents.losses.detection import box_regression_loss, sigmoid_focal_loss
+from agents.losses.terms import detection_terms
 from agents.model import (
     MultiXNet,
     actor_to_ego,
@@ -22,10 +25,11 @@ from agents.model import (
     nms_rotated_reference,
     rotated_roi_features,
 )
-from agents.model.detection import feature_cell_centers
+from agents.model.detection import detect, feature_cell_centers
 from agents.model.roi import roi_sample_points
 from scenegym.geometry import Grid, box_corners
 from scenegym.presets import get_preset
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS
 
 T_F = get_preset("cpu").t_future
 
@@ -238,7 +242,8 @@ def test_overfit_one_batch_lowers_total_loss_90_percent(tiny_model, synthetic_ba
         opt.zero_grad()
         total.backward()
         opt.step()
-    last = float(sum(model(batch).values()))
+    with torch.no_grad():
+        last = float(sum(model(batch).values()))
     assert last <= 0.1 * first, (first, last)
     # and the detector now finds the actors
     model.eval()
@@ -246,3 +251,83 @@ def test_overfit_one_batch_lowers_total_loss_90_percent(tiny_model, synthetic_ba
     gt = batch["gt_boxes"][0, :4]
     iou = box_iou_rotated(det["boxes"][det["scores"] > 0.3], gt)
     assert (iou.max(0).values > 0.5).sum() >= 3
+
+
+def test_detect_is_class_aware():
+    """Two overlapping boxes of different classes both survive NMS; of the same class one does."""
+    grid = get_preset("cpu").grid
+    stride = 4
+    h, w = grid.shape[0] // stride, grid.shape[1] // stride
+    logits = torch.full((1, h, w, 3), -20.0)
+    codes = torch.zeros(1, h, w, 3, 6)
+    codes[..., 2], codes[..., 3] = math.log(4.0), math.log(2.0)
+    codes[..., 5] = 1.0  # heading 0
+    i, j = h // 2, w // 2
+    logits[0, i, j, 0] = 3.0  # a vehicle
+    logits[0, i + 1, j, 0] = 2.0  # the same vehicle again (next cell ahead: IoU > 0.2)
+    logits[0, i, j, 2] = 1.0  # a cyclist at the same place
+    kw = dict(score_threshold=0.05, pre_nms_top_k=50, nms_iou=0.2, max_detections=10)
+    scores, boxes, labels = detect(logits, codes, grid, stride, **kw)[0]
+    assert labels.tolist() == [0, 2]
+    assert torch.all(scores[:-1] >= scores[1:])
+    # one class: the old single-class shapes give the same vehicle detections
+    s1, b1, l1 = detect(logits[..., 0], codes[..., 0, :], grid, stride, **kw)[0]
+    torch.testing.assert_close(s1, scores[labels == 0])
+    torch.testing.assert_close(b1, boxes[labels == 0])
+    assert l1.tolist() == [0]
+    with pytest.raises(ValueError, match="codes"):
+        detect(logits, codes[..., :5], grid, stride, **kw)
+
+
+def test_detection_terms_per_class_targets():
+    """A positive cell is positive for its box's class only; with one class the per-class form
+    is the single-class loss."""
+    torch.manual_seed(0)
+    logits = torch.randn(2, 5, 6, 3)
+    codes = torch.randn(2, 5, 6, 3, 6)
+    assigned = torch.full((2, 5, 6), -1)
+    assigned[0, 1, 1], assigned[1, 3, 2] = 0, 1
+    cell_classes = torch.zeros_like(assigned)
+    cell_classes[1, 3, 2] = 2
+    target = torch.randn(2, 5, 6, 6)
+    kw = dict(focal_alpha=0.25, focal_gamma=2.0, box_weight=1.0)
+    terms = detection_terms(logits, codes, assigned, target, cell_classes=cell_classes, **kw)
+    onehot = torch.zeros(2, 5, 6, 3)
+    onehot[0, 1, 1, 0] = onehot[1, 3, 2, 2] = 1.0
+    want = sigmoid_focal_loss(logits, onehot, 0.25, 2.0).sum() / 2
+    torch.testing.assert_close(terms["detection"], want)
+    chosen = torch.stack([codes[0, 1, 1, 0], codes[1, 3, 2, 2]])
+    pos = torch.stack([target[0, 1, 1], target[1, 3, 2]])
+    torch.testing.assert_close(terms["box"], box_regression_loss(chosen, pos) / 2)
+    single = detection_terms(logits[..., 0], codes[..., 0, :], assigned, target, **kw)
+    per = detection_terms(logits[..., :1], codes[..., :1, :], assigned, target, **kw)
+    for key in single:
+        torch.testing.assert_close(single[key], per[key])
+
+
+def test_multiclass_model_labels_and_background(tiny_model, synthetic_batch):
+    """Pedestrians and cyclists train their own heads; a vehicle-only model treats them as
+    background; eval detections carry CLASS_GROUPS indices."""
+    batch = synthetic_batch(b=2, n_actors=6)
+    classes = torch.zeros(2, 64, dtype=torch.long)
+    classes[:, 1] = ACTOR_CLASSES.index("pedestrian")
+    classes[:, 2] = ACTOR_CLASSES.index("cyclist")
+    classes[:, 3] = ACTOR_CLASSES.index("bus")
+    batch["gt_classes"] = classes
+    model = MultiXNet(tiny_model).train()
+    labels = model.labels_of(batch)
+    assert labels[0, :4].tolist() == [0, 1, 2, 0]
+    vehicles = MultiXNet(dataclasses.replace(tiny_model, classes=("vehicle",))).train()
+    assert vehicles.labels_of(batch)[0, :4].tolist() == [0, -1, -1, 0]
+    assert vehicles.det_head.cls.out_channels == 1 and model.det_head.cls.out_channels == 3
+    terms = model(batch)
+    assert all(torch.isfinite(v) for v in terms.values())
+    model.eval()
+    with torch.no_grad():
+        for det in model(batch):
+            assert det.classes.dtype == torch.int64 and det.classes.shape == det.scores.shape
+            assert det.classes.numel() == 0 or 0 <= int(det.classes.min()) <= int(
+                det.classes.max()
+            ) < len(CLASS_GROUPS)
+    with pytest.raises(ValueError, match="classes"):
+        ModelConfig(classes=("vehicle", "truck"))

@@ -157,3 +157,26 @@ def test_detections_from_action_and_select() -> None:
         Detections(det.scores, det.boxes, np.zeros((2, t, 5), np.float32)).validate()
     tensors = Detections(*(torch.from_numpy(v) for v in (det.scores, det.boxes, det.trajectories)))
     assert tensors.validate().k == 3
+
+
+def test_detections_carry_classes() -> None:
+    """An action may name a class per detection (CLASS_GROUPS indices); select keeps them."""
+    k, t = 3, 2
+    action = {
+        "scores": np.array([0.9, 0.1, 0.5], np.float32),
+        "boxes": np.zeros((k, 5), np.float32),
+        "trajectories": np.zeros((k, t, 5), np.float32),
+        "classes": [0, 2, 1],
+    }
+    det = Detections.from_action(action, k, t).validate()
+    assert det.classes.dtype == np.int64 and det.classes.tolist() == [0, 2, 1]
+    assert det.select(det.scores >= 0.5).classes.tolist() == [0, 1]
+    assert Detections.from_action(
+        {**action, "classes": torch.tensor([1, 1, 0])}, k, t
+    ).classes.tolist() == [1, 1, 0]
+    with pytest.raises(ValueError, match=r"action\['classes'\] must index"):
+        Detections.from_action({**action, "classes": [0, 3, 1]}, k, t)
+    with pytest.raises(ValueError, match=r"action\['classes'\] must be 3 integers"):
+        Detections.from_action({**action, "classes": [0.5, 1, 1]}, k, t)
+    with pytest.raises(ValueError, match=r"Detections\.classes must be int64"):
+        Detections(det.scores, det.boxes, det.trajectories, det.classes.astype(np.int32)).validate()

@@ -12,6 +12,7 @@ import dataclasses
 from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 
 from agents.config import LossConfig, truncation_value
 from agents.losses.detection import box_regression_loss, sigmoid_focal_loss
@@ -143,22 +144,32 @@ def detection_terms(
     focal_alpha: float,
     focal_gamma: float,
     box_weight: float,
+    cell_classes: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Named, weighted first-stage loss terms, each normalised by the number of positive cells.
 
     Args:
-        logits: ``[B, H, W]`` objectness logits.
-        codes: ``[B, H, W, 6]`` predicted box codes.
+        logits: ``[B, H, W, K]`` per-class objectness logits (``[B, H, W]``: one class).
+        codes: ``[B, H, W, K, 6]`` per-class box codes (``[B, H, W, 6]``: one class).
         assigned: int64 ``[B, H, W]`` the ground-truth box of each cell, -1 for background.
         target_codes: ``[B, H, W, 6]`` the box codes of the assigned boxes.
         focal_alpha, focal_gamma: the focal loss's alpha and gamma.
         box_weight: weight of the box regression term.
+        cell_classes: int64 ``[B, H, W]`` the class (``0..K-1``) of each positive cell's box;
+            None: class 0.
 
     Returns:
-        ``{"detection": focal loss, "box": box_weight * box regression loss}``.
+        ``{"detection": focal loss over every class's logit (a positive cell is positive for its
+        box's class only), "box": box_weight * box regression loss of that class's codes}``.
     """
+    if logits.dim() == 3:
+        logits, codes = logits[..., None], codes[..., None, :]
     pos = assigned >= 0
     n_pos = pos.sum().clamp(min=1).float()
-    focal = sigmoid_focal_loss(logits, pos.float(), focal_alpha, focal_gamma).sum() / n_pos
-    box = box_regression_loss(codes[pos], target_codes[pos]) / n_pos
+    cls = torch.zeros_like(assigned) if cell_classes is None else cell_classes.long()
+    cls = torch.where(pos, cls, torch.zeros_like(cls))
+    target = F.one_hot(cls, logits.shape[-1]).to(logits.dtype) * pos[..., None].to(logits.dtype)
+    focal = sigmoid_focal_loss(logits, target, focal_alpha, focal_gamma).sum() / n_pos
+    chosen = codes.gather(3, cls[..., None, None].expand(*cls.shape, 1, codes.shape[-1]))[..., 0, :]
+    box = box_regression_loss(chosen[pos], target_codes[pos]) / n_pos
     return {"detection": focal, "box": box_weight * box}

@@ -28,24 +28,34 @@ BOX_CODE = 6  # (dx, dy, log l, log w, sin, cos)
 
 
 class DetectionHead(nn.Module):
-    """Objectness logit, 6 box parameters and (optionally) a first-stage trajectory per cell.
+    """Per class: an objectness logit and 6 box parameters per cell (MultiXNet's per-class
+    heads on a shared tower), and (optionally) a first-stage trajectory per cell.
 
     The first-stage trajectory (MultiXNet's stage one) is ``motion_channels = 3 T_f`` values per
     cell: ``(dx, dy, dtheta)`` per future step in the frame of the actor the cell belongs to,
-    in units of the trajectory scale for ``dx, dy``.
+    in units of the trajectory scale for ``dx, dy``; it is shared by the classes.
 
-    Shapes: ``(B, C, H, W)`` -> logits ``(B, H, W)``, box codes ``(B, H, W, 6)``, motion
+    Shapes: ``(B, C, H, W)`` -> logits ``(B, H, W, K)``, box codes ``(B, H, W, K, 6)``, motion
     ``(B, 3 T_f, H, W)`` (channels first: the second stage samples it like a feature map) or
-    None.
+    None, for ``K = num_classes``.
     """
 
-    def __init__(self, channels: int, prior_prob: float = 0.01, motion_channels: int = 0) -> None:
+    def __init__(
+        self,
+        channels: int,
+        prior_prob: float = 0.01,
+        motion_channels: int = 0,
+        num_classes: int = 1,
+    ) -> None:
         super().__init__()
+        if num_classes < 1:
+            raise ValueError(f"num_classes must be >= 1, got {num_classes}")
+        self.num_classes = num_classes
         self.tower = nn.Sequential(
             nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(inplace=True)
         )
-        self.cls = nn.Conv2d(channels, 1, 3, padding=1)
-        self.box = nn.Conv2d(channels, BOX_CODE, 3, padding=1)
+        self.cls = nn.Conv2d(channels, num_classes, 3, padding=1)
+        self.box = nn.Conv2d(channels, num_classes * BOX_CODE, 3, padding=1)
         nn.init.normal_(self.cls.weight, std=0.01)
         assert self.cls.bias is not None and self.box.bias is not None
         nn.init.constant_(self.cls.bias, -math.log((1 - prior_prob) / prior_prob))
@@ -67,8 +77,9 @@ class DetectionHead(nn.Module):
         self, feats: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         h = self.tower(feats)
-        logits = self.cls(h)[:, 0]
-        codes = self.box(h).permute(0, 2, 3, 1)
+        logits = self.cls(h).permute(0, 2, 3, 1)
+        b, hh, ww, k = logits.shape
+        codes = self.box(h).permute(0, 2, 3, 1).reshape(b, hh, ww, k, BOX_CODE)
         motion = self.motion(feats) if self.motion is not None else None
         return logits, codes, motion
 
@@ -169,6 +180,20 @@ def build_targets(
     return assigned.reshape(b, h, w), codes.reshape(b, h, w, BOX_CODE)
 
 
+def _per_class(logits: torch.Tensor, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Single-class ``[B, H, W]`` / ``[B, H, W, 6]`` outputs as ``K = 1`` per-class outputs."""
+    if logits.dim() == 3:
+        logits = logits[..., None]
+    if codes.dim() == 4:
+        codes = codes[..., None, :]
+    if logits.dim() != 4 or codes.shape != logits.shape + (BOX_CODE,):
+        raise ValueError(
+            f"logits must be [B, H, W, K] and codes [B, H, W, K, {BOX_CODE}], got "
+            f"{tuple(logits.shape)} and {tuple(codes.shape)}"
+        )
+    return logits, codes
+
+
 @torch.no_grad()
 def detect(
     logits: torch.Tensor,
@@ -180,31 +205,40 @@ def detect(
     pre_nms_top_k: int,
     nms_iou: float,
     max_detections: int,
-) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Decode the first-stage outputs into detections.
+) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Decode the first-stage outputs into detections, class by class (class-aware NMS).
 
     Args:
-        logits: ``[B, H, W]`` objectness logits.
-        codes: ``[B, H, W, 6]`` box codes.
+        logits: ``[B, H, W, K]`` per-class objectness logits (``[B, H, W]``: one class).
+        codes: ``[B, H, W, K, 6]`` per-class box codes (``[B, H, W, 6]``: one class).
 
     Returns:
-        Per sample ``(scores [K], boxes [K, 5])``, by decreasing score, after rotated NMS.
+        Per sample ``(scores [D], boxes [D, 5], labels [D])`` by decreasing score: each class's
+        ``pre_nms_top_k`` best cells above ``score_threshold``, rotated NMS within the class,
+        then the ``max_detections`` best of all classes. ``labels`` index the model's classes.
     """
-    b, h, w = logits.shape
+    logits, codes = _per_class(logits, codes)
+    b, h, w, n_cls = logits.shape
     xs, ys = feature_cell_centers(grid, stride, (h, w), logits.device)
     cx = xs[:, None].expand(h, w).reshape(-1)
     cy = ys[None, :].expand(h, w).reshape(-1)
     size = stride * grid.cell
     out = []
     for i in range(b):
-        scores = torch.sigmoid(logits[i].float()).reshape(-1)
-        k = min(pre_nms_top_k, scores.numel())
-        top_s, top_i = scores.topk(k)
-        keep = top_s > score_threshold
-        top_s, top_i = top_s[keep], top_i[keep]
-        boxes = decode_boxes(
-            codes[i].float().reshape(-1, BOX_CODE)[top_i], cx[top_i], cy[top_i], size
-        )
-        kept = nms_rotated(boxes, top_s, nms_iou)[:max_detections]
-        out.append((top_s[kept], boxes[kept]))
+        all_s, all_b, all_l = [], [], []
+        for k in range(n_cls):
+            scores = torch.sigmoid(logits[i, ..., k].float()).reshape(-1)
+            top_s, top_i = scores.topk(min(pre_nms_top_k, scores.numel()))
+            keep = top_s > score_threshold
+            top_s, top_i = top_s[keep], top_i[keep]
+            boxes = decode_boxes(
+                codes[i, :, :, k].float().reshape(-1, BOX_CODE)[top_i], cx[top_i], cy[top_i], size
+            )
+            kept = nms_rotated(boxes, top_s, nms_iou)[:max_detections]
+            all_s.append(top_s[kept])
+            all_b.append(boxes[kept])
+            all_l.append(torch.full((kept.numel(),), k, dtype=torch.long, device=logits.device))
+        scores, boxes, labels = torch.cat(all_s), torch.cat(all_b), torch.cat(all_l)
+        order = torch.argsort(scores, descending=True, stable=True)[:max_detections]
+        out.append((scores[order], boxes[order], labels[order]))
     return out

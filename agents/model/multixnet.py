@@ -1,12 +1,14 @@
 """The full MultiXNet-style model: backbone, first-stage detection, second-stage prediction.
 
 Training mode (torchvision detection style): ``model(batch)`` returns a dict of named, weighted
-loss terms whose sum is the training loss. Eval mode: ``model(batch)`` returns one dict per
-sample with ``scores [K]``, ``boxes [K, 5]`` and ``trajectories [K, T_f, 5]`` (ego frame).
+loss terms whose sum is the training loss. Eval mode: ``model(batch)`` returns one
+:class:`~scenegym.records.Detections` per sample with ``scores [K]``, ``boxes [K, 5]``,
+``trajectories [K, T_f, 5]`` (ego frame) and ``classes [K]`` (``CLASS_GROUPS`` indices).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -21,6 +23,7 @@ from scenegym.geometry import Grid
 from scenegym.metrics import match_detections
 from scenegym.presets import get_preset
 from scenegym.records import Detections
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, class_group
 
 __all__ = ["MultiXNet"]
 
@@ -38,6 +41,9 @@ class MultiXNet(nn.Module):
     ``gt_inside (B, A, T_f)``.
     """
 
+    class_of_actor: torch.Tensor
+    group_of_label: torch.Tensor
+
     def __init__(self, config: ModelConfig | None = None, loss: LossConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or ModelConfig()
@@ -54,7 +60,21 @@ class MultiXNet(nn.Module):
             config.output_stride,
         )
         motion = 3 * self.t_future if config.first_stage_motion else 0
-        self.det_head = DetectionHead(config.fpn_channels, config.prior_prob, motion)
+        self.det_head = DetectionHead(
+            config.fpn_channels, config.prior_prob, motion, num_classes=len(config.classes)
+        )
+        # ACTOR_CLASSES index -> the model's class (-1: not detected, background).
+        groups = class_group(np.arange(len(ACTOR_CLASSES)))
+        label = [config.classes.index(g) if g in config.classes else -1 for g in CLASS_GROUPS]
+        self.register_buffer(
+            "class_of_actor", torch.tensor([label[g] for g in groups]), persistent=False
+        )
+        # The model's classes as CLASS_GROUPS indices (Detections.classes).
+        self.register_buffer(
+            "group_of_label",
+            torch.tensor([CLASS_GROUPS.index(c) for c in config.classes]),
+            persistent=False,
+        )
         self.traj_head = TrajectoryHead(
             config.fpn_channels,
             config.roi_samples,
@@ -168,14 +188,16 @@ class MultiXNet(nn.Module):
     ) -> dict[str, torch.Tensor]:
         c = self.config
         gt_boxes = batch["gt_boxes"].float()
-        gt_valid = batch["gt_valid"].bool()
+        gt_labels = self.labels_of(batch)
+        gt_valid = batch["gt_valid"].bool() & (gt_labels >= 0)
         gt_future = torch.nan_to_num(batch["gt_future"].float())
         future_valid = batch["gt_future_valid"].bool()
         logits = logits.float()
         codes = codes.float()
         assigned, target_codes = build_targets(
-            gt_boxes, gt_valid, self.grid, self.stride, (logits.shape[-2], logits.shape[-1])
+            gt_boxes, gt_valid, self.grid, self.stride, (logits.shape[1], logits.shape[2])
         )
+        cell_classes = gt_labels.clamp(min=0).gather(1, assigned.clamp(min=0).flatten(1))
         detection = detection_terms(
             logits,
             codes,
@@ -184,6 +206,7 @@ class MultiXNet(nn.Module):
             focal_alpha=c.focal_alpha,
             focal_gamma=c.focal_gamma,
             box_weight=c.box_weight,
+            cell_classes=cell_classes.view_as(assigned),
         )
         if motion is not None:
             detection["motion"] = c.motion_weight * self._motion_term(
@@ -217,6 +240,17 @@ class MultiXNet(nn.Module):
             )
         return {**detection, **terms}
 
+    def labels_of(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """int64 ``[B, A]``: the model's class of each ground-truth slot (``batch["gt_classes"]``,
+        ``ACTOR_CLASSES`` indices; every slot a vehicle without it), -1 for a class it does not
+        detect."""
+        valid = batch["gt_valid"]
+        if "gt_classes" not in batch:
+            label = 0 if "vehicle" in self.config.classes else -1
+            return torch.full(valid.shape, label, dtype=torch.long, device=valid.device)
+        classes = batch["gt_classes"].long().clamp(0, len(ACTOR_CLASSES) - 1)
+        return self.class_of_actor[classes]
+
     def _motion_term(
         self,
         motion: torch.Tensor,
@@ -242,9 +276,10 @@ class MultiXNet(nn.Module):
 
     def _decode(
         self, logits: torch.Tensor, codes: torch.Tensor
-    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """First-stage outputs -> per-sample ``(scores, boxes)`` after NMS, with the config's
-        decoding settings (inference and the detection RoIs of training alike)."""
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """First-stage outputs -> per-sample ``(scores, boxes, labels)`` after class-aware NMS,
+        with the config's decoding settings (inference and the detection RoIs of training
+        alike); ``labels`` index ``config.classes``."""
         c = self.config
         return detect(
             logits,
@@ -268,14 +303,14 @@ class MultiXNet(nn.Module):
         actor: torch.Tensor,
         rois: torch.Tensor,
     ) -> torch.Tensor:
-        """Replace RoIs by the matched detections (IoU >= 0.5, greedy by score) of their actors,
-        each with probability ``roi_detections``."""
+        """Replace RoIs by the matched detections (IoU >= 0.5, greedy by score, any class) of
+        their actors, each with probability ``roi_detections``."""
         c = self.config
         dets = self._decode(logits.detach(), codes.detach())
         out = rois.clone()
         take = torch.rand(rois.shape[0], device=rois.device) < c.roi_detections
         row = {(int(b), int(a)): k for k, (b, a) in enumerate(zip(batch_index, actor))}
-        for b, (scores, boxes) in enumerate(dets):
+        for b, (scores, boxes, _) in enumerate(dets):
             slots = torch.nonzero(use[b], as_tuple=True)[0]
             if boxes.shape[0] == 0 or slots.numel() == 0:
                 continue
@@ -296,18 +331,19 @@ class MultiXNet(nn.Module):
         motion: torch.Tensor | None,
     ) -> list[Detections]:
         dets = self._decode(logits.float(), codes.float())
-        rois = torch.cat([b for _, b in dets]) if dets else feats.new_zeros((0, 5))
+        rois = torch.cat([b for _, b, _ in dets]) if dets else feats.new_zeros((0, 5))
         batch_index = torch.cat(
             [
                 torch.full((b.shape[0],), i, dtype=torch.long, device=feats.device)
-                for i, (_, b) in enumerate(dets)
+                for i, (_, b, _) in enumerate(dets)
             ]
         )
         traj = self.predict_trajectories(feats, rois, batch_index, motion).float()
         out: list[Detections] = []
         start = 0
-        for scores, boxes in dets:
+        for scores, boxes, labels in dets:
             k = boxes.shape[0]
-            out.append(Detections(scores, boxes, traj[start : start + k]))
+            groups = self.group_of_label[labels]
+            out.append(Detections(scores, boxes, traj[start : start + k], groups))
             start += k
         return out
