@@ -15,6 +15,8 @@ from scenegym.sweeps import SweepProjector, column_poses, track_motion
 __all__ = [
     "ACTOR_CLASSES",
     "VEHICLE_CLASSES",
+    "CLASS_GROUPS",
+    "class_group",
     "MATERIALS",
     "MapLayers",
     "Structures",
@@ -26,6 +28,25 @@ __all__ = [
 ACTOR_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus", "pedestrian", "cyclist")
 #: The vehicle kinds among ``ACTOR_CLASSES`` (the paper's tables are on vehicles).
 VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
+
+#: The classes a detector tells apart (MultiXNet's): every vehicle kind is a ``vehicle``.
+CLASS_GROUPS: tuple[str, ...] = ("vehicle", "pedestrian", "cyclist")
+
+
+def class_group(classes: np.ndarray) -> np.ndarray:
+    """``ACTOR_CLASSES`` indices (any shape) -> ``CLASS_GROUPS`` indices, int64, same shape."""
+    table = np.array(
+        [0 if name in VEHICLE_CLASSES else CLASS_GROUPS.index(name) for name in ACTOR_CLASSES],
+        dtype=np.int64,
+    )
+    classes = np.asarray(classes, dtype=np.int64)
+    if classes.size and (classes.min() < 0 or classes.max() >= len(ACTOR_CLASSES)):
+        raise ValueError(
+            f"classes must index ACTOR_CLASSES {list(ACTOR_CLASSES)}, got values in "
+            f"[{classes.min()}, {classes.max()}]"
+        )
+    return table[classes]
+
 
 #: Surface materials; ``Structures.material`` and LiDAR intensity tables index this tuple.
 MATERIALS: tuple[str, ...] = (
