@@ -1,7 +1,8 @@
 """Sensor benchmark: one LiDAR sweep against Open3D's RaycastingScene (Embree), plus the BEV parts.
 
-(a) One sweep of the paper preset's 64 x 2083 rays in an urban scene (40 or more actors and the
-    map's static structures) with the rolling shutter on: actors and the ego move during the
+(a) One sweep of the paper preset's 64 x 2083 rays in an urban scene (40 or more actors, at
+    least 20 pedestrians on the sidewalks and 6 cyclists, added where the traffic has fewer, and
+    the map's static structures) with the rolling shutter on: actors and the ego move during the
     sweep, every column is cast at its own time; poles are cylinders, trees a trunk and a sparse
     crown. Our numba caster (``LidarSource.cast``: building the frame's primitives and the
     sensor's per-column poses, culling windows, casting; the default, one thread, and
@@ -9,7 +10,8 @@
     all threads) casting the same rays (the moving sensor's origin and heading per column) at
     the same primitives as triangles (12 per box, a large ground quad), measured in the same run.
     Open3D's Embree has no motion blur, so it casts at the geometry of the frame time (its cost
-    does not depend on where the boxes are); its scene build and ray set-up are not timed (in
+    does not depend on where the boxes are), and its ground is one flat quad while ours marches
+    the ground's relief (curbs, camber: ``scenegym.sensors.ground``); its scene build and ray set-up are not timed (in
     its favour). ``lidar_vs_embree`` = our rays/s (default caster) / Embree's rays/s (target 10);
     ``full_sweep_vs_embree`` = Embree's cast time / our full sweep's (noise, detection,
     reflectivity, intensity, shutter; target 5). ``hit_agreement`` = fraction of rays where both
@@ -41,11 +43,13 @@ import shapely
 
 from scenegym.presets import get_preset
 from scenegym.progress import progress as progress_bar
-from scenegym.scene import Scene
+from scenegym.scene import VEHICLE_CLASSES, Scene
 from scenegym.sensors import Boxes3D, LidarSource, cast_rays, make_lidar_source
 from scenegym.sensors.raycast import CYLINDER, FOLIAGE
 
 MIN_ACTORS = 40
+MIN_PEDESTRIANS = 20
+MIN_CYCLISTS = 6
 HERE = Path(__file__).resolve().parent
 
 
@@ -71,44 +75,70 @@ def _pick_frame(scene: Scene) -> int:
     return int(np.argmax(near))
 
 
-def _add_actors(scene: Scene, frame: int, n_min: int, seed: int = 0) -> tuple[Scene, int]:
-    """Add static cars on the drivable region near the SDV until ``n_min`` actors are valid."""
-    have = int(scene.valid[frame].sum()) - 1
+def _add_actors(
+    scene: Scene,
+    frame: int,
+    n_min: int,
+    seed: int = 0,
+    *,
+    classes: tuple[str, ...] = ("car", "suv"),
+    region: str = "drivable",
+    size: tuple[float, float, float] = (4.5, 1.9, 1.55),
+    speed: float = 0.0,
+    radius: tuple[float, float] = (6.0, 70.0),
+    counted: tuple[str, ...] | None = None,
+) -> tuple[Scene, int]:
+    """Add actors of ``classes`` on the map layer ``region`` near the SDV until ``n_min`` actors
+    of ``counted`` (default ``classes``) are valid at ``frame``, the SDV not counted; they move
+    along their heading at ``speed`` [m/s]."""
+    from scenegym.geometry import box_corners
+    from scenegym.scene import ACTOR_CLASSES
+
+    kinds = [ACTOR_CLASSES.index(c) for c in classes]
+    count = [ACTOR_CLASSES.index(c) for c in (counted or classes)]
+    have = int((scene.valid[frame] & np.isin(scene.classes, count)).sum())
+    have -= int(scene.classes[scene.ego_index] in count)
     need = n_min - have
     if need <= 0:
         return scene, 0
     rng = np.random.default_rng(seed)
     ego = scene.boxes[frame, scene.ego_index]
-    from scenegym.geometry import box_corners
-
     occupied = [shapely.Polygon(c) for c in box_corners(scene.boxes[frame, scene.valid[frame]])]
-    drivable = scene.drivable
-    shapely.prepare(drivable)
-    new = []
-    while len(new) < need:
-        r, a = rng.uniform(6, 70), rng.uniform(-math.pi, math.pi)
-        b = np.array([ego[0] + r * math.cos(a), ego[1] + r * math.sin(a), 4.5, 1.9, 0.0])
+    area = scene.map.layers[region]
+    shapely.prepare(area)
+    new: list[np.ndarray] = []
+    for _ in range(200 * need):
+        if len(new) == need:
+            break
+        r, a = rng.uniform(*radius), rng.uniform(-math.pi, math.pi)
+        b = np.array([ego[0] + r * math.cos(a), ego[1] + r * math.sin(a), size[0], size[1], 0.0])
         b[4] = rng.uniform(-math.pi, math.pi)
         poly = shapely.Polygon(box_corners(b))
-        if not drivable.contains(poly) or any(poly.intersects(o) for o in occupied):
+        if not area.contains(poly) or any(poly.intersects(o) for o in occupied):
             continue
         occupied.append(poly)
         new.append(b)
-    extra = np.repeat(np.array(new)[None], scene.n_frames, axis=0)
+    need = len(new)
+    if need == 0:
+        return scene, 0
     f = scene.n_frames
+    extra = np.repeat(np.array(new)[None], f, axis=0)
+    t = (np.arange(f) - frame)[:, None] * scene.dt * speed
+    extra[..., 0] += t * np.cos(extra[..., 4])
+    extra[..., 1] += t * np.sin(extra[..., 4])
     boxes = np.concatenate([scene.boxes, extra], axis=1)
     valid = np.concatenate([scene.valid, np.ones((f, need), bool)], axis=1)
-    z = np.concatenate([scene.z, np.tile([0.0, 1.55], (need, 1))])
-    classes = np.concatenate([scene.classes, rng.integers(0, 2, need)])
+    z = np.concatenate([scene.z, np.tile([0.0, size[2]], (need, 1))])
+    new_classes = np.asarray(kinds, np.int64)[rng.integers(0, len(kinds), need)]
     scene = dataclasses.replace(
         scene,
         boxes=boxes,
         valid=valid,
         z=z,
-        classes=classes,
-        parked=np.concatenate([scene.parked, np.ones(need, bool)]),
-        actor_ids=np.concatenate([scene.actor_ids, 10_000 + np.arange(need)]),
-        speeds=np.concatenate([scene.speeds, np.zeros((f, need))], axis=1),
+        classes=np.concatenate([scene.classes, new_classes]),
+        parked=np.concatenate([scene.parked, np.full(need, speed == 0.0)]),
+        actor_ids=np.concatenate([scene.actor_ids, 10_000 + scene.n_actors + np.arange(need)]),
+        speeds=np.concatenate([scene.speeds, np.full((f, need), speed)], axis=1),
         lidar_source=None,
     )
     return scene, need
@@ -192,7 +222,16 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     lidar = pr.lidar
     scene, source = _scene("paper")
     frame = _pick_frame(scene)
-    scene, added = _add_actors(scene, frame, MIN_ACTORS)
+    scene, added = _add_actors(scene, frame, MIN_ACTORS, counted=VEHICLE_CLASSES)
+    # Walkers on the sidewalks and cyclists on the road, moving, where the traffic has fewer.
+    scene, added_peds = _add_actors(
+        scene, frame, MIN_PEDESTRIANS, 1, classes=("pedestrian",), region="sidewalks",
+        size=(0.73, 0.67, 1.74), speed=1.4, radius=(3.0, 40.0),
+    )  # fmt: skip
+    scene, added_cyc = _add_actors(
+        scene, frame, MIN_CYCLISTS, 2, classes=("cyclist",), size=(1.75, 0.65, 1.7),
+        speed=5.0, radius=(4.0, 50.0),
+    )  # fmt: skip
     src = make_lidar_source(
         scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0
     )
@@ -245,6 +284,14 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         ref_agreement = float((same_none & (d_ref < 1e-3)).mean())
         ref_max_diff = float(d_ref.max())
 
+    from scenegym.scene import ACTOR_CLASSES
+
+    ped, cyc = ACTOR_CLASSES.index("pedestrian"), ACTOR_CLASSES.index("cyclist")
+    owners = prims.owner[hits.prim[hits.prim >= 0]]
+    vru_returns = {
+        name: int(np.isin(owners, np.flatnonzero(scene.classes == k)).sum())
+        for name, k in (("pedestrian", ped), ("cyclist", cyc))
+    }
     threads = numba.get_num_threads()
     par = make_lidar_source(
         scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0
@@ -255,6 +302,7 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         "column_times": src.column_times,
         "foliage_key": 1,
         "foliage_density": lidar.foliage_density,
+        "ground": src.ground,
     }
     args = (prims, origins, headings, src.beam_angles, src.azimuths, float(lidar.max_range))
     sweep_fields = (frame, hits, prims)
@@ -283,6 +331,11 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         "actors_valid": int(scene.valid[frame].sum()) - 1,
         "actors_moving": int(np.unique(prims.owner[prims.moving & (prims.owner >= 0)]).size),
         "actors_added": added,
+        "pedestrians": int((scene.valid[frame] & (scene.classes == ped)).sum()),
+        "cyclists": int((scene.valid[frame] & (scene.classes == cyc)).sum()),
+        "pedestrians_added": added_peds,
+        "cyclists_added": added_cyc,
+        "vru_returns": vru_returns,
         "boxes": len(prims),
         "actor_parts": n_actor_parts,
         "structures": len(prims) - n_actor_parts,
@@ -352,7 +405,9 @@ def _table(r: dict[str, Any]) -> str:
     lines = [
         f"LiDAR sweep, paper preset: {r['rays']} rays, scene {r['scene']}, frame {r['frame']}, "
         f"rolling shutter {'on' if r['rolling_shutter'] else 'off'}",
-        f"  {r['actors_valid']} actors ({r['actors_added']} added, {r['actors_moving']} moving), "
+        f"  {r['actors_valid']} actors ({r['actors_added']} added, {r['actors_moving']} moving; "
+        f"{r['pedestrians']} pedestrians, {r['pedestrians_added']} added, {r['cyclists']} "
+        f"cyclists, {r['cyclists_added']} added; rays hitting them {r['vru_returns']}), "
         f"{r['actor_parts']} actor boxes + {r['structures']} structure primitives "
         f"({r['cylinders']} cylinders, {r['foliage']} crowns) = {r['boxes']}, "
         f"{r['triangles']} triangles",

@@ -127,6 +127,19 @@ def main(argv: list[str] | None = None) -> int:
     for n in results:
         if not results[n].get("reached_recall", True):
             print(f"note: {n} never reached 0.8 recall (max {results[n].get('max_recall')})")
+    print(
+        "\nPer class (the table above is on vehicles, as the paper's), each at its own 0.8 recall\n"
+    )
+    print("| model   | class      | AP [%]  | max recall [%] | actors | l2 @3s [m] | const. vel. |")
+    print("|---------|------------|---------|----------------|--------|------------|-------------|")
+    for n, r in results.items():
+        for cls, m in (r.get("per_class") or {}).items():
+            ap = fmt(m.get("ap"), 100.0) if m.get("num_gt") else "n/a"
+            print(
+                f"| {n:<7} | {cls:<10} | {ap:>7} | {fmt(m.get('max_recall'), 100.0):>14} | "
+                f"{m.get('num_gt', 0):>6} | {fmt(m.get('l2_3s'), 1.0):>10} | "
+                f"{fmt(m.get('constant_velocity_l2_3s'), 1.0):>11} |"
+            )
     print("\nRerun replays (open with `rerun FILE`):")
     for path in replays:
         print(f"  {path}")

@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numba
@@ -32,12 +32,15 @@ from scenegym.geometry import Grid, wrap_angle
 from scenegym.presets import Preset, get_preset
 from scenegym.raster import RasterGeometry, prepare_geometry, rasterize
 from scenegym.scene import MapLayers, Scene
+from scenegym.sensors.ground import curb_lines
 
 __all__ = [
     "BEV_MAP_LAYERS",
+    "DERIVED_LAYERS",
     "BevSample",
     "default_half_width",
     "drivable_mask",
+    "layer_geometry",
     "featurize",
     "map_raster",
     "prepared_layer",
@@ -57,7 +60,24 @@ BEV_MAP_LAYERS: tuple[str, ...] = (
     "parking",
     "markings",
     "sidewalks",
+    "crosswalks",
+    "curbs",
 )
+
+#: BEV layers derived from a map's layers rather than stored with it: the curbs (the sidewalk
+#: edges along the road, where the LiDAR's ground steps up; ``scenegym.sensors.curb_lines``).
+DERIVED_LAYERS: dict[str, Callable[[MapLayers], Any]] = {"curbs": curb_lines}
+
+
+def layer_geometry(map_layers: MapLayers, name: str) -> Any:
+    """The world-frame geometry of a BEV layer: a map layer, or a ``DERIVED_LAYERS`` one."""
+    if name in map_layers.layers:
+        return map_layers.layers[name]
+    if name in DERIVED_LAYERS:
+        return DERIVED_LAYERS[name](map_layers)
+    raise ValueError(
+        f"layer must be one of {sorted(map_layers.layers) + sorted(DERIVED_LAYERS)}, got {name!r}"
+    )
 
 
 def default_half_width(grid: Grid) -> float:
@@ -76,20 +96,24 @@ def prepared_layer(map_layers: MapLayers, name: str, half_width: float) -> Raste
 
     Args:
         map_layers: the scene's map.
-        name: a key of ``map_layers.layers`` (``"drivable"`` or one of ``BEV_MAP_LAYERS``).
+        name: a key of ``map_layers.layers`` (``"drivable"`` or one of ``BEV_MAP_LAYERS``) or
+            of ``DERIVED_LAYERS``.
         half_width: buffer half-width [m] of line geometry.
     """
     if not isinstance(map_layers, MapLayers):
         raise ValueError(
             f"map_layers must be a scenegym.scene.MapLayers, got {type(map_layers).__name__}"
         )
-    if name not in map_layers.layers:
-        raise ValueError(f"layer must be one of {sorted(map_layers.layers)}, got {name!r}")
+    if name not in map_layers.layers and name not in DERIVED_LAYERS:
+        raise ValueError(
+            f"layer must be one of {sorted(map_layers.layers) + sorted(DERIVED_LAYERS)}, "
+            f"got {name!r}"
+        )
     cache = _PREPARED.setdefault(map_layers, {})
     key = (name, float(half_width))
     rg = cache.get(key)
     if rg is None:
-        rg = prepare_geometry(map_layers.layers[name], half_width)
+        rg = prepare_geometry(layer_geometry(map_layers, name), half_width)
         cache[key] = rg
     return rg
 

@@ -8,7 +8,8 @@ into the figures of :data:`FIGURES`; :func:`map_figures` measures map variety. T
   lane boundary): duration [s] (the lateral speed relative to the old lane above
   ``LC_SPEED`` = 0.2 m/s around the switch), heading swing [deg] (largest box heading minus lane
   heading in that window), peak lateral speed [m/s] and the rate per vehicle-km;
-- kinematics of the moving tracks (not parked, not in a parking manoeuvre), from the logged
+- kinematics of the moving vehicle tracks (not parked, not in a parking manoeuvre; pedestrians
+  and cyclists are left out), from the logged
   centres at 10 Hz: sideslip (velocity direction minus box heading, speed > 2 m/s) p99 [deg],
   lateral acceleration p99 [m/s^2], longitudinal jerk p99 [m/s^3], brakings harder than
   -6 m/s^2 (events) per vehicle-km;
@@ -71,7 +72,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex, lane_headings
-from scenegym.scene import Scene
+from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, Scene
 
 __all__ = [
     "FIGURES",
@@ -326,8 +327,11 @@ def scene_samples(scene: Scene, road_map: RoadMap) -> SceneSamples:
     )
     drivable = scene.drivable
     shapely.prepare(drivable)
+    # The figures are on vehicles (pedestrians walk off the road, cyclists have their own
+    # kinematics).
+    vehicle = np.isin(scene.classes, [ACTOR_CLASSES.index(c) for c in VEHICLE_CLASSES])
     # Off-drivable actor-frames and their parked share.
-    fi, ai = np.nonzero(valid)
+    fi, ai = np.nonzero(valid & vehicle[None, :])
     if len(fi):
         corners = box_corners(boxes[fi, ai])
         off = ~shapely.contains_xy(drivable, corners[..., 0], corners[..., 1]).all(-1)
@@ -335,7 +339,7 @@ def scene_samples(scene: Scene, road_map: RoadMap) -> SceneSamples:
         out.offroad_parked = int(scene.parked[ai[off]].sum())
     slips, lat_accs, jerks, offsets, cv_lat, turns = [], [], [], [], [], []
     for a in range(a_n):
-        if scene.parked[a]:
+        if scene.parked[a] or not vehicle[a]:
             continue
         moving = valid[:, a] & ~maneuver[:, a]
         for f0, f1 in _runs(moving):

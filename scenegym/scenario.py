@@ -33,7 +33,7 @@ except ImportError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from scenegym.maps.blocks import BLOCK_NAMES, TERMINAL_BLOCKS
-from scenegym.scene import ACTOR_CLASSES
+from scenegym.scene import VEHICLE_CLASSES
 
 __all__ = [
     "MapConfig",
@@ -221,7 +221,8 @@ class TrafficConfig:
     Attributes:
         density: vehicles per 100 m of lane at the start, in [0, 10].
         spawn_rate: vehicles per minute per entry lane, in [0, 60].
-        class_mix: relative frequency of each actor class (keys from ``ACTOR_CLASSES``).
+        class_mix: relative frequency of each vehicle class (keys from ``VEHICLE_CLASSES``;
+            pedestrians and cyclists have their own densities).
         turns: relative frequency of the movements at junctions (``straight``, ``left``,
             ``right``).
         speed_factor: ``[min, max]`` desired speed as a fraction of the speed limit, in [0.3, 1.5].
@@ -231,6 +232,16 @@ class TrafficConfig:
         parkins: number of moving vehicles that park in a free roadside slot per scene (at
             most; when one passes by), in [0, 10].
         lane_changes: vehicles change lanes (MOBIL).
+        pedestrians: pedestrians per 100 m of sidewalk at the start, in [0, 20].
+        pedestrian_standing: fraction of the pedestrians that stand (in groups, at bus stops),
+            in [0, 1].
+        midblock_crossing: probability that a pedestrian's walk ends in a crossing of the road
+            away from a crosswalk, in [0, 1].
+        cyclists: cyclists per 100 m of curb lane at the start, in [0, 5].
+        cyclist_spawn_rate: cyclists per minute per entry lane, in [0, 30].
+        signals: probability that a 4-way junction has traffic lights, in [0, 1].
+        signal_cycle: ``[min, max]`` traffic-light cycle length [s], drawn per junction, in
+            [20, 180].
     """
 
     density: float = 2.0
@@ -247,11 +258,18 @@ class TrafficConfig:
     pullouts: int = 1
     parkins: int = 1
     lane_changes: bool = True
+    pedestrians: float = 0.0
+    pedestrian_standing: float = 0.25
+    midblock_crossing: float = 0.15
+    cyclists: float = 0.0
+    cyclist_spawn_rate: float = 0.0
+    signals: float = 0.0
+    signal_cycle: tuple[float, float] = (40.0, 70.0)
 
     def __post_init__(self) -> None:
         _number("traffic.density", self.density, 0.0, 10.0)
         _number("traffic.spawn_rate", self.spawn_rate, 0.0, 60.0)
-        for field, allowed in (("class_mix", ACTOR_CLASSES), ("turns", MOVEMENT_KEYS)):
+        for field, allowed in (("class_mix", VEHICLE_CLASSES), ("turns", MOVEMENT_KEYS)):
             value = getattr(self, field)
             if not isinstance(value, dict):
                 raise ValueError(f"traffic.{field} must be a table with keys from {list(allowed)}")
@@ -272,6 +290,15 @@ class TrafficConfig:
         _number("traffic.pullouts", self.pullouts, 0, 10, integer=True)
         _number("traffic.parkins", self.parkins, 0, 10, integer=True)
         _bool("traffic.lane_changes", self.lane_changes)
+        _number("traffic.pedestrians", self.pedestrians, 0.0, 20.0)
+        _number("traffic.pedestrian_standing", self.pedestrian_standing, 0.0, 1.0)
+        _number("traffic.midblock_crossing", self.midblock_crossing, 0.0, 1.0)
+        _number("traffic.cyclists", self.cyclists, 0.0, 5.0)
+        _number("traffic.cyclist_spawn_rate", self.cyclist_spawn_rate, 0.0, 30.0)
+        _number("traffic.signals", self.signals, 0.0, 1.0)
+        object.__setattr__(
+            self, "signal_cycle", _range("traffic.signal_cycle", self.signal_cycle, 20.0, 180.0)
+        )
 
     def __hash__(self) -> int:  # dict fields: hash their items
         return hash((self.density, self.spawn_rate, tuple(self.class_mix.items())))

@@ -28,7 +28,6 @@ __all__ = [
 ACTOR_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus", "pedestrian", "cyclist")
 #: The vehicle kinds among ``ACTOR_CLASSES`` (the paper's tables are on vehicles).
 VEHICLE_CLASSES: tuple[str, ...] = ("car", "suv", "truck", "bus")
-
 #: The classes a detector tells apart (MultiXNet's): every vehicle kind is a ``vehicle``.
 CLASS_GROUPS: tuple[str, ...] = ("vehicle", "pedestrian", "cyclist")
 
@@ -49,6 +48,7 @@ def class_group(classes: np.ndarray) -> np.ndarray:
 
 
 #: Surface materials; ``Structures.material`` and LiDAR intensity tables index this tuple.
+#: ``pedestrian`` is a walker's clothing and skin; ``cyclist`` a cyclist's rider and bicycle.
 MATERIALS: tuple[str, ...] = (
     "asphalt",
     "lane_paint",
@@ -58,6 +58,8 @@ MATERIALS: tuple[str, ...] = (
     "building",
     "pole",
     "vegetation",
+    "pedestrian",
+    "cyclist",
 )
 
 #: Names of the shapely map layers, in their rasterization order.
@@ -70,6 +72,7 @@ MAP_LAYERS: tuple[str, ...] = (
     "junctions",
     "parking",
     "sidewalks",
+    "crosswalks",
 )
 
 
@@ -126,6 +129,7 @@ class MapLayers:
         "junctions",
         "parking",
         "sidewalks",
+        "crosswalks",
     )
 
     def __post_init__(self) -> None:

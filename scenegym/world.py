@@ -115,7 +115,9 @@ def generate_scene(
         ``ego_index`` = 0 and valid in every frame), ``valid``, ``parked``, ``z`` (ground-based
         ``(0, height)``), ``classes``, ``actor_ids`` and ``speeds``. ``metadata`` holds
         ``maneuver`` (bool [F, A], leaving a parking slot), ``kinds``, ``blocks``,
-        ``lane_width``, ``lanes_per_direction``, ``attempt`` and ``repairs``.
+        ``lane_width``, ``lanes_per_direction``, ``attempt``, ``repairs`` and the traffic
+        lights: ``lights`` (int8 [F, S], 0 green, 1 yellow, 2 red) of the signalised junction
+        arms ``light_arms`` (``(junction, arm)`` each).
     """
     seed = _check_seed(seed)
     duration_s = _check_duration(duration_s)
@@ -165,5 +167,7 @@ def generate_scene(
             "attempt": attempt,
             "repairs": log.repairs,
             "duration_s": duration_s,
+            "lights": log.lights,
+            "light_arms": log.light_arms,
         },
     )

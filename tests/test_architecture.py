@@ -36,7 +36,13 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
         (
             "scenegym.maps",
             "scenegym.maps.stats",
+            "scenegym.maps.crosswalks",
             "scenegym.traffic",
+            "scenegym.traffic.signals",
+            "scenegym.traffic.stops",
+            "scenegym.traffic.pedestrians",
+            "scenegym.traffic.cyclists",
+            "scenegym.traffic.vru",
             "scenegym.sensors",
             "scenegym.scenario",
             "scenegym.world",

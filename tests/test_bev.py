@@ -16,6 +16,7 @@ from scenegym.bev import (
     default_half_width,
     drivable_mask,
     featurize,
+    layer_geometry,
     map_raster,
     relative_pose,
     voxelize,
@@ -50,6 +51,7 @@ def make_map(drivable: shapely.Geometry) -> MapLayers:
         "junctions": shapely.MultiPolygon([shapely.box(-5, -5, 5, 5), shapely.box(20, 20, 30, 32)]),
         "parking": shapely.box(-30, 12, -18, 20),
         "sidewalks": shapely.box(-60, -60, 60, 60).difference(shapely.box(-55, -55, 55, 55)),
+        "crosswalks": shapely.box(-12, -3, -9, 9),
     }
     assert set(layers) == set(MAP_LAYERS)
     return MapLayers(layers=layers, structures=Structures.empty())
@@ -227,6 +229,7 @@ def synthetic_scene(scene_factory):
             "junctions": shapely.box(-8, -8, 8, 8),
             "parking": shapely.box(10, 9, 22, 14),
             "sidewalks": shapely.box(-70, 8, 70, 10.5).union(shapely.box(-70, -10.5, 70, -8)),
+            "crosswalks": shapely.box(9, -8, 12, 8),
         }
         return scene_factory(
             boxes,
@@ -281,7 +284,7 @@ def test_featurize_frames_before_zero_are_empty_and_maps_are_exact(synthetic_sce
     assert s.map.shape == (len(BEV_MAP_LAYERS), *g.shape)
     hw = default_half_width(g)
     for m, name in enumerate(BEV_MAP_LAYERS):
-        ref = rasterize_reference(polygonal(scene.map.layers[name], hw), pose, g)
+        ref = rasterize_reference(polygonal(layer_geometry(scene.map, name), hw), pose, g)
         assert (s.map[m] == ref).all(), name
         assert s.map[m].sum() > 0, name
     # Sweeps passed in are used instead of scene.lidar.
@@ -402,7 +405,7 @@ def check_scene_bev(scene: Scene, frame: int) -> None:
     assert 0 < s.drivable.sum() < s.drivable.size
     hw = default_half_width(g)
     for m, name in enumerate(BEV_MAP_LAYERS):
-        ref = rasterize_reference(polygonal(scene.map.layers[name], hw), pose, g)
+        ref = rasterize_reference(polygonal(layer_geometry(scene.map, name), hw), pose, g)
         assert int((s.map[m] != ref).sum()) == 0, name
     # Occupancy of the current sweep: the plain loop over its points.
     assert (s.lidar[:v] == voxelize_reference(sweeps[frame], pr)).all()

@@ -173,7 +173,14 @@ def test_summary_and_info(dataset_dir: Path, capsys: pytest.CaptureFixture[str])
     summary = open_dataset(dataset_dir).summary()
     assert summary["scenes"] == 3 and summary["frames"] == 45 + 41 + 45
     assert summary["actors"] == 6 + 4 + 6 and summary["parked"] == 3
-    assert summary["actors_per_class"] == {"car": 5, "suv": 5, "truck": 3, "bus": 3}
+    assert summary["actors_per_class"] == {
+        "car": 5,
+        "suv": 5,
+        "truck": 3,
+        "bus": 3,
+        "pedestrian": 0,
+        "cyclist": 0,
+    }
     assert info_main([str(dataset_dir)]) == 0
     out = capsys.readouterr().out
     assert "frames" in out and "131" in out and "checksums" in out and "ok" in out

@@ -33,10 +33,10 @@ def test_stored_sweeps_keep_time_ring_and_deskew(hand_scene, write_hand_dataset,
 def test_a_version_1_dataset_is_refused_naming_both_versions(
     hand_scene, write_hand_dataset, tmp_path: Path
 ):
-    assert SCHEMA_VERSION == 2
+    assert SCHEMA_VERSION == 3
     root = write_hand_dataset(tmp_path / "old", [hand_scene(n_frames=8, n_actors=4)], 1)
     manifest = json.loads((root / MANIFEST_NAME).read_text())
     manifest["schema_version"] = 1
     (root / MANIFEST_NAME).write_text(json.dumps(manifest))
-    with pytest.raises(SchemaVersionError, match=r"version 1\b.*reads version 2"):
+    with pytest.raises(SchemaVersionError, match=r"version 1\b.*reads version 3"):
         open_dataset(root)

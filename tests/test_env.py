@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 import types
 import warnings
@@ -17,11 +18,13 @@ import scenegym  # noqa: F401  (registers the env)
 from scenegym.dataset import GenerateConfig, generate_dataset
 from scenegym.envs import ScenePredictionEnv, check_action, prediction, scenes
 from scenegym.envs.prediction import DEFAULT_EPISODE_STEPS, clear_scene_cache
-from scenegym.envs.reward import RewardConfig
+from scenegym.envs.reward import RewardConfig, score_action
+from scenegym.records import Detections
 from scenegym.scenario import scenario_names
-from scenegym.scene import Scene
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, Scene, class_group
 
 ENV_ID = "scenegym/ScenePrediction-v0"
+VEHICLE, PEDESTRIAN, CYCLIST = (CLASS_GROUPS.index(g) for g in ("vehicle", "pedestrian", "cyclist"))
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +78,11 @@ def test_spaces_and_episode(stored_dir: Path) -> None:
     obs, info = env.reset(seed=0, options={"scene": 0})
     assert env.observation_space.contains(obs)
     assert obs["lidar"].shape == (8 * 5, 200, 200) and obs["lidar"].dtype == np.uint8
-    for space in env.action_space.values():
+    for key, space in env.action_space.items():
+        if key == "classes":
+            assert isinstance(space, gymnasium.spaces.MultiDiscrete)
+            np.testing.assert_array_equal(space.nvec, [len(CLASS_GROUPS)] * 8)
+            continue
         assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
     assert info["frame"] == 4 and info["scene_index"] == 0
     steps, terminated = 0, False
@@ -144,6 +151,73 @@ def test_malformed_action(stored_dir: Path, field, mutate, match) -> None:
     del bad["boxes"]
     with pytest.raises(ValueError, match="keys"):
         env.step(bad)
+
+
+def test_action_classes_match_within_class_groups(stored_dir: Path) -> None:
+    """A detection matches only ground truth of its class group (a vehicle any vehicle kind);
+    an action without classes matches whatever the classes, as before."""
+    torch = pytest.importorskip("torch")
+    env = ScenePredictionEnv(dataset=stored_dir, max_detections=8)
+    _, info = env.reset(seed=0, options={"scene": 0})
+    good = perfect_action(env, info)
+    gt = info["gt"]
+    idx = np.flatnonzero(gt["valid"])[:8]
+    n = len(idx)
+    assert n >= 3 and (class_group(gt["classes"][idx]) == VEHICLE).all()
+    vehicle = np.full(8, VEHICLE, np.int64)
+    kinds = {
+        "none": None,
+        "vehicle": vehicle,
+        "torch": torch.from_numpy(vehicle),
+        "list": vehicle.tolist(),
+        "pedestrian": np.full(8, PEDESTRIAN),
+    }
+    out = {}
+    for name, classes in kinds.items():
+        env.reset(seed=0, options={"scene": 0})
+        action = dict(good) if classes is None else {**good, "classes": classes}
+        _, reward, _, _, step_info = env.step(action)
+        out[name] = (reward, step_info["metrics"])
+    for name in ("none", "vehicle", "torch", "list"):
+        assert out[name][0] == pytest.approx(0.0, abs=1e-5), name
+        assert out[name][1]["recall_vehicle"] == 1.0, name
+    m = out["vehicle"][1]
+    assert m["n_gt_vehicle"] == m["n_matched_vehicle"] == m["n_gt"]
+    assert m["n_gt_pedestrian"] == m["n_gt_cyclist"] == 0 and m["recall_pedestrian"] == 0.0
+    np.testing.assert_array_equal(m["classes"], vehicle)
+    np.testing.assert_array_equal(out["none"][1]["classes"], -1)
+    # Every box called a pedestrian: nothing matches, the whole action is false positives.
+    assert out["pedestrian"][1]["n_matched"] == 0
+    assert out["pedestrian"][0] < out["vehicle"][0] - 1.0
+    # Pedestrians and cyclists in the ground truth: matched within their group only.
+    drivable = env._observe(env.frame)[1]
+    targets = env._targets(env.frame, drivable)
+    t_cls = np.asarray(targets.classes).copy()
+    valid = np.flatnonzero(targets.valid)
+    t_cls[valid[0]] = ACTOR_CLASSES.index("pedestrian")
+    t_cls[valid[1]] = ACTOR_CLASSES.index("cyclist")
+    targets = dataclasses.replace(targets, classes=t_cls)
+    boxes = targets.boxes[valid[:3]].astype(np.float32)
+    traj = np.repeat(boxes[:, None], env.preset.t_future, 1)
+    grid, cfg = env.preset.grid, env.reward_config
+    right = np.array([PEDESTRIAN, CYCLIST, VEHICLE])
+    _, m = score_action(Detections(np.ones(3, np.float32), boxes, traj, right), targets,
+                        drivable, grid, cfg)  # fmt: skip
+    assert m["n_matched"] == 3 and m["recall_pedestrian"] == m["recall_cyclist"] == 1.0
+    swapped = right[[1, 0, 2]]
+    _, m = score_action(Detections(np.ones(3, np.float32), boxes, traj, swapped), targets,
+                        drivable, grid, cfg)  # fmt: skip
+    assert m["n_matched"] == 1 and m["n_gt_pedestrian"] == m["n_gt_cyclist"] == 1
+    assert m["recall_pedestrian"] == m["recall_cyclist"] == 0.0
+    _, m = score_action(Detections(np.ones(3, np.float32), boxes, traj), targets, drivable, grid,
+                        cfg)  # fmt: skip
+    assert m["n_matched"] == 3, "without classes, class-agnostic"
+    # Malformed classes name the field.
+    for bad in (np.zeros(8, np.float32), np.zeros(7, np.int64), np.full(8, 3), np.full(8, -1)):
+        with pytest.raises(ValueError, match=r"action\['classes'\]"):
+            env.step({**good, "classes": bad})
+    with pytest.raises(ValueError, match="optionally 'classes'"):
+        env.step({**good, "class": vehicle})
 
 
 def test_actions_are_cast_to_float32(stored_dir: Path) -> None:
@@ -359,6 +433,9 @@ def test_spaces_pickle_small_and_equal() -> None:
         clone = pickle.loads(data)
         assert clone == space
         for name, box in space.items():
+            if isinstance(box, gymnasium.spaces.MultiDiscrete):  # the action's classes
+                np.testing.assert_array_equal(clone[name].nvec, box.nvec)
+                continue
             assert isinstance(clone[name], gymnasium.spaces.Box)
             assert clone[name].low.flags.writeable and clone[name].low.shape == box.low.shape
             assert data_equivalence(clone[name].low, box.low, exact=True)

@@ -22,6 +22,7 @@ def test_pipeline_runs_end_to_end(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "| BoxORFP @3s [%]" in proc.stdout and "Rerun replays" in proc.stdout
     assert "const. vel." in proc.stdout and "| DAC @3s [%]" in proc.stdout
+    assert "| vanilla | pedestrian |" in proc.stdout and "| ellipse | cyclist    |" in proc.stdout
     assert (out / "runs" / "pretrain" / "checkpoint.pt").exists()
     ellipse = json.loads((out / "runs" / "ellipse" / "config.json").read_text())
     assert ellipse["init"] == str(out / "runs" / "pretrain" / "checkpoint.pt")

@@ -21,6 +21,7 @@ from scenegym.realism import (
 from scenegym.scenario import load_scenario
 from scenegym.traffic import ACTOR_SPECS, offroad_frames, overlapping_pairs, sample_size
 from scenegym.traffic.drivers import sample_driver, truncated_normal
+from scenegym.traffic.idm import acc_blend
 from scenegym.traffic.simulation import TrafficSimulation
 from scenegym.traffic.vehicles import LaneChangePlan
 from scenegym.world import build_scene_map, generate_scene
@@ -170,3 +171,16 @@ def test_traffic_is_deterministic_with_drivers():
     m = build_scene_map(sc, 3, 4.0)
     logs = [TrafficSimulation(m, sc.traffic, seed=5, n_frames=40).run() for _ in range(2)]
     assert logs[0].boxes.tobytes() == logs[1].boxes.tobytes()
+
+
+def test_acc_model_brakes_comfortably_unless_it_must():
+    # A leader cuts in 4 m ahead at the same speed: IDM alone brakes far beyond comfort, the
+    # ACC model (CAH blend) only moderately.
+    a_idm = -9.0
+    cut_in = acc_blend(a_idm, 10.0, 10.0, 0.0, 4.0, 1.4, 2.0)
+    assert -3.0 < cut_in < 0.0
+    # A standing obstacle 10 m ahead at 10 m/s needs 5 m/s^2: that braking stays.
+    stop = acc_blend(a_idm, 10.0, 0.0, 0.0, 10.0, 1.4, 2.0)
+    assert stop <= -5.0
+    # Where IDM brakes less than the heuristic, IDM decides.
+    assert acc_blend(-0.5, 10.0, 0.0, 0.0, 10.0, 1.4, 2.0) == -0.5

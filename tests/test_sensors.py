@@ -13,24 +13,27 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, box
 
-from scenegym.geometry import boxes_world_to_frame, world_to_frame
+from scenegym.geometry import boxes_world_to_frame, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS, LidarConfig
-from scenegym.scene import MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
+from scenegym.scene import ACTOR_CLASSES, MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
 from scenegym.sensors import (
     GROUND,
     NO_HIT,
     Boxes3D,
+    GroundConfig,
     LidarSource,
     MaterialRaster,
     Sweep,
     actor_primitives,
     cast_rays,
     cast_rays_reference,
+    curb_lines,
     make_lidar_source,
     raycast,
 )
 
 M = {name: i for i, name in enumerate(MATERIALS)}
+PED, CYC = ACTOR_CLASSES.index("pedestrian"), ACTOR_CLASSES.index("cyclist")
 
 # A small sensor for the brute-force comparisons; includes a horizontal beam (0 deg) and beams
 # pointing up, which exercise the degenerate branches of the slab tests.
@@ -107,6 +110,28 @@ def random_world(seed: int, n_actors: int = 30, n_structures: int = 25):
     materials = rng.integers(5, 8, s)  # buildings, poles (cylinders), trees (trunk + crown)
     materials[:2] = M["building"]
     structures = Structures(st_boxes, st_z, materials)
+    # Pedestrians and cyclists 4-25 m away, walking and riding (their own draws: the vehicles
+    # and structures above are those of the vehicle-only layout).
+    vru = np.random.default_rng(seed + 1000)
+    n_ped, n_cyc = 6, 4
+    n_vru = n_ped + n_cyc
+    ang, dist = vru.uniform(-np.pi, np.pi, n_vru), vru.uniform(4, 25, n_vru)
+    heading = vru.uniform(-np.pi, np.pi, n_vru)
+    v_b = np.zeros((2, n_vru, 5))
+    v_b[:, :, 0] = dist * np.cos(ang)
+    v_b[:, :, 1] = dist * np.sin(ang)
+    v_b[:, :n_ped, 2:4] = vru.uniform(0.5, 0.9, (n_ped, 2))
+    v_b[:, n_ped:, 2] = vru.uniform(1.6, 1.9, n_cyc)
+    v_b[:, n_ped:, 3] = vru.uniform(0.55, 0.75, n_cyc)
+    v_b[:, :, 4] = heading
+    speed = np.concatenate([vru.uniform(0.8, 1.8, n_ped), vru.uniform(3, 7, n_cyc)])
+    v_b[1, :, 0] += 0.1 * speed * np.cos(heading)
+    v_b[1, :, 1] += 0.1 * speed * np.sin(heading)
+    v_b[1, :, 4] += vru.uniform(-0.1, 0.1, n_vru)
+    boxes = np.concatenate([boxes, v_b], axis=1)
+    valid = np.concatenate([valid, np.ones((2, n_vru), bool)], axis=1)
+    z = np.concatenate([z, np.stack([np.zeros(n_vru), vru.uniform(1.5, 1.9, n_vru)], 1)])
+    classes = np.concatenate([classes, np.repeat([PED, CYC], [n_ped, n_cyc])])
     return cross_map(structures), boxes, valid, z, classes
 
 
@@ -135,6 +160,12 @@ def test_caster_matches_brute_force_reference(seed):
         assert (fast.prim == GROUND).any() and (fast.prim == NO_HIT).any()
         # The overpass (structure 0) is hit from below by the upward beam.
         assert (prims.owner[fast.prim[fast.prim >= 0]] == -1).any()
+        # Pedestrians and cyclists are hit, on their own materials and shapes (cylinders).
+        hit = fast.prim[fast.prim >= 0]
+        vru_hit = np.isin(prims.owner[hit], np.flatnonzero(classes >= PED))
+        assert vru_hit.sum() > 20
+        assert set(prims.material[hit[vru_hit]]) == {M["pedestrian"], M["cyclist"]}
+        assert (prims.kind[hit[vru_hit]] == raycast.CYLINDER).any()
 
 
 def test_caster_matches_reference_paper_preset():
@@ -169,6 +200,15 @@ def labelled_points(scene: Scene, frame: int) -> tuple[np.ndarray, np.ndarray]:
     sweep = src.sweep(frame)
     pts = scene.lidar(frame)
     return pts, sweep.owner[sweep.range > 0]
+
+
+def lift(scene: Scene, frame: int, actor: int) -> float:
+    """Height of the ground under ``actor`` above the ground under the SDV [m]: where the
+    actor's points sit in the ego frame (curbs and camber), ``z`` being from its own ground."""
+    src = scene.lidar_source
+    assert isinstance(src, LidarSource)
+    x, y = scene.boxes[frame, actor, :2]
+    return float(src.ground.lookup(x, y)) - src.ground_height(frame)
 
 
 def three_actor_boxes(ego_heading: float) -> np.ndarray:
@@ -212,8 +252,9 @@ def test_visible_actor_points_inside_its_box(heading, scene_factory):
         local = world_to_frame(mine[:, :2].astype(np.float64), np.array([b[0], b[1], b[4]]))
         assert (np.abs(local[:, 0]) <= b[2] / 2 + 1e-3).all()
         assert (np.abs(local[:, 1]) <= b[3] / 2 + 1e-3).all()
-        assert (mine[:, 2] >= Z[actor, 0] - 1e-3).all()
-        assert (mine[:, 2] <= Z[actor, 0] + Z[actor, 1] + 1e-3).all()
+        dz = lift(scene, 0, actor)
+        assert (mine[:, 2] >= Z[actor, 0] + dz - 1e-3).all()
+        assert (mine[:, 2] <= Z[actor, 0] + Z[actor, 1] + dz + 1e-3).all()
     assert not (owner == 0).any(), "the SDV's own box must not be hit"
 
 
@@ -266,10 +307,16 @@ def test_structures_occlude_and_are_hit(scene_factory):
 
 @pytest.mark.parametrize("heading", [0.0, 1.9])
 def test_ground_points_at_zero_height(heading, scene_factory):
+    """Flat ground (``GroundConfig(flat=True)``): every ground point at z = 0."""
     lidar = dataclasses.replace(QUIET, mount_x=1.2, mount_height=1.9)
     scene = scene_factory(
         three_actor_boxes(heading), z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar
     )
+    s = scene
+    flat = make_lidar_source(
+        s.map, s.boxes, s.valid, s.z, s.classes, 0, lidar, 0, ground=GroundConfig(flat=True)
+    )
+    scene = dataclasses.replace(scene, lidar_source=flat)
     pts, owner = labelled_points(scene, 0)
     ground = pts[owner == Sweep.GROUND_OWNER]
     assert len(ground) > 0.5 * len(pts)
@@ -278,6 +325,43 @@ def test_ground_points_at_zero_height(heading, scene_factory):
     horiz = np.hypot(ground[:, 0] - lidar.mount_x, ground[:, 1])
     expected = lidar.mount_height / math.tan(-lidar.beam_angles().min())
     assert horiz.min() == pytest.approx(expected, rel=1e-3)
+
+
+@pytest.mark.parametrize(("heading", "preset"), [(0.0, "cpu"), (1.9, "paper")])
+def test_ground_relief_curbs_and_camber(heading, preset, scene_factory):
+    """The default ground: ground points lie on the relief (the ego frame's z = 0 under the
+    SDV), sidewalks a curb height above the gutter, the road's crown above its edges."""
+    lidar = dataclasses.replace(PRESETS[preset].lidar, range_noise_std=0.0, dropout=0.0)
+    boxes = three_actor_boxes(heading)
+    scene = scene_factory(boxes, z=Z, classes=CLASSES, layers=cross_map(), lidar=lidar, seed=4)
+    src = scene.lidar_source
+    relief = src.ground
+    assert 0.10 <= relief.curb <= 0.20 and 0.015 <= relief.camber <= 0.025
+    pts, owner = labelled_points(scene, 0)
+    ground = pts[owner == Sweep.GROUND_OWNER].astype(np.float64)
+    world = frame_to_world(ground[:, :2], scene.ego_pose(0))
+    expected = relief.lookup(world[:, 0], world[:, 1]) - src.ground_height(0)
+    err = ground[:, 2] - expected
+    layers = scene.map.layers
+    edge = shapely.boundary(layers["drivable"])
+    d = shapely.distance(edge, shapely.points(world))
+    # On the cell tops (to a camber step), but on the curbs' faces: off the tops only there.
+    assert (np.abs(err) < 0.005).mean() > 0.95
+    assert np.abs(err).max() < relief.curb + 0.01
+    assert np.abs(err[d > 0.25]).max() < 0.02  # away from the curbs: verge and camber stairs
+    on_road = shapely.contains_xy(layers["drivable"], world[:, 0], world[:, 1])
+    on_walk = shapely.contains_xy(layers["sidewalks"], world[:, 0], world[:, 1])
+    top = np.abs(err) < 0.005  # hits on cell tops (not on a curb's face)
+    gutter = on_road & top & (d < 0.4) & (np.abs(world).max(axis=1) > 10.0)  # by a sidewalk
+    walk = on_walk & top & (d > 0.3)
+    crown = on_road & top & (d > 3.6)
+    curb_seen = np.median(ground[walk, 2]) - np.median(ground[gutter, 2])
+    assert curb_seen == pytest.approx(relief.curb, abs=0.015)
+    crown_seen = np.median(ground[crown, 2]) - np.median(ground[gutter, 2])
+    assert crown_seen == pytest.approx(relief.camber * 3.5, abs=0.012)
+    # Curb faces are hit: points between the gutter's and the sidewalk's heights at the curb.
+    face = on_road & (d < 0.2) & (err > 0.01)
+    assert face.sum() > 0
 
 
 def test_scene_lidar_matches_independent_projection(scene_factory):
@@ -299,7 +383,7 @@ def test_scene_lidar_matches_independent_projection(scene_factory):
     pts = scene.lidar(1)
     assert pts.shape == (len(b), 4)
     np.testing.assert_allclose(pts[:, :2], ego, atol=1e-3)
-    np.testing.assert_allclose(pts[:, 2], world[:, 2], atol=1e-3)
+    np.testing.assert_allclose(pts[:, 2], world[:, 2] - src.ground_height(1), atol=1e-3)
     assert (pts[:, 3] >= 0).all() and (pts[:, 3] <= 1).all()
 
 
@@ -397,17 +481,82 @@ def test_max_range_limits_returns(scene_factory):
     assert not (labelled_points(scene, 0)[1] == 4).any(), "the car 30 m behind is out of range"
 
 
-def test_actor_parts_stay_inside_the_box():
-    boxes = np.array([[3.0, -2.0, 4.5, 1.9, 0.7]] * 4)
-    z = np.array([[0.2, 1.5]] * 4)
-    parts = actor_primitives(boxes, z, np.arange(4), np.arange(4))
-    assert len(parts) == 7  # two parts per class, one for the bus
+@pytest.mark.parametrize("size", [(4.5, 1.9), (0.73, 0.67), (1.75, 0.65)])
+def test_actor_parts_stay_inside_the_box(size):
+    n = len(ACTOR_CLASSES)
+    boxes = np.array([[3.0, -2.0, *size, 0.7]] * n)
+    z = np.array([[0.2, 1.5]] * n)
+    parts = actor_primitives(boxes, z, np.arange(n), np.arange(n), None, np.full(n, 0.2))
+    # Two parts per car, SUV and truck, one for the bus, four for a pedestrian, six for a cyclist.
+    np.testing.assert_array_equal(parts.owner, [0, 0, 1, 1, 2, 2, 3] + [4] * 4 + [5] * 6)
     for p in range(len(parts)):
         local = world_to_frame(parts.boxes[p, None, :2], np.array([3.0, -2.0, 0.7]))[0]
-        assert abs(local[0]) + parts.boxes[p, 2] / 2 <= 4.5 / 2 + 1e-9
-        assert abs(local[1]) + parts.boxes[p, 3] / 2 <= 1.9 / 2 + 1e-9
+        assert abs(local[0]) + parts.boxes[p, 2] / 2 <= size[0] / 2 + 1e-9
+        assert abs(local[1]) + parts.boxes[p, 3] / 2 <= size[1] / 2 + 1e-9
         assert parts.z[p, 0] >= 0.2 - 1e-9 and parts.z[p].sum() <= 1.7 + 1e-9
-    np.testing.assert_array_equal(parts.owner, [0, 0, 1, 1, 2, 2, 3])
+    vehicle = parts.owner < PED
+    assert (parts.material[vehicle] == M["vehicle_body"]).all()
+    assert (parts.material[parts.owner == PED] == M["pedestrian"]).all()
+    assert (parts.material[parts.owner == CYC] == M["cyclist"]).all()
+    # The bicycle keeps its material's reflectivity, paint and clothing are the actor's.
+    np.testing.assert_array_equal(parts.reflectivity[parts.owner == CYC] < 0, [1, 1, 1, 0, 0, 0])
+    assert (parts.reflectivity[parts.owner < CYC] == np.float32(0.2)).all()
+    # The legs are side by side, across the heading.
+    legs = world_to_frame(parts.boxes[parts.owner == PED][:2, :2], np.array([3.0, -2.0, 0.7]))
+    np.testing.assert_allclose(legs[:, 0], 0.0, atol=1e-12)
+    assert legs[0, 1] == pytest.approx(0.2 * size[1]) and legs[1, 1] == pytest.approx(
+        -0.2 * size[1]
+    )
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+def test_pedestrians_and_cyclists_return_points(preset, scene_factory):
+    """Walkers and riders 5-20 m away (noise and losses on): returns within 15 m on each, on
+    their shapes (inside the box, the legs apart), of their own materials."""
+    ranges = np.array([5.0, 10.0, 15.0, 20.0])
+    n = len(ranges)
+    ego = [0.0, 0.0, 4.6, 1.9, 0.0]
+    # Pedestrians walking away ahead and to the left, cyclists crossing to the right and behind.
+    ang = np.linspace(0.2, 1.6, n)
+    peds = [[r * np.cos(a), r * np.sin(a), 0.6, 0.65, a] for r, a in zip(ranges, ang)]
+    cycs = [
+        [r * np.cos(-a - 1.6), r * np.sin(-a - 1.6), 1.75, 0.65, -a] for r, a in zip(ranges, ang)
+    ]
+    frame = np.array([ego] + peds + cycs)
+    classes = np.array([0] + [PED] * n + [CYC] * n)
+    z = np.array([[0.0, 1.6]] + [[0.0, 1.75]] * (2 * n))
+    lidar = PRESETS[preset].lidar
+    scene = scene_factory(
+        np.stack([frame, frame]), z=z, classes=classes, layers=cross_map(), lidar=lidar, seed=2
+    )
+    src = scene.lidar_source
+    sweep = src.sweep(0)
+    pts = scene.lidar(0)
+    owner = sweep.owner[sweep.range > 0]
+    counts = np.array([(owner == a).sum() for a in range(1, 2 * n + 1)])
+    ped, cyc = counts[:n], counts[n:]
+    assert (ped[ranges <= 15] >= (12 if preset == "cpu" else 40)).all(), ped
+    assert (cyc[ranges <= 15] >= (12 if preset == "cpu" else 40)).all(), cyc
+    assert ped[0] > ped[-1] and cyc[0] > cyc[-1], "fewer returns farther away"
+    mats = sweep.material[sweep.range > 0]
+    assert (mats[(owner >= 1) & (owner <= n)] == M["pedestrian"]).all()
+    assert (mats[owner > n] == M["cyclist"]).all()
+    tol = 5 * 4.5 * lidar.range_noise_std
+    for a in range(1, 2 * n + 1):
+        mine = pts[owner == a].astype(np.float64)
+        b = scene.boxes[0, a]
+        local = world_to_frame(mine[:, :2], np.array([b[0], b[1], b[4]]))
+        assert (np.abs(local[:, 0]) <= b[2] / 2 + tol).all()
+        assert (np.abs(local[:, 1]) <= b[3] / 2 + tol).all()
+        assert (mine[:, 2] <= z[a].sum() + lift(scene, 0, a) + tol).all()
+    # The nearest walker, seen from behind: below the hips its legs are two clusters side by
+    # side, with the gap between them.
+    mine = pts[owner == 1].astype(np.float64)
+    b = scene.boxes[0, 1]
+    local = world_to_frame(mine[:, :2], np.array([b[0], b[1], b[4]]))
+    low = mine[:, 2] < 0.4 * z[1, 1] + lift(scene, 0, 1)
+    assert (local[low, 1] > 0.05).sum() > 2 and (local[low, 1] < -0.05).sum() > 2
+    assert not (np.abs(local[low, 1]) < 0.02).any()  # the gap is 5 cm wide
 
 
 def test_caster_handles_empty_and_far_geometry():
@@ -531,8 +680,13 @@ def test_generated_scene_points(urban_scene):
     frame = 2
     pts, owner = labelled_points(scene, frame)
     pose = scene.ego_pose(frame)
-    ground = pts[owner == Sweep.GROUND_OWNER]
-    assert len(ground) > 1000 and np.abs(ground[:, 2]).max() < 1e-3
+    ground = pts[owner == Sweep.GROUND_OWNER].astype(np.float64)
+    assert len(ground) > 1000
+    # On the map's relief, the ego frame's z = 0 on the ground under the SDV.
+    world = frame_to_world(ground[:, :2], pose)
+    err = ground[:, 2] - (src.ground.lookup(*world.T) - src.ground_height(frame))
+    assert (np.abs(err) < 0.005).mean() > 0.95 and np.abs(err).max() < src.ground.curb + 0.01
+    assert np.ptp(ground[:, 2]) > 0.1, "curbs and camber"
     seen = np.unique(owner[owner >= 0]).tolist()
     assert len(seen) >= 5
     for actor in seen:
@@ -541,7 +695,7 @@ def test_generated_scene_points(urban_scene):
         local = world_to_frame(mine[:, :2].astype(np.float64), np.array([b[0], b[1], b[4]]))
         assert (np.abs(local[:, 0]) <= b[2] / 2 + 1e-3).all()
         assert (np.abs(local[:, 1]) <= b[3] / 2 + 1e-3).all()
-        assert (mine[:, 2] <= scene.z[actor].sum() + 1e-3).all()
+        assert (mine[:, 2] <= scene.z[actor].sum() + lift(scene, frame, actor) + 1e-3).all()
     # Ground returns on the drivable region are road materials; the map has sidewalks too.
     sweep = src.sweep(frame)
     g = sweep.owner == Sweep.GROUND_OWNER
@@ -596,3 +750,26 @@ def test_single_box_matches_reference(x, y, length, width, theta, z0, h, heading
     both = np.isfinite(ref.t)
     assert np.abs(fast.t[both] - ref.t[both]).max() < 1e-3
     assert (fast.prim == ref.prim).mean() > 0.998
+
+
+def test_curbs_are_lines_and_a_map_raster_channel():
+    """The curbs (sidewalk edges along the road) as lines and as the BEV's ``curbs`` channel."""
+    from scenegym.bev import BEV_MAP_LAYERS, map_raster
+
+    m = cross_map()
+    lines = curb_lines(m)
+    # Both sides of the four arms, from the junction's corners (|x| or |y| = 7) to the map's end.
+    assert lines.length == pytest.approx(8 * (150 - 7), rel=1e-3)
+    assert shapely.distance(lines, shapely.boundary(m.layers["drivable"])) < 1e-9
+    no_walks = MapLayers({**m.layers, "sidewalks": shapely.Polygon()}, m.structures)
+    assert curb_lines(no_walks).is_empty
+    grid = PRESETS["cpu"].grid
+    assert "curbs" in BEV_MAP_LAYERS
+    channel = map_raster(m, np.array([20.0, 0.0, 0.0]), grid, layers=("curbs",))[0]
+    xs, ys = grid.cell_centers()
+    i, j = np.nonzero(channel)
+    assert len(i) > 2 * grid.shape[0] - 10
+    # Along the x road (y = +-7) and the crossing road (world x = +-7: ego-frame x + 20).
+    near_x_road = np.abs(np.abs(ys[j]) - 7.0) <= grid.cell
+    near_y_road = (np.abs(np.abs(xs[i] + 20.0) - 7.0) <= grid.cell) & (np.abs(ys[j]) >= 7.0)
+    assert (near_x_road | near_y_road).all() and near_y_road.any()

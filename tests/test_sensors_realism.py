@@ -22,6 +22,7 @@ from scenegym.presets import (
 from scenegym.scene import MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
 from scenegym.sensors import (
     Boxes3D,
+    GroundConfig,
     Sweep,
     cast_rays,
     cast_rays_reference,
@@ -352,9 +353,10 @@ def test_losses_grow_with_range_and_darkness():
     scene_map = flat_map()
     boxes = np.zeros((1, 1, 5))
     boxes[0, 0, 2:4] = [4.6, 1.9]
+    # Flat ground: the beams' ground ranges are those of a sensor 1.8 m above a plane.
     src = make_lidar_source(
         scene_map, boxes, np.ones((1, 1), bool), np.array([[0.0, 1.6]]), np.zeros(1, np.int64),
-        0, cfg, 0,
+        0, cfg, 0, ground=GroundConfig(flat=True),
     )  # fmt: skip
     quiet, noisy = src.sweep(0, noise=False), src.sweep(0)
     ground = quiet.owner == Sweep.GROUND_OWNER

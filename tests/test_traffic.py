@@ -103,13 +103,28 @@ def urban_sim():
 def test_pruned_neighbour_search_matches_highway_env(urban_sim):
     road = urban_sim.road
     road.refresh()
-    assert road.neighbour_vehicles_connected_lanes
+    assert road.neighbour_vehicles_connected_lanes and road.continuous_lanes
     checked = 0
-    for v in road.vehicles:
-        for idx in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
-            assert road.neighbour_vehicles(v, idx) == Road.neighbour_vehicles(road, v, idx)
-            checked += 1
+    try:
+        road.continuous_lanes = False  # highway-env's lane search
+        road._offsets.clear()
+        for v in road.vehicles:
+            for idx in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
+                assert road.neighbour_vehicles(v, idx) == Road.neighbour_vehicles(road, v, idx)
+                checked += 1
+    finally:
+        road.continuous_lanes = True
+        road._offsets.clear()
+        road.refresh()
     assert checked > 20
+    # The continuous search: every searched lane starts at the end of the lane (or ends at its
+    # start); no phantom leaders from the connectors of the other approach lanes.
+    for v in road.vehicles:
+        lane, searched = road._lanes_offsets(v.lane_index)
+        for ln, off in searched[1:]:
+            a = ln.position(0.0, 0.0) if off > 0 else ln.position(ln.length, 0.0)
+            b = lane.position(lane.length, 0.0) if off > 0 else lane.position(0.0, 0.0)
+            assert np.linalg.norm(a - b) < road.CONTINUITY_TOL
 
 
 def test_lane_hits_match_on_lane(urban_sim):
@@ -188,14 +203,15 @@ def test_ramp_vehicles_merge_into_the_main_road():
     m = build_scene_map(sc, 0, 20.0)
     acc = {i for i, info in m.lanes.items() if info.ending and info.priority == 0}
     assert acc, "the highway has an acceleration lane"
-    # 20 s: the ramp of a drawn highway map may come late along the road.
-    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=200)
+    # Traffic seed 2: a ramp vehicle merges after about 9 s (with seed 0 the one ramp vehicle
+    # comes at 15 s and rightly waits on the acceleration lane for a gap in the through traffic).
+    sim = TrafficSimulation(m, sc.traffic, seed=2, n_frames=120)
     sim.populate()
     sim.frame = 0
     sim._log()
     on_acc: set[int] = set()
     merged: set[int] = set()
-    for _ in range(199):
+    for _ in range(119):
         sim.tick()
         for aid, v in sim.vehicles.items():
             if v.lane_index in acc:

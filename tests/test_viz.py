@@ -26,7 +26,7 @@ from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset
 from scenegym.geometry import frame_to_world
 from scenegym.presets import get_preset
 from scenegym.records import Detections
-from scenegym.scene import MAP_LAYERS, Scene, Structures
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, MAP_LAYERS, Scene, Structures
 from scenegym.sweeps import points_from_range_image_reference
 from scenegym.viz import (
     RerunRecorder,
@@ -40,11 +40,11 @@ from scenegym.viz import (
     voxel_downsample,
     voxel_downsample_reference,
 )
-from scenegym.viz.bev import map_composite, map_composite_reference
+from scenegym.viz.bev import log_bev_predictions, map_composite, map_composite_reference
 from scenegym.viz.cli import replay_main
-from scenegym.viz.palette import colormap
+from scenegym.viz.palette import CLASS_COLORS, colormap
 from scenegym.viz.recording import blueprint_views, empty_views
-from scenegym.viz.shapes import future_strips, future_strips_reference
+from scenegym.viz.shapes import GROUP_ACTOR_CLASS, future_strips, future_strips_reference
 from scenegym.world import generate_scene
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -320,6 +320,39 @@ def test_predictions_and_orfp(tmp_path: Path) -> None:
     assert colors[0] == [0xFF1E1EFF]  # red, splatted over the batch
     labels = _column(path, "/world/predictions/model/boxes", "Boxes3D:labels")
     assert labels[0] == ["0.90", "0.80"]
+    # With classes: each box in its class's colour, labelled with its class and score; the
+    # ground truth with its classes' names and ids.
+    path = tmp_path / "classes.rrd"
+    with new_recording("agents-evaluate", path) as rec:
+        legend = rr.AnnotationContext(
+            [(i, name, CLASS_COLORS[i]) for i, name in enumerate(ACTOR_CLASSES)]
+        )
+        rec.log("world/predictions", legend, static=True)
+        groups = np.array([1, 2, 0])  # pedestrian, cyclist, vehicle
+        log_predictions(
+            rec, 0, np.zeros(3), Detections(np.array([0.9, 0.8, 0.3]), boxes, traj, groups),
+            gt_boxes=boxes, gt_classes=[0, 4, 5], name="vru", score_threshold=0.5,
+        )  # fmt: skip
+        log_bev_predictions(
+            rec, Detections(np.array([0.9, 0.8, 0.3]), boxes, traj, np.array([1, -1, 0])),
+            name="vru",
+        )  # fmt: skip
+    verify(path)
+    base = "/world/predictions/vru/boxes"
+    assert _column(path, base, "Boxes3D:labels")[0] == ["pedestrian 0.90", "cyclist 0.80"]
+    assert _column(path, base, "Boxes3D:class_ids")[0] == [4, 5]  # the legend's entries
+    packed = [(r << 24) | (g << 16) | (b << 8) | 255 for r, g, b in CLASS_COLORS]
+    assert _column(path, base, "Boxes3D:colors")[0] == [packed[4], packed[5]]
+    gt = "/world/predictions/gt/boxes"
+    assert _column(path, gt, "Boxes3D:labels")[0] == ["car", "pedestrian", "cyclist"]
+    assert _column(path, gt, "Boxes3D:class_ids")[0] == [0, 4, 5]
+    bev = _column(path, "/bev/predictions/vru/boxes", "LineStrips2D:labels")[0]
+    assert bev == ["pedestrian 0.90", "0.80", "vehicle 0.30"]
+    bev_colors = _column(path, "/bev/predictions/vru/boxes", "LineStrips2D:colors")[0]
+    assert bev_colors[0] == packed[4] and bev_colors[2] == packed[0]
+    bad = Detections(np.ones(k), boxes, traj, np.array([7, 0, 0]))
+    with pytest.raises(ValueError, match="classes"):
+        log_predictions(rec, 0, np.zeros(3), bad)
     with pytest.raises(ValueError, match="trajectories"):
         log_predictions(rec, 0, np.zeros(3), Detections(np.ones(k), boxes, traj[:2]))
     with pytest.raises(ValueError, match="orfp_flags"):
@@ -336,7 +369,7 @@ def test_bev_images(tmp_path: Path) -> None:
     lidar = np.zeros((pre.n_z * pre.t_history, n_x, n_y), np.uint8)
     lidar[0, 150, 20] = 1  # current sweep, x = 20.2 m, y = -31.8 m
     lidar[pre.n_z * 2 + 1, 10, 10] = 1  # two sweeps ago
-    bev_map = np.zeros((7, n_x, n_y), np.uint8)
+    bev_map = np.zeros((len(BEV_MAP_LAYERS), n_x, n_y), np.uint8)
     bev_map[2, :, 100] = 1
     drivable = np.zeros((n_x, n_y), np.uint8)
     drivable[:, 90:110] = 1
@@ -510,7 +543,7 @@ class _FakePredictionEnv(gymnasium.Env):
         self.observation_space = spaces.Dict(
             {
                 "lidar": spaces.Box(0, 1, (pre.n_z * pre.t_history, n_x, n_y), np.uint8),
-                "map": spaces.Box(0, 1, (7, n_x, n_y), np.uint8),
+                "map": spaces.Box(0, 1, (len(BEV_MAP_LAYERS), n_x, n_y), np.uint8),
                 "drivable": spaces.Box(0, 1, (n_x, n_y), np.uint8),
             }
         )
@@ -644,7 +677,12 @@ def test_rerun_recorder_on_scene_prediction_env(stored_dataset: Path, tmp_path: 
     assert rows["/metrics/env/recall"]["rows"] == steps
     assert rows["/bev/map"]["rows"] == steps
     labels = _column(tmp_path / "env.rrd", "/world/predictions/agent/boxes", "Boxes3D:labels")
-    assert labels[0] == ["0.90", "0.80"]  # below the env's score threshold: not drawn
+    # The last action's classes name its boxes; those below the env's score threshold are not
+    # drawn.
+    names = [CLASS_GROUPS[c] for c in action["classes"][:2]]
+    assert labels[-1] == [f"{names[0]} 0.90", f"{names[1]} 0.80"]
+    ids = _column(tmp_path / "env.rrd", "/world/predictions/agent/boxes", "Boxes3D:class_ids")
+    assert ids[-1] == [GROUP_ACTOR_CLASS[c] for c in action["classes"][:2]]
 
 
 def test_future_strips_match_reference() -> None:

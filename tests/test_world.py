@@ -156,13 +156,18 @@ def check_invariants(scene: Scene) -> None:
             assert shapely.contains_xy(drivable, c1[:, 0], c1[:, 1]).all(), "ends on-road"
 
 
+#: Seeds per scenario of the invariants test: the busy scenarios (pedestrians, cyclists,
+#: lights: several seconds a scene) get fewer; benchmarks/bench_realism.py covers more.
+INVARIANT_SEEDS = {"urban": 12, "intersection": 12, "city": 10}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_invariants_over_20_seeds(name):
+def test_invariants_over_seeds(name):
     turning = name in ("urban", "intersection")
     duration = {"urban": 5.0, "intersection": 4.0, "highway": 2.0}.get(name, 3.0)
     pullouts = 0
-    for seed in range(20):
+    for seed in range(INVARIANT_SEEDS.get(name, 20)):
         scene = generate_scene(name, seed=seed, duration_s=duration)
         check_invariants(scene)
         assert scene.metadata["repairs"] == 0

@@ -75,7 +75,8 @@ __all__ = [
 #: sweeps; every point's time and ring are stored as the range image's layout (a point at beam
 #: ``b``, column ``a`` of frame ``f`` has ring ``rings[b]`` and time
 #: ``time_s[f] + column_offsets_s[a]``), the tables in the LiDAR metadata.
-SCHEMA_VERSION = 2
+#: Version 3: the maps table has the ``crosswalks`` layer (``scenegym.scene.MAP_LAYERS``).
+SCHEMA_VERSION = 3
 
 #: Rows per Parquet row group in the frames table (1 s of frames): fixed so that files are
 #: byte-identical whatever wrote them, small so that random access decodes little.

@@ -26,7 +26,7 @@ from scenegym.envs.spaces import CompactBox
 from scenegym.presets import Preset, get_preset
 from scenegym.records import Detections, Targets
 from scenegym.scenario import load_scenario
-from scenegym.scene import Scene
+from scenegym.scene import CLASS_GROUPS, Scene
 from scenegym.sweeps import SweepHistory
 from scenegym.targets import (
     DEFAULT_DURATION_S,
@@ -40,7 +40,7 @@ from scenegym.world import n_frames_for
 __all__ = ["DEFAULT_EPISODE_STEPS", "ScenePredictionEnv", "clear_scene_cache", "episode_steps"]
 
 ObsType = dict[str, Any]  # "lidar", "map", "drivable": uint8 arrays
-ActType = dict[str, Any]  # "scores", "boxes", "trajectories": real arrays, read as float32
+ActType = dict[str, Any]  # "scores", "boxes", "trajectories" (real, read as float32), "classes"
 
 MAX_LENGTH = 30.0  # [m] bound of a detection's length in the action space
 MAX_WIDTH = 6.0  # [m]
@@ -56,10 +56,15 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
 
     Action (``spaces.Dict`` of float32 Boxes), ego frame of the observed frame:
         ``scores [K]`` in [0, 1], ``boxes [K, 5]`` ``(x, y, l, w, theta)``,
-        ``trajectories [K, T_f, 5]`` the boxes at t = 1..T_f. Any real-valued arrays of these
-        shapes are accepted and cast to float32 (numpy arrays of any integer or float dtype,
-        nested lists, torch tensors on any device); a malformed action (missing or extra key,
-        non-numeric values, wrong shape, NaN or inf) raises ``ValueError`` naming the field
+        ``trajectories [K, T_f, 5]`` the boxes at t = 1..T_f, and ``classes [K]`` (int64,
+        ``spaces.MultiDiscrete``) each detection's class as an index into
+        ``scenegym.scene.CLASS_GROUPS`` (vehicle, pedestrian, cyclist). Any real-valued arrays
+        of these shapes are accepted and cast to float32 (numpy arrays of any integer or float
+        dtype, nested lists, torch tensors on any device), classes as integers. ``classes`` may
+        be left out (the actions of class-agnostic models): matching then ignores classes; with
+        it a detection only matches ground truth of its group (a vehicle any vehicle kind). A
+        malformed action (missing or extra key, non-numeric values, wrong shape, NaN or inf, a
+        class outside ``CLASS_GROUPS``) raises ``ValueError`` naming the field
         (``scenegym.records.Detections.from_action``).
 
     Episode: frames ``T_h-1 .. F-1-T_f`` of one scene (those with a full history and future),
@@ -84,7 +89,10 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
     ``parked`` (padded, see ``scenegym.targets.make_targets``), plus ``scenario``,
     ``scene_seed``, ``scene_index`` (stored source, else -1) and ``frame``; a step adds
     ``metrics`` of the action it scored (``score_action``: l2, l2_3s, orfp_box, recall, counts,
-    the reward terms, per-detection ``orfp_flags [K, T_f]`` and ``matched_gt [K]``).
+    the reward terms, per-detection ``orfp_flags [K, T_f]``, ``matched_gt [K]`` and ``classes
+    [K]`` (the action's, -1 without), and per class group ``n_gt_<c>``, ``n_matched_<c>``,
+    ``recall_<c>``); ``gt["classes"][metrics["matched_gt"]]`` is the true class of each match
+    (an ``ACTOR_CLASSES`` index: ``scenegym.scene.class_group`` gives its group).
 
     Args:
         scenario: scenario of procedural episodes (``scenegym.world.generate_scene``).
@@ -187,6 +195,7 @@ class ScenePredictionEnv(gymnasium.Env[ObsType, ActType]):
                 "trajectories": CompactBox(
                     box_lo - margin, box_hi + margin, (k, t_f, 5), np.float32
                 ),
+                "classes": spaces.MultiDiscrete(np.full(k, len(CLASS_GROUPS), np.int64)),
             }
         )
         self._scene: Scene | None = None

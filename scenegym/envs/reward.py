@@ -11,6 +11,7 @@ import numpy as np
 from scenegym.geometry import Grid
 from scenegym.metrics import l2, match_detections, orfp
 from scenegym.records import Detections, Targets
+from scenegym.scene import CLASS_GROUPS, class_group
 
 __all__ = ["RewardConfig", "check_action", "score_action"]
 
@@ -33,7 +34,10 @@ class RewardConfig:
     so it lies in ``[-(1 + orfp_weight + fp_weight), 0]`` and is 0 for a perfect action. A frame
     without ground-truth actors has ``l2_term = 0``. Detections with ``score >= score_threshold``
     are kept and matched greedily by score at BEV IoU >= ``iou_threshold``
-    (scenegym.metrics.match_detections).
+    (scenegym.metrics.match_detections). An action that gives each detection a class
+    (``scenegym.scene.CLASS_GROUPS``: vehicle, pedestrian, cyclist) matches it only to ground
+    truth of that group (a vehicle to any vehicle kind), as MultiXNet's per-class evaluation;
+    one without classes is matched whatever the classes.
 
     Attributes:
         score_threshold: detections below it are ignored.
@@ -66,11 +70,13 @@ def check_action(action: Any, k: int, t_future: int) -> Detections:
     """Validate an action and return it as float32 :class:`Detections`.
 
     The action is a dict of arrays of real numbers (numpy arrays of any integer or float dtype,
-    nested lists, torch tensors), cast to float32 (``Detections.from_action``).
+    nested lists, torch tensors), cast to float32, and optionally ``classes [K]``: each
+    detection's class as an integer index into ``scenegym.scene.CLASS_GROUPS``
+    (``Detections.from_action``).
 
     Raises:
         ValueError: naming the field, for a missing/extra key, non-numeric values, a wrong
-            shape, or a NaN/inf value.
+            shape, a NaN/inf value or a class outside ``CLASS_GROUPS``.
     """
     return Detections.from_action(action, k, t_future)
 
@@ -79,6 +85,28 @@ def _matched_slots(k: int, det_idx: np.ndarray, gt_idx: np.ndarray) -> np.ndarra
     out = np.full(k, -1, np.int64)
     out[det_idx] = gt_idx
     return out
+
+
+def _match(
+    det: np.ndarray,
+    scores: np.ndarray,
+    gt: np.ndarray,
+    det_group: np.ndarray | None,
+    gt_group: np.ndarray,
+    iou_threshold: float,
+) -> np.ndarray:
+    """``match_detections``, within each class group when ``det_group`` is given."""
+    if det_group is None:
+        return match_detections(det, scores, gt, iou_threshold=iou_threshold)
+    # Greedy matching by score with the IoU across groups set to 0 is the greedy matching of
+    # each group on its own: a detection only ever competes for its group's ground truth.
+    match = np.full(det.shape[0], -1, np.int64)
+    for g in range(len(CLASS_GROUPS)):
+        d, t = np.flatnonzero(det_group == g), np.flatnonzero(gt_group == g)
+        if d.size and t.size:
+            m = match_detections(det[d], scores[d], gt[t], iou_threshold=iou_threshold)
+            match[d] = np.where(m >= 0, t[np.maximum(m, 0)], -1)
+    return match
 
 
 def score_action(
@@ -90,18 +118,26 @@ def score_action(
 ) -> tuple[float, dict[str, Any]]:
     """Reward and metrics of validated detections against the targets of the same frame.
 
+    Class-aware where ``action.classes`` is given (see ``RewardConfig``).
+
     Returns:
         ``(reward, metrics)``; metrics hold plain floats/ints/bools (no NaN: a metric without
         support is 0 with its ``*_valid`` flag False), plus ``orfp_flags`` bool ``[K, T_f]``
-        (BoxORFP per waypoint of each matched detection; False elsewhere) and ``matched_gt``
-        int64 ``[K]`` (the ground-truth slot each detection matched, -1 for none).
+        (BoxORFP per waypoint of each matched detection; False elsewhere), ``matched_gt``
+        int64 ``[K]`` (the ground-truth slot each detection matched, -1 for none), ``classes``
+        int64 ``[K]`` (each detection's ``CLASS_GROUPS`` index, -1 for an action without
+        classes) and, per ``CLASS_GROUPS`` name ``c``, ``n_gt_<c>``, ``n_matched_<c>`` (its
+        ground truth matched) and ``recall_<c>``.
     """
     k = action.scores.shape[0]
     keep = np.flatnonzero(action.scores >= config.score_threshold)
     gt_index = np.flatnonzero(targets.valid)
     gt_boxes = targets.boxes[gt_index].astype(np.float64)
+    gt_group = class_group(np.asarray(targets.classes)[gt_index])
     det = action.boxes[keep].astype(np.float64)
-    match = match_detections(det, action.scores[keep], gt_boxes, iou_threshold=config.iou_threshold)
+    classes = None if action.classes is None else np.asarray(action.classes, np.int64)
+    det_group = None if classes is None else classes[keep]
+    match = _match(det, action.scores[keep], gt_boxes, det_group, gt_group, config.iou_threshold)
     matched = np.flatnonzero(match >= 0)
     det_idx = keep[matched]
     gt_idx = gt_index[match[matched]]
@@ -114,6 +150,15 @@ def score_action(
         "recall": float(n_match / n_gt) if n_gt else 0.0,
         "precision": float(n_match / n_kept) if n_kept else 0.0,
     }
+    hit_group = gt_group[match[matched]]
+    for g, name in enumerate(CLASS_GROUPS):
+        n_g, m_g = int((gt_group == g).sum()), int((hit_group == g).sum())
+        metrics[f"n_gt_{name}"] = n_g
+        metrics[f"n_matched_{name}"] = m_g
+        metrics[f"recall_{name}"] = float(m_g / n_g) if n_g else 0.0
+    metrics["classes"] = (
+        np.full(k, -1, np.int64) if classes is None else np.asarray(classes, np.int64).copy()
+    )
     pred = action.trajectories[det_idx].astype(np.float64)  # [n, T_f, 5]
     gt = targets.future[gt_idx].astype(np.float64)
     valid = targets.future_valid[gt_idx]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
@@ -31,6 +32,8 @@ __all__ = [
     "ArcPath",
     "ParkingSpot",
     "RoadsideLine",
+    "SidewalkLine",
+    "BusStop",
     "MapBuilder",
     "l_connector",
     "turn_connector",
@@ -41,6 +44,9 @@ PARKING_WIDTH = 2.5  # [m] curbside parking strip (part of the drivable region)
 PARKING_SLOT = 6.5  # [m] length of a parallel-parking slot
 JOIN_OVERLAP = 0.05  # [m] surfaces of adjacent pieces overlap by this much
 LATERAL_ACC = 2.5  # [m/s^2] comfortable lateral acceleration: caps the speed limit of curves
+BUS_STOP_PROB = 0.3  # probability that an urban straight sidewalk gets a bus-stop platform
+BUS_STOP_LENGTH = 8.0  # [m] platform length along the road
+BUS_STOP_DEPTH = 2.0  # [m] platform depth behind the sidewalk
 
 
 @dataclasses.dataclass(frozen=True)
@@ -344,6 +350,32 @@ class ParkingSpot:
     kind: str
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class SidewalkLine:
+    """The centre line of one sidewalk strip, in the direction of its road's path.
+
+    Attributes:
+        points: float64 ``[N, 2]`` world positions [m].
+        road_side: the road lies to the left (+1) or right (-1) of the line's direction.
+        width: sidewalk width [m].
+    """
+
+    points: np.ndarray
+    road_side: int
+    width: float
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BusStop:
+    """A bus-stop platform behind a sidewalk: centre ``[2]`` [m], the heading of the curb lane
+    it serves [rad] and its size along and across the road [m]."""
+
+    centre: np.ndarray
+    heading: float
+    length: float
+    depth: float
+
+
 @dataclasses.dataclass(frozen=True)
 class RoadsideLine:
     """A line beside a road where structures may stand: ``points`` [N, 2] and outward normals."""
@@ -370,6 +402,15 @@ class MapBuilder:
         self.markings: list[np.ndarray] = []  # polylines [N, 2]
         self.parking_spots: list[ParkingSpot] = []
         self.roadside: list[RoadsideLine] = []
+        # Pedestrian features: sidewalk centre lines, bus-stop platforms, junction arms.
+        self.sidewalk_lines: list[SidewalkLine] = []
+        self.bus_stops: list[BusStop] = []
+        self.junctions: list[list[Any]] = []  # the ``Arm``s of each junction
+        # Their own draws, so that adding them leaves the map's other draws as they were.
+        seq = rng.bit_generator.seed_seq
+        self.vru_rng = np.random.default_rng(
+            np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 0x767275))  # type: ignore[attr-defined]
+        )
         self.main_lanes: set[LaneIndex] = set()  # forward main chain, for the ego's route
         self.entries: list[LaneIndex] = []
         self.exits: list[LaneIndex] = []
@@ -627,6 +668,7 @@ class MapBuilder:
                             "driveway",
                         )
                     )
+            self._sidewalk_features(path, lo, hi, side, forward)
             off += side * self.section.sidewalk
         stations = np.asarray(path.stations(4.0))
         if isinstance(path, StraightPath):
@@ -634,6 +676,29 @@ class MapBuilder:
         pts = path.points(stations, off)
         nrm = path.points(stations, off + side) - pts
         self.roadside.append(RoadsideLine(pts, nrm, self.urban))
+
+    def _sidewalk_features(self, path, lo: float, hi: float, side: int, forward: bool) -> None:
+        """The centre line of a sidewalk strip between offsets ``lo`` and ``hi`` (on ``side``
+        of ``path``) and, now and then on urban straights, a bus-stop platform behind it."""
+        stations = np.asarray(path.stations(2.0), dtype=np.float64)
+        mid = 0.5 * (lo + hi)
+        self.sidewalk_lines.append(
+            SidewalkLine(path.points(stations, mid), -side, self.section.sidewalk)
+        )
+        if not (self.urban and isinstance(path, StraightPath) and path.length > 40.0):
+            return
+        if self.vru_rng.random() >= BUS_STOP_PROB:
+            return
+        s = float(self.vru_rng.uniform(15.0, path.length - 15.0))
+        outer = hi if side > 0 else lo
+        a, b = sorted((outer - side * JOIN_OVERLAP, outer + side * BUS_STOP_DEPTH))
+        seg = StraightPath(
+            path.points(np.array([s - BUS_STOP_LENGTH / 2]), 0.0)[0], path.heading, BUS_STOP_LENGTH
+        )
+        self.add_strip(self.sidewalk_surfaces, seg, a, b)
+        centre = seg.points(np.array([BUS_STOP_LENGTH / 2]), 0.5 * (a + b))[0]
+        heading = path.heading if forward else path.heading + math.pi
+        self.bus_stops.append(BusStop(centre, float(heading), BUS_STOP_LENGTH, BUS_STOP_DEPTH))
 
     def terminate(self, sock: Socket) -> None:
         """Close the map at ``sock``: forward lanes arriving there exit, backward lanes enter."""

@@ -17,7 +17,22 @@ import shapely
 from highway_env.road.road import RoadNetwork
 
 from scenegym.maps.blocks import BLOCKS, JUNCTION_BLOCKS, TERMINAL_BLOCKS, BlockParams
-from scenegym.maps.builder import CrossSection, MapBuilder, ParkingSpot, Socket, StraightPath
+from scenegym.maps.builder import (
+    BusStop,
+    CrossSection,
+    MapBuilder,
+    ParkingSpot,
+    SidewalkLine,
+    Socket,
+    StraightPath,
+)
+from scenegym.maps.crosswalks import (
+    Crosswalk,
+    JunctionSite,
+    clear_parking,
+    crosswalk_surface,
+    place_crosswalks,
+)
 from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.maps.layers import build_layers, build_structures
 from scenegym.maps.network import build_grid
@@ -45,6 +60,11 @@ class RoadMap:
         section: the cross-section (lane width, median, sidewalk, speed limit).
         n_lanes: lanes per direction on ordinary roads.
         blocks: names of the blocks in the order they were placed.
+        start_lanes: the lanes the ego may start on.
+        sidewalk_lines: centre lines of the sidewalk strips (pedestrians walk along them).
+        bus_stops: bus-stop platforms behind the sidewalks.
+        crosswalks: crosswalks at the junction arms (``scenegym.maps.crosswalks``).
+        junctions: the junctions with their arms, lanes and crosswalks (for traffic lights).
     """
 
     network: RoadNetwork
@@ -59,6 +79,10 @@ class RoadMap:
     n_lanes: int
     blocks: tuple[str, ...]
     start_lanes: tuple[LaneIndex, ...] = ()
+    sidewalk_lines: tuple[SidewalkLine, ...] = ()
+    bus_stops: tuple[BusStop, ...] = ()
+    crosswalks: tuple[Crosswalk, ...] = ()
+    junctions: tuple[JunctionSite, ...] = ()
 
     @property
     def drivable(self):
@@ -254,6 +278,8 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
             except _Overlap:
                 continue
     layers = build_layers(b)
+    crosswalks, junctions = place_crosswalks(b, layers)
+    layers["crosswalks"] = crosswalk_surface(crosswalks, layers["drivable"])
     structures = build_structures(b, layers, float(config.structure_density))
     map_layers = MapLayers(layers, structures)
     map_layers.validate()  # an invalid geometry is never stored
@@ -261,7 +287,7 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
         network=b.network,
         lanes=b.lanes,
         layers=map_layers,
-        parking_spots=b.parking_spots,
+        parking_spots=clear_parking(b.parking_spots, crosswalks),
         entries=b.entries,
         exits=b.exits,
         main_lanes=frozenset(b.main_lanes),
@@ -270,4 +296,8 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
         n_lanes=n,
         blocks=tuple(placed),
         start_lanes=start_lanes,
+        sidewalk_lines=tuple(b.sidewalk_lines),
+        bus_stops=tuple(b.bus_stops),
+        crosswalks=tuple(crosswalks),
+        junctions=tuple(junctions),
     )

@@ -129,6 +129,7 @@ def connect_junction(b: MapBuilder, arms: list[Arm], speed: float) -> None:
         speed: speed limit of straight connectors [m/s]; turns get 0.6 of it (and curves are
             capped by ``LATERAL_ACC``).
     """
+    b.junctions.append(list(arms))
     points: list[np.ndarray] = []
     for arm in arms:
         nrm = np.array([-math.sin(arm.heading), math.cos(arm.heading)])

@@ -156,6 +156,7 @@ def build_layers(b: MapBuilder) -> dict:
         "junctions": shapely.union_all(junction) if junction else shapely.MultiPolygon(),
         "parking": parking,
         "sidewalks": sidewalks,
+        "crosswalks": shapely.MultiPolygon(),  # placed by scenegym.maps.crosswalks
     }
     assert set(layers) == set(MAP_LAYERS)
     for name in ("drivable", "lane_surfaces", "junctions", "parking", "sidewalks"):

@@ -1,11 +1,13 @@
 """Sensors: a spinning multi-beam LiDAR (range image + intensity per frame).
 
 The Sensor -> world interface is :func:`make_lidar_source`; the casters are in
-:mod:`scenegym.sensors.raycast` (numba, culled) with a brute-force numpy reference.
+:mod:`scenegym.sensors.raycast` (numba, culled) with a brute-force numpy reference; the ground's
+relief (curbs, camber) in :mod:`scenegym.sensors.ground`.
 """
 
 from __future__ import annotations
 
+from scenegym.sensors.ground import GroundConfig, GroundRaster, curb_lines
 from scenegym.sensors.lidar import (
     ACTOR_PARTS,
     LidarSource,
@@ -29,6 +31,8 @@ __all__ = [
     "GROUND",
     "NO_HIT",
     "Boxes3D",
+    "GroundConfig",
+    "GroundRaster",
     "LidarSource",
     "MaterialRaster",
     "RayHits",
@@ -36,6 +40,7 @@ __all__ = [
     "actor_primitives",
     "cast_rays",
     "cast_rays_reference",
+    "curb_lines",
     "make_lidar_source",
     "material_index",
     "structure_primitives",

@@ -12,7 +12,8 @@ computes it.
 Within a sweep the actors and the ego move along the piecewise-linear interpolation of their
 10 Hz poses (``scenegym.sweeps.track_motion``). Vehicles are two boxes (body and cabin) with a
 paint reflectivity drawn per actor, glazed cabins and bus sides, bright number plates and lamps;
-poles are cylinders; trees are a trunk cylinder under a sparse ellipsoidal crown. Detection,
+pedestrians are legs, torso and head (cylinders) and cyclists a bicycle under a rider, of their
+own materials, with a clothing reflectivity drawn per actor (``ACTOR_PARTS``); poles are cylinders; trees are a trunk cylinder under a sparse ellipsoidal crown. Detection,
 range noise and intensity follow the radiometric model of ``LidarConfig``.
 """
 
@@ -23,6 +24,7 @@ import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -30,6 +32,7 @@ import scipy.special
 
 from scenegym.presets import LidarConfig
 from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers
+from scenegym.sensors.ground import GroundConfig, GroundRaster
 from scenegym.sensors.materials import MaterialRaster, material_index
 from scenegym.sensors.raycast import (
     BOX,
@@ -47,24 +50,65 @@ from scenegym.sweeps import track_motion
 __all__ = [
     "ACTOR_PARTS",
     "LidarSource",
+    "Part",
     "Sweep",
     "actor_primitives",
     "make_lidar_source",
     "structure_primitives",
 ]
 
-#: Vehicle shapes per class name: each part is ``(x_offset, length, width, z_from, z_to,
-#: surface)``, the first five as fractions of the actor's length, length, width, height, height
-#: (offset along the heading from the box centre), ``surface`` the layout of its faces
-#: (``SURFACE_*``). Parts stay inside the box. A class not named here is one plain box.
-ACTOR_PARTS: dict[str, tuple[tuple[float, float, float, float, float, int], ...]] = {
-    "car": ((0.0, 1.0, 1.0, 0.0, 0.55, 1), (-0.06, 0.50, 0.90, 0.55, 1.0, 2)),
-    "suv": ((0.0, 1.0, 1.0, 0.0, 0.60, 1), (-0.07, 0.62, 0.94, 0.60, 1.0, 2)),
+
+class Part(NamedTuple):
+    """One 3D part of an actor, in fractions of the actor's box.
+
+    ``x`` / ``y``: offset of the part's centre along / across the heading (fractions of the
+    length / width); ``length``, ``width``: its size (fractions of the length, width);
+    ``z_from``, ``z_to``: its height span (fractions of the height); ``surface``: the layout of
+    its faces (``SURFACE_*``); ``kind``: ``BOX`` or ``CYLINDER`` (the vertical elliptic
+    cylinder inscribed in the part's box); ``material``: a name of ``MATERIALS``; ``paint``:
+    True where the part has the actor's drawn reflectivity (paint, clothing), False for the
+    material's.
+    """
+
+    x: float
+    length: float
+    width: float
+    z_from: float
+    z_to: float
+    surface: int = 0
+    y: float = 0.0
+    kind: int = BOX
+    material: str = "vehicle_body"
+    paint: bool = True
+
+
+_PED, _CYC = "pedestrian", "cyclist"
+
+#: Actor shapes per class name (``Part``); parts stay inside the actor's box. Vehicles are a
+#: body and a cabin (a truck a cab and a raised cargo box, a bus one box). A pedestrian is two
+#: legs, a torso with the arms and a head (cylinders; the box's length is the stride). A
+#: cyclist is a bicycle (two wheels and a frame, the material's reflectivity) under a rider
+#: (legs, torso leaning forward, head). A class not named here is one plain box.
+ACTOR_PARTS: dict[str, tuple[Part, ...]] = {
+    "car": (Part(0.0, 1.0, 1.0, 0.0, 0.55, 1), Part(-0.06, 0.50, 0.90, 0.55, 1.0, 2)),
+    "suv": (Part(0.0, 1.0, 1.0, 0.0, 0.60, 1), Part(-0.07, 0.62, 0.94, 0.60, 1.0, 2)),
     # A cab in front and a cargo box behind it, raised off the ground on its frame.
-    "truck": ((0.38, 0.24, 1.0, 0.0, 0.80, 3), (-0.12, 0.76, 1.0, 0.12, 1.0, 0)),
-    "bus": ((0.0, 1.0, 1.0, 0.05, 1.0, 3),),
-    "pedestrian": ((0.0, 1.0, 1.0, 0.0, 1.0, 0),),
-    "cyclist": ((0.0, 1.0, 0.5, 0.0, 0.45, 0), (0.0, 0.4, 1.0, 0.45, 1.0, 0)),
+    "truck": (Part(0.38, 0.24, 1.0, 0.0, 0.80, 3), Part(-0.12, 0.76, 1.0, 0.12, 1.0, 0)),
+    "bus": (Part(0.0, 1.0, 1.0, 0.05, 1.0, 3),),
+    "pedestrian": (
+        Part(0.0, 0.55, 0.32, 0.0, 0.48, y=0.2, kind=CYLINDER, material=_PED),
+        Part(0.0, 0.55, 0.32, 0.0, 0.48, y=-0.2, kind=CYLINDER, material=_PED),
+        Part(0.0, 0.45, 0.90, 0.48, 0.83, kind=CYLINDER, material=_PED),
+        Part(0.0, 0.30, 0.30, 0.86, 1.0, kind=CYLINDER, material=_PED),
+    ),
+    "cyclist": (
+        Part(0.32, 0.36, 0.08, 0.0, 0.40, material=_CYC, paint=False),
+        Part(-0.32, 0.36, 0.08, 0.0, 0.40, material=_CYC, paint=False),
+        Part(0.0, 0.50, 0.10, 0.22, 0.55, material=_CYC, paint=False),
+        Part(0.02, 0.24, 0.50, 0.22, 0.58, material=_CYC),
+        Part(-0.04, 0.22, 0.70, 0.58, 0.88, kind=CYLINDER, material=_CYC),
+        Part(0.04, 0.13, 0.32, 0.88, 1.0, kind=CYLINDER, material=_CYC),
+    ),
 }
 
 #: Face layouts of a vehicle part (``Boxes3D.surface``): plain paint; a body with a number plate
@@ -79,14 +123,22 @@ _METHODS: dict[str, Callable[..., RayHits]] = {
     "reference": cast_rays_reference,
 }
 
+#: Columns of the parts table: used, x, y, length, width, z_from, z_to, surface, kind,
+#: material, paint.
+_USED, _X, _Y, _L, _W, _Z0, _Z1, _SURF, _KIND, _MAT, _PAINT = range(11)
+
 
 def _parts_table() -> np.ndarray:
-    """``[C, 2, 7]``: per class two parts ``(used, x_off, l, w, z_from, z_to, surface)``."""
-    table = np.zeros((len(ACTOR_CLASSES), 2, 7))
-    for c, name in enumerate(ACTOR_CLASSES):
-        for k, part in enumerate(ACTOR_PARTS.get(name, ((0.0, 1.0, 1.0, 0.0, 1.0, 0),))):
-            table[c, k, 0] = 1.0
-            table[c, k, 1:] = part
+    """``[C, K, 11]``: per class up to ``K`` parts (columns ``_USED`` .. ``_PAINT``)."""
+    plain = (Part(0.0, 1.0, 1.0, 0.0, 1.0),)
+    shapes = [ACTOR_PARTS.get(name, plain) for name in ACTOR_CLASSES]
+    table = np.zeros((len(ACTOR_CLASSES), max(len(p) for p in shapes), 11))
+    for c, parts in enumerate(shapes):
+        for k, part in enumerate(parts):
+            table[c, k] = (
+                1.0, part.x, part.y, part.length, part.width, part.z_from, part.z_to,
+                part.surface, part.kind, material_index(part.material), float(part.paint),
+            )  # fmt: skip
     return table
 
 
@@ -101,7 +153,7 @@ def actor_primitives(
     motion: np.ndarray | None = None,
     reflectivity: np.ndarray | None = None,
 ) -> Boxes3D:
-    """The 3D parts of actors (body + cabin, see ``ACTOR_PARTS``), world frame.
+    """The 3D parts of actors (see ``ACTOR_PARTS``), world frame.
 
     Args:
         boxes: float64 ``[N, 5]`` world footprints ``(x, y, l, w, theta)``.
@@ -110,51 +162,58 @@ def actor_primitives(
         columns: int64 ``[N]`` actor columns, stored as ``Boxes3D.owner``.
         motion: float64 ``[N, 2, 3]`` each actor's ``(vx, vy, omega)`` before/after the frame
             time (None: static). A part off the centre gets the velocity of its centre.
-        reflectivity: float32 ``[N]`` paint reflectivity per actor (None: the material's).
+        reflectivity: float32 ``[N]`` paint (clothing) reflectivity per actor (None: the
+            material's); parts with ``paint=False`` keep their material's.
 
     Returns:
-        Up to ``2 N`` boxes of material ``vehicle_body``, grouped by actor.
+        The parts, grouped by actor in the order of ``ACTOR_PARTS``.
     """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
     n = boxes.shape[0]
-    parts = _PARTS[np.asarray(classes, dtype=np.int64)]  # (N, 2, 7)
-    used = parts[..., 0] > 0
+    parts = _PARTS[np.asarray(classes, dtype=np.int64)]  # (N, K, 11)
+    used = parts[..., _USED] > 0
     c = np.cos(boxes[:, 4])[:, None]
     s = np.sin(boxes[:, 4])[:, None]
     length = boxes[:, 2:3]
-    off = parts[..., 1] * length
+    width = boxes[:, 3:4]
+    off = parts[..., _X] * length
+    side = parts[..., _Y] * width
+    # World offset of each part's centre from the actor's centre.
+    ox = c * off - s * side
+    oy = s * off + c * side
     out = np.empty(parts.shape[:2] + (5,))
-    out[..., 0] = boxes[:, 0:1] + c * off
-    out[..., 1] = boxes[:, 1:2] + s * off
-    out[..., 2] = parts[..., 2] * length
-    out[..., 3] = parts[..., 3] * boxes[:, 3:4]
+    out[..., 0] = boxes[:, 0:1] + ox
+    out[..., 1] = boxes[:, 1:2] + oy
+    out[..., 2] = parts[..., _L] * length
+    out[..., 3] = parts[..., _W] * width
     out[..., 4] = boxes[:, 4:5]
     zz = np.empty(parts.shape[:2] + (2,))
-    zz[..., 0] = z[:, 0:1] + parts[..., 4] * z[:, 1:2]
-    zz[..., 1] = (parts[..., 5] - parts[..., 4]) * z[:, 1:2]
+    zz[..., 0] = z[:, 0:1] + parts[..., _Z0] * z[:, 1:2]
+    zz[..., 1] = (parts[..., _Z1] - parts[..., _Z0]) * z[:, 1:2]
     owner = np.broadcast_to(np.asarray(columns, dtype=np.int64)[:, None], used.shape)
-    mat = np.full(used.shape, material_index("vehicle_body"), dtype=np.int64)
+    mat = parts[..., _MAT].astype(np.int64)
     mot = np.zeros(parts.shape[:2] + (2, 3))
     if motion is not None:
         motion = np.asarray(motion, dtype=np.float64).reshape(n, 2, 3)
         mot[:] = motion[:, None]
-        # The centre of a part at offset ``off`` turns with the actor: v += omega x offset.
+        # The centre of a part at offset ``(ox, oy)`` turns with the actor: v += omega x offset.
         omega = motion[:, None, :, 2]  # (N, 1, 2)
-        mot[..., 0] += -omega * (s * off)[..., None]
-        mot[..., 1] += omega * (c * off)[..., None]
+        mot[..., 0] += -omega * oy[..., None]
+        mot[..., 1] += omega * ox[..., None]
     refl = np.full(used.shape, -1.0, dtype=np.float32)
     if reflectivity is not None:
-        refl[:] = np.asarray(reflectivity, dtype=np.float32).reshape(n, 1)
+        own = np.broadcast_to(np.asarray(reflectivity, dtype=np.float32).reshape(n, 1), used.shape)
+        refl = np.where(parts[..., _PAINT] > 0, own, refl).astype(np.float32)
     return Boxes3D(
         out[used],
         zz[used],
         mat[used],
         owner[used].copy(),
-        np.zeros(int(used.sum()), dtype=np.int8),
+        parts[..., _KIND][used].astype(np.int8),
         mot[used],
         refl[used],
-        parts[..., 6][used].astype(np.int8),
+        parts[..., _SURF][used].astype(np.int8),
     )
 
 
@@ -275,6 +334,7 @@ class LidarSource:
         dt: float = 0.1,
         cache_frames: int = 16,
         parallel: bool = False,
+        ground: GroundConfig | None = None,
     ) -> None:
         if not isinstance(scene_map, MapLayers):
             raise ValueError(f"scene_map must be a MapLayers, got {type(scene_map).__name__}")
@@ -325,6 +385,10 @@ class LidarSource:
         self.structures = structure_primitives(scene_map)
         self.scene_map = scene_map
         self._materials: MaterialRaster | None = None  # built on first use, not pickled
+        self.ground_config = GroundConfig() if ground is None else ground
+        if not isinstance(self.ground_config, GroundConfig):
+            raise ValueError(f"ground must be a GroundConfig, got {type(ground).__name__}")
+        self._ground: GroundRaster | None = None  # built on first use, not pickled
         self.reflectivity = np.asarray(lidar.reflectivity, dtype=np.float32)
         self.actor_reflectivity = draw_reflectivity(lidar, self.classes, self.seed)
         self._params = np.array(
@@ -356,6 +420,7 @@ class LidarSource:
         state = self.__dict__.copy()
         state["_cache"] = OrderedDict()
         state["_materials"] = None
+        state["_ground"] = None
         del state["_lock"]
         return state
 
@@ -370,6 +435,22 @@ class LidarSource:
             if self._materials is None:
                 self._materials = MaterialRaster.from_map(self.scene_map)
             return self._materials
+
+    @property
+    def ground(self) -> GroundRaster:
+        """The ground's relief (curbs, camber; world frame), built with the materials."""
+        materials = self.materials
+        with self._lock:
+            if self._ground is None:
+                self._ground = GroundRaster.from_materials(materials, self.ground_config, self.seed)
+            return self._ground
+
+    def ground_height(self, frame: int) -> float:
+        """Height [m] of the ground under the SDV's centre at ``frame`` (world frame): the ego
+        frame's ``z = 0``; the sensor sits ``mount_height`` above it."""
+        self._check_frame(frame)
+        ex, ey = self.boxes[frame, self.ego_index, :2]
+        return float(self.ground.lookup(ex, ey))
 
     @property
     def n_frames(self) -> int:
@@ -411,6 +492,7 @@ class LidarSource:
         ex, ey, _, _, th = self.boxes[frame, self.ego_index]
         c, s = math.cos(th), math.sin(th)
         mx, my, mz = self.sensor_offset
+        mz = mz + self.ground_height(frame)
         return np.array([ex + c * mx - s * my, ey + s * mx + c * my, mz]), float(th)
 
     def sensor_poses(
@@ -429,6 +511,8 @@ class LidarSource:
         th = ego[4] + tau * seg[:, 2]
         c, s = np.cos(th), np.sin(th)
         mx, my, mz = self.sensor_offset
+        # The SDV keeps its frame-time height over the sweep (the ego frame's z = 0).
+        mz = mz + self.ground_height(frame)
         origins = np.stack([ex + c * mx - s * my, ey + s * mx + c * my, np.full_like(ex, mz)], 1)
         return origins, th
 
@@ -441,9 +525,12 @@ class LidarSource:
         motion = self.motion(frame) if motion is None else motion
         cols = np.flatnonzero(self.valid[frame])
         cols = cols[cols != self.ego_index]
+        # Actors stand on the ground under their centre (a pedestrian on a raised sidewalk).
+        z = self.z[cols].copy()
+        z[:, 0] += self.ground.lookup(self.boxes[frame, cols, 0], self.boxes[frame, cols, 1])
         actors = actor_primitives(
             self.boxes[frame, cols],
-            self.z[cols],
+            z,
             self.classes[cols],
             cols,
             motion[cols],
@@ -484,6 +571,7 @@ class LidarSource:
             "column_times": self.column_times,
             "foliage_key": self._foliage_key(frame),
             "foliage_density": self.lidar.foliage_density,
+            "ground": self.ground,
         }
         if method == "numba":
             hits = cast_rays(*args, **kwargs, parallel=self.parallel)  # type: ignore[arg-type]
@@ -947,6 +1035,7 @@ def make_lidar_source(
     seed: int,
     *,
     dt: float = 0.1,
+    ground: GroundConfig | None = None,
 ) -> LidarSource:
     """The LiDAR of a scene as ``frame -> (range float32 [B, Az] m, intensity uint8 [B, Az])``.
 
@@ -961,6 +1050,8 @@ def make_lidar_source(
         seed: seeds the paint per actor, and range noise, detection, spurious returns, foliage
             and intensity noise per frame as ``(seed, frame)``.
         dt: time step of the actor log [s] (the rolling shutter interpolates between frames).
+        ground: how the ground's relief (curbs, camber) is drawn per map (None: the default
+            ``GroundConfig()``; ``GroundConfig(flat=True)``: the plane ``z = 0``).
 
     Returns:
         A picklable :class:`LidarSource`; range 0 means no return.
@@ -968,4 +1059,6 @@ def make_lidar_source(
     Raises:
         ValueError: naming the argument, for bad shapes, classes, ego index, seed or config.
     """
-    return LidarSource(scene_map, boxes, valid, z, classes, ego_index, lidar, seed, dt=dt)
+    return LidarSource(
+        scene_map, boxes, valid, z, classes, ego_index, lidar, seed, dt=dt, ground=ground
+    )

@@ -29,7 +29,16 @@ Two implementations with the same inputs and outputs:
 Conventions: a ray of beam ``b`` and column ``a`` leaves the sensor at ``origin[a]`` (world
 frame) with elevation ``beam_angles[b]`` and world azimuth ``azimuths[a] + heading[a]``
 (azimuths are counter-clockwise from the ego's +x). The range ``t`` is the distance along the
-ray [m]. The ground is the plane ``z = 0``.
+ray [m]. The ground is the plane ``z = 0``, or with ``ground`` a :class:`GroundRaster`: a height
+field of flat cells (curbs, camber). A ray meets it at the first sample ``s_k = k * cell`` of
+its horizontal distance (``k >= ceil(s_lo / cell)``, ``s_lo`` where the ray comes down to the
+highest ground) whose ray height is at or below the ground of the sample's cell ``H_k``; the hit
+is where the ray crosses ``H_k`` (the cell's top) if that lies after the previous sample, else
+at the previous sample (the ray entered a higher cell through its side: a curb's face where the
+step from the previous sample's cell is at least ``FACE_STEP``, with a vertical face's
+incidence; the top's otherwise). Both
+casters compute the samples from the same numpy tables (``cos``, ``sin`` of each column's
+azimuth, ``tan`` of each beam), so they see the same cells.
 """
 
 from __future__ import annotations
@@ -39,6 +48,8 @@ import math
 
 import numba
 import numpy as np
+
+from scenegym.sensors.ground import STEP, TILE, GroundRaster
 
 __all__ = [
     "BOX",
@@ -57,6 +68,13 @@ __all__ = [
 GROUND = -1
 #: ``RayHits.prim`` value of a ray without a hit within range.
 NO_HIT = -2
+
+# Ground samples skipped at a time by the fast caster (half a tile of GroundRaster.tile_max).
+_SKIP = TILE // 2
+
+#: A ground step at least this high [m] is a face (a curb's) where a ray enters it from the
+#: side; lower steps (the stairs of a cambered road on its cells) count as the top.
+FACE_STEP = 0.02
 
 #: ``Boxes3D.kind`` values.
 BOX = 0
@@ -258,6 +276,7 @@ def cast_rays_reference(
     column_times: np.ndarray | None = None,
     foliage_key: int = 0,
     foliage_density: float = 0.8,
+    ground: GroundRaster | None = None,
 ) -> RayHits:
     """Brute-force caster: every ray against the ground and every primitive (plain numpy).
 
@@ -271,6 +290,7 @@ def cast_rays_reference(
         column_times: float64 ``[Az]`` time of each column from the frame time [s] (None: 0).
         foliage_key: key of the foliage draws (see :func:`foliage_words`).
         foliage_density: extinction coefficient of foliage [1/m].
+        ground: the ground's relief (None: the plane ``z = 0``); see the module docstring.
 
     Returns:
         The nearest hit per ray; ties between primitives go to the lower index, the ground
@@ -295,11 +315,19 @@ def cast_rays_reference(
     local = np.zeros((2,) + shape, dtype=np.float32)
 
     down = dirs[..., 2] < 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = np.where(down, -o[..., 2] / np.where(down, dirs[..., 2], -1.0), np.inf)
-    best[down] = t_ground[down]
+    if _has_relief(ground):
+        assert ground is not None
+        t_ground, cos_ground = _ground_reference(
+            ground, origins, headings, beam_angles, azimuths, float(max_range)
+        )
+        best[down] = t_ground[down]
+        cosi[down] = cos_ground[down]
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_ground = np.where(down, -o[..., 2] / np.where(down, dirs[..., 2], -1.0), np.inf)
+        best[down] = t_ground[down]
+        cosi[down] = np.abs(dirs[..., 2][down])
     prim[down] = GROUND
-    cosi[down] = np.abs(dirs[..., 2][down])
     after = (times >= 0).astype(np.int64)
 
     for p in range(len(prims)):
@@ -346,6 +374,76 @@ def cast_rays_reference(
     cosi[far] = 0.0
     local[:, prim < 0] = 0.0
     return RayHits(best, prim, cosi, local)
+
+
+def _has_relief(ground: GroundRaster | None) -> bool:
+    return ground is not None and ground.h_max > 0
+
+
+def _ground_tables(
+    headings: np.ndarray, beam_angles: np.ndarray, azimuths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(cos [Az], sin [Az], tan [B])`` of the columns' world azimuths and the beams'
+    elevations: the tables both casters march the ground with."""
+    phi = azimuths + headings
+    return np.cos(phi), np.sin(phi), np.tan(beam_angles)
+
+
+def _ground_reference(
+    ground: GroundRaster,
+    origins: np.ndarray,
+    headings: np.ndarray,
+    beam_angles: np.ndarray,
+    azimuths: np.ndarray,
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(t [B, Az], |cos incidence| [B, Az])`` of the ground hits (module docstring), plain
+    numpy: every downward ray sampled on its own from its first to its last possible sample.
+    ``t`` is ``inf`` for rays that point up or whose hit lies beyond ``max_range``."""
+    cphi, sphi, tan_el = _ground_tables(headings, beam_angles, azimuths)
+    n_b, n_az = tan_el.shape[0], cphi.shape[0]
+    t = np.full((n_b, n_az), np.inf)
+    cosi = np.zeros((n_b, n_az))
+    cell = ground.cell
+    h_min, h_max = ground.h_min, ground.h_max
+    for b in range(n_b):
+        if not tan_el[b] < 0:
+            continue
+        down = -tan_el[b]
+        oz = origins[:, 2]
+        s_lo = np.maximum((oz - h_max) / down, 0.0)
+        s_hi = (oz - h_min) / down
+        # Samples beyond the range cannot give a hit within it (t >= s): stop there.
+        k_cap = int(max_range / cell) + 2
+        k0 = np.ceil(s_lo / cell).astype(np.int64)
+        k1 = np.minimum(np.ceil(np.minimum(s_hi, 1e9) / cell), k_cap).astype(np.int64)
+        rows = np.flatnonzero(k0 <= k1)  # columns whose ray may meet the ground in range
+        if rows.size == 0:
+            continue
+        n = int((k1[rows] - k0[rows]).max()) + 1
+        kk = k0[rows, None] + np.arange(n)[None, :]  # (rows, n)
+        s = kk * cell
+        x = origins[rows, 0, None] + s * cphi[rows, None]
+        y = origins[rows, 1, None] + s * sphi[rows, None]
+        h = ground.lookup(x, y)
+        z = oz[rows, None] - s * down
+        hit = (z <= h) & (kk <= k1[rows, None])
+        found = hit.any(axis=1)
+        first = np.argmax(hit, axis=1)
+        r = np.arange(rows.size)
+        h_k = h[r, first]
+        s_prev = np.maximum((kk[r, first] - 1) * cell, s_lo[rows])
+        s_top = (oz[rows] - h_k) / down
+        s_hit = np.maximum(s_top, s_prev)
+        # Through a side (then s_prev is the previous sample): a face for a curb's step.
+        h_prev = ground.lookup(
+            origins[rows, 0] + s_prev * cphi[rows], origins[rows, 1] + s_prev * sphi[rows]
+        )
+        top = (s_top >= s_prev) | (h_k - h_prev < FACE_STEP)
+        t_b = s_hit / math.cos(beam_angles[b])
+        t[b, rows] = np.where(found & (t_b <= max_range), t_b, np.inf)
+        cosi[b, rows] = np.where(top, abs(math.sin(beam_angles[b])), math.cos(beam_angles[b]))
+    return t, cosi
 
 
 def _ref_box(
@@ -677,6 +775,100 @@ def _foliage_word(key: np.uint64, p: int, ray: int) -> np.uint64:
 
 
 @numba.njit(cache=True)
+def _ground_bin(
+    a_start: int,
+    a_end: int,
+    origins: np.ndarray,
+    sin_el: np.ndarray,
+    cos_el: np.ndarray,
+    inv_cos: np.ndarray,
+    max_range: float,
+    heights: np.ndarray,
+    tile_max: np.ndarray,
+    g_par: np.ndarray,
+    g_cphi: np.ndarray,
+    g_sphi: np.ndarray,
+    g_tan: np.ndarray,
+    out_t: np.ndarray,
+    out_prim: np.ndarray,
+    out_cos: np.ndarray,
+) -> None:
+    """Ground hits of columns ``a_start .. a_end - 1`` over the relief (module docstring).
+
+    Beams are marched from the steepest up: a shallower beam's ray lies above a steeper one's,
+    so its first hit is no nearer and its march starts at the steeper beam's hit sample.
+    Samples are skipped ``_SKIP`` at a time where the ray stays above ``tile_max`` (the highest
+    ground near them), which changes no hit: the same samples as the reference decide.
+    """
+    n_b = sin_el.shape[0]
+    n_y, n_x = heights.shape
+    t_y, t_x = tile_max.shape
+    inv_tile = 1.0 / (g_par[2] * TILE)
+    gx0 = g_par[0]
+    gy0 = g_par[1]
+    cell = g_par[2]
+    default = g_par[3]
+    h_max = g_par[5]
+    for a in range(a_start, a_end):
+        ox = origins[a, 0]
+        oy = origins[a, 1]
+        oz = origins[a, 2]
+        cphi = g_cphi[a]
+        sphi = g_sphi[a]
+        k_prev = 0
+        for b in range(n_b - 1, -1, -1):
+            if not g_tan[b] < 0:
+                out_t[b, a] = np.inf
+                out_prim[b, a] = -2
+                out_cos[b, a] = 0.0
+                continue
+            down = -g_tan[b]
+            s_lo = max((oz - h_max) / down, 0.0)
+            k = max(int(math.ceil(s_lo / cell)), k_prev)
+            t = np.inf
+            top = True
+            while True:
+                s_prev = max((k - 1) * cell, s_lo)
+                if s_prev > max_range:
+                    break
+                sk = k * cell
+                # Skip the next _SKIP samples where the ray stays above the highest ground
+                # within a tile of this sample (they lie within half a tile of it): exact.
+                ti = math.floor((ox + sk * cphi - gx0) * inv_tile)
+                tj = math.floor((oy + sk * sphi - gy0) * inv_tile)
+                if ti >= 0 and ti < t_x and tj >= 0 and tj < t_y:
+                    if oz - (sk + _SKIP * cell) * down > STEP * np.float64(tile_max[tj, ti]):
+                        k += _SKIP
+                        continue
+                fi = math.floor((ox + sk * cphi - gx0) / cell)
+                fj = math.floor((oy + sk * sphi - gy0) / cell)
+                if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y:
+                    h = STEP * np.float64(heights[int(fj), int(fi)])
+                else:
+                    h = STEP * default
+                if oz - sk * down <= h:
+                    s_top = (oz - h) / down
+                    s_hit = max(s_top, s_prev)
+                    if s_top < s_prev:
+                        # Entered through a side: a face if the step from the previous
+                        # sample's cell is a curb's, not a camber or verge stair.
+                        fi = math.floor((ox + s_prev * cphi - gx0) / cell)
+                        fj = math.floor((oy + s_prev * sphi - gy0) / cell)
+                        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y:
+                            h_prev = STEP * np.float64(heights[int(fj), int(fi)])
+                        else:
+                            h_prev = STEP * default
+                        top = bool(h - h_prev < FACE_STEP)
+                    t = s_hit * inv_cos[b]
+                    break
+                k += 1
+            k_prev = k
+            out_t[b, a] = t
+            out_prim[b, a] = -1
+            out_cos[b, a] = -sin_el[b] if top else cos_el[b]
+
+
+@numba.njit(cache=True)
 def _cast_bin(
     bi: int,
     boxes: np.ndarray,
@@ -703,6 +895,13 @@ def _cast_bin(
     bin_cols: int,
     foliage_key: np.uint64,
     inv_density: float,
+    relief: bool,
+    heights: np.ndarray,
+    tile_max: np.ndarray,
+    g_par: np.ndarray,
+    g_cphi: np.ndarray,
+    g_sphi: np.ndarray,
+    g_tan: np.ndarray,
     out_t: np.ndarray,
     out_prim: np.ndarray,
     out_cos: np.ndarray,
@@ -711,15 +910,24 @@ def _cast_bin(
     """Cast the rays of azimuth bin ``bi``: ground first, then the bin's primitives, nearest wins.
 
     Per column the primitive is posed at the column's time and the ray is expressed in its frame;
-    ``s`` is the horizontal distance along the ray (``t = s / cos(el)``).
+    ``s`` is the horizontal distance along the ray (``t = s / cos(el)``). ``relief``: march the
+    ground's height field (``heights``, ``g_par = (x0, y0, cell, default code, h_min, h_max)``,
+    the tables ``g_cphi``, ``g_sphi``, ``g_tan``); else the plane ``z = 0``.
     """
     n_b = sin_el.shape[0]
     n_az = azimuths.shape[0]
     a_start = bi * bin_cols
     a_end = min(a_start + bin_cols, n_az)
+    if relief:
+        _ground_bin(
+            a_start, a_end, origins, sin_el, cos_el, inv_cos, max_range, heights, tile_max,
+            g_par, g_cphi, g_sphi, g_tan, out_t, out_prim, out_cos,
+        )  # fmt: skip
     # Outputs are [B, Az]: a bin's columns share cache lines, row by row.
     for b in range(n_b):
-        if sin_el[b] < 0:
+        if relief:
+            pass
+        elif sin_el[b] < 0:
             inv = -1.0 / sin_el[b]
             for a in range(a_start, a_end):
                 out_t[b, a] = origins[a, 2] * inv
@@ -905,8 +1113,8 @@ def _cast_bin(
 @numba.njit(cache=True)
 def _cast_serial(
     boxes, zs, kinds, motion, moving, cs, origins, headings, times, azimuths, beam_angles,
-    max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, foliage_key, inv_density, out_t,
-    out_prim, out_cos, out_local,
+    max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, foliage_key, inv_density, relief,
+    heights, tile_max, g_par, g_cphi, g_sphi, g_tan, out_t, out_prim, out_cos, out_local,
 ):  # fmt: skip
     sin_el = np.sin(beam_angles)
     cos_el = np.cos(beam_angles)
@@ -916,7 +1124,8 @@ def _cast_serial(
         _cast_bin(
             bi, boxes, zs, kinds, motion, moving, cs, origins, headings, times, azimuths,
             sin_el, cos_el, tan_el, inv_cos, max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx,
-            bin_cols, foliage_key, inv_density, out_t, out_prim, out_cos, out_local,
+            bin_cols, foliage_key, inv_density, relief, heights, tile_max, g_par, g_cphi, g_sphi,
+            g_tan, out_t, out_prim, out_cos, out_local,
         )  # fmt: skip
 
 
@@ -924,8 +1133,8 @@ def _cast_serial(
 @numba.njit(cache=True, parallel=True)
 def _cast_parallel(
     boxes, zs, kinds, motion, moving, cs, origins, headings, times, azimuths, beam_angles,
-    max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, foliage_key, inv_density, out_t,
-    out_prim, out_cos, out_local,
+    max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx, bin_cols, foliage_key, inv_density, relief,
+    heights, tile_max, g_par, g_cphi, g_sphi, g_tan, out_t, out_prim, out_cos, out_local,
 ):  # fmt: skip
     sin_el = np.sin(beam_angles)
     cos_el = np.cos(beam_angles)
@@ -935,7 +1144,8 @@ def _cast_parallel(
         _cast_bin(
             bi, boxes, zs, kinds, motion, moving, cs, origins, headings, times, azimuths,
             sin_el, cos_el, tan_el, inv_cos, max_range, a_lo, a_cnt, b_lo, b_hi, ptr, idx,
-            bin_cols, foliage_key, inv_density, out_t, out_prim, out_cos, out_local,
+            bin_cols, foliage_key, inv_density, relief, heights, tile_max, g_par, g_cphi, g_sphi,
+            g_tan, out_t, out_prim, out_cos, out_local,
         )  # fmt: skip
 
 
@@ -951,6 +1161,7 @@ def cast_rays(
     foliage_key: int = 0,
     foliage_density: float = 0.8,
     parallel: bool = False,
+    ground: GroundRaster | None = None,
 ) -> RayHits:
     """Fast caster (numba, azimuth and elevation culling); same contract as the reference.
 
@@ -969,6 +1180,7 @@ def cast_rays(
             a millisecond on one core, and dataset generation already runs one process per
             core, where extra threads only oversubscribe (a parallel region waits for its
             slowest, possibly descheduled, thread).
+        ground: the ground's relief (None: the plane ``z = 0``), as the reference's.
 
     Returns:
         The nearest hit per ray, ``[B, Az]`` arrays.
@@ -1026,6 +1238,20 @@ def cast_rays(
     out_prim = np.empty((n_b, n_az), dtype=np.int32)
     out_cos = np.empty((n_b, n_az), dtype=np.float32)
     out_local = np.empty((2, n_b, n_az), dtype=np.float32)
+    relief = _has_relief(ground)
+    if relief:
+        assert ground is not None
+        g_cphi, g_sphi, g_tan = _ground_tables(headings, beam_angles, azimuths)
+        heights = np.ascontiguousarray(ground.heights, dtype=np.uint8)
+        tile_max = np.ascontiguousarray(ground.tile_max, dtype=np.uint8)
+        g_par = np.array(
+            [ground.x0, ground.y0, ground.cell, ground.default, ground.h_min, ground.h_max]
+        )
+    else:
+        g_cphi = g_sphi = np.zeros(1)
+        g_tan = np.zeros(1)
+        heights = tile_max = np.zeros((1, 1), np.uint8)
+        g_par = np.zeros(6)
     kernel = _cast_parallel if parallel else _cast_serial
     kernel(
         boxes,
@@ -1049,6 +1275,13 @@ def cast_rays(
         _BIN_COLUMNS,
         np.uint64(foliage_key),
         1.0 / float(foliage_density),
+        relief,
+        heights,
+        tile_max,
+        g_par,
+        g_cphi,
+        g_sphi,
+        g_tan,
         out_t,
         out_prim,
         out_cos,

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import shapely
+from highway_env.road.lane import StraightLane
 
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
@@ -26,6 +27,9 @@ __all__ = [
 HORIZON = np.arange(0.0, 4.01, 0.5)  # [s] prediction times of the conflict check
 CROSS_MIN_SPEED = 3.0  # [m/s] speed floor of predicted paths (a stopped car looks ahead too)
 SYNC_LAG = 2  # predicted boxes within this many samples (1 s) of each other count as meeting
+STOP_MARGIN = 1.0  # [m] a yielding vehicle stops this far before the other's swept path
+HIT_MARGIN = 0.3  # [m] ... or short of the last predicted box clear of the other's current box
+COMMIT_BRAKE = 3.0  # [m/s^2] a vehicle that would brake harder to give way goes first instead
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -120,12 +124,26 @@ def _set_yield(v: SceneVehicle, acc: float) -> None:
     v.yield_acc = acc if v.yield_acc is None else min(v.yield_acc, acc)
 
 
+def _free_distance(a: np.ndarray, b: np.ndarray, obstacle: np.ndarray, steps: int = 10) -> float:
+    """How far [m] a box can move from ``a`` toward ``b`` (boxes ``[5]``, linearly
+    interpolated in ``steps`` steps) before it overlaps ``obstacle``."""
+    t = np.arange(1, steps + 1) / steps
+    boxes = a + (b - a) * t[:, None]
+    boxes[:, 4] = a[4] + wrap_angle(b[4] - a[4]) * t
+    hit = boxes_overlap(boxes, obstacle[None])
+    k = int(np.argmax(hit)) if hit.any() else steps
+    return float(np.hypot(*(b[:2] - a[:2]))) * k / steps
+
+
 class ConflictResolver:
     """Who gives way to whom on one ``RoadMap``.
 
     Collisions are prevented rather than simulated: the paths of nearby vehicles are predicted
     ``HORIZON`` seconds ahead along their lanes and the vehicle that should give way brakes to
-    stop before the conflict.
+    stop before the conflict, at the constant deceleration that stops it there. Commitment: a
+    vehicle that can no longer stop before the other's path at ``COMMIT_BRAKE`` goes first when
+    the other can stop more gently (instead of an emergency stop inside the other's path); a
+    vehicle blocked by a box stops short of the box itself when its swept path is too close.
 
     Args:
         road_map: the map (lane graph and lane metadata).
@@ -166,8 +184,16 @@ class ConflictResolver:
             end = k_n if k == len(chain) - 1 else int(np.searchsorted(s_rel, ln.length, "right"))
             if end > start:
                 ss = s_rel[start:end]
-                pos[start:end] = sample_lane(ln, ss, lat[start:end])
-                hdg[start:end] = lane_headings(ln, ss)
+                if type(ln) is StraightLane:  # sample_lane's formulas, without its checks
+                    pos[start:end] = (
+                        ln.start[None, :]
+                        + ss[:, None] * ln.direction
+                        + lat[start:end, None] * ln.direction_lateral
+                    )
+                    hdg[start:end] = float(ln.heading)
+                else:
+                    pos[start:end] = sample_lane(ln, ss, lat[start:end])
+                    hdg[start:end] = lane_headings(ln, ss)
             start = end
             if start >= k_n:
                 break
@@ -221,7 +247,8 @@ class ConflictResolver:
         Pairs whose swept predicted boxes can meet are tested at once: followers (same
         direction, one behind the other) brake to hold a gap; for crossing or merging pairs the
         vehicle whose path runs into the other's current box gives way, else the one with the
-        lower right-of-way key (junction occupancy, lane priority, arrival order, id).
+        lower right-of-way key (junction occupancy, lane priority, arrival order, id), unless it
+        is committed (it cannot stop comfortably and the other can stop more gently).
         """
         for v in vs:
             v.yield_acc = None
@@ -307,33 +334,63 @@ class ConflictResolver:
         core[:, :, 3] = width[:, None]
         core_c = box_corners(core)
         # hit_j: i's path runs into j's current box.
-        hit_j = np.asarray(
-            corners_overlap(core_c[ci, 1:], core_c[cj, :1], core[ci, 1:, 4], core[cj, :1, 4]).any(1)
+        hit_jm = np.asarray(
+            corners_overlap(core_c[ci, 1:], core_c[cj, :1], core[ci, 1:, 4], core[cj, :1, 4])
         )
-        hit_i = np.asarray(
-            corners_overlap(core_c[cj, 1:], core_c[ci, :1], core[cj, 1:, 4], core[ci, :1, 4]).any(1)
+        hit_im = np.asarray(
+            corners_overlap(core_c[cj, 1:], core_c[ci, :1], core[cj, 1:, 4], core[ci, :1, 4])
         )
+        hit_j = np.asarray(hit_jm.any(1))
+        hit_i = np.asarray(hit_im.any(1))
+        # The first predicted time at which the path runs into the other's current box.
+        khit_i = hit_jm.argmax(1) + 1
+        khit_j = hit_im.argmax(1) + 1
         enter_i = np.asarray(m.any(2))  # [P, K]: i's box at time a is on j's swept path
         enter_j = np.asarray(m.any(1))
+        first_i = np.where(enter_i.any(1), enter_i.argmax(1), k_n)
+        first_j = np.where(enter_j.any(1), enter_j.argmax(1), k_n)
         for p_ in np.flatnonzero(sync | hit_j | hit_i):
             i, j = int(ci[p_]), int(cj[p_])
             hj, hi_ = bool(hit_j[p_]), bool(hit_i[p_])
-            if hj and not hi_:
-                yielders = [(i, enter_i[p_])]
-            elif hi_ and not hj:
-                yielders = [(j, enter_j[p_])]
-            elif hj and hi_:
-                yielders = [(i, enter_i[p_]), (j, enter_j[p_])]
-            elif self.right_of_way(vs[i]) < self.right_of_way(vs[j]):
-                yielders = [(i, enter_i[p_])]
+            fi, fj = int(first_i[p_]), int(first_j[p_])
+            if hj or hi_:
+                # The other's current box is in the way: stop before its swept path or, when
+                # that is too late for a comfortable stop, short of the box itself.
+                yielders = []
+                if hj:
+                    yielders.append((i, fi, int(khit_i[p_]), j))
+                if hi_:
+                    yielders.append((j, fj, int(khit_j[p_]), i))
             else:
-                yielders = [(j, enter_j[p_])]
-            for y, enters in yielders:
+                y, o, fy, fo = (i, j, fi, fj)
+                if self.right_of_way(vs[i]) >= self.right_of_way(vs[j]):
+                    y, o, fy, fo = (j, i, fj, fi)
+                # Commitment: a vehicle that can no longer stop comfortably before the other's
+                # path goes first when the other can stop more gently.
+                acc_y = self._stop_acc(vs[y], fy)
+                if acc_y < -COMMIT_BRAKE and self._stop_acc(vs[o], fo) > acc_y:
+                    y, fy = o, fo
+                yielders = [(y, fy, fy, -1)]
+            for y, k0, k1, other in yielders:
                 # Stop before entering the other's swept path.
-                k0 = int(np.argmax(enters))
-                vy = vs[y]
-                d_stop = max(vy.speed, CROSS_MIN_SPEED) * HORIZON[k0] - 1.0
-                acc = -(vy.speed**2) / (2 * max(d_stop, 0.3))
-                if d_stop <= 0.3:
-                    acc = -vy.speed / self.dt
-                _set_yield(vy, acc)
+                acc = self._stop_acc(vs[y], k0)
+                if acc < -COMMIT_BRAKE and k1 > k0:
+                    acc = max(acc, self._stop_acc(vs[y], k1 - 1, HIT_MARGIN))
+                    if acc < -COMMIT_BRAKE:
+                        # Where between the last clear sample and the first blocked one.
+                        free = _free_distance(core[y, k1 - 1], core[y, k1], core[other, 0])
+                        d = max(speed[y], CROSS_MIN_SPEED) * float(HORIZON[k1 - 1]) + free
+                        if d - HIT_MARGIN > 0.05:
+                            acc = max(acc, -(vs[y].speed ** 2) / (2 * (d - HIT_MARGIN)))
+                _set_yield(vs[y], acc)
+
+    def _stop_acc(self, v: SceneVehicle, k0: int, margin: float = STOP_MARGIN) -> float:
+        """Constant deceleration [m/s^2] (negative) that stops ``v`` ``margin`` [m] before its
+        predicted box at ``HORIZON[k0]`` (``-speed / dt``, a stop within one step, when that is
+        too close; 0 when ``k0`` is past the horizon)."""
+        if k0 >= len(HORIZON):
+            return 0.0
+        d_stop = max(v.speed, CROSS_MIN_SPEED) * float(HORIZON[k0]) - margin
+        if d_stop <= 0.3:
+            return -v.speed / self.dt
+        return -(v.speed**2) / (2 * d_stop)

@@ -31,6 +31,7 @@ from scenegym.traffic.parkins import ParkInScheduler
 from scenegym.traffic.pullouts import PullOutScheduler
 from scenegym.traffic.routing import Router
 from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle
+from scenegym.traffic.vru import RoadUsers
 
 __all__ = [
     "Actor",
@@ -66,6 +67,8 @@ class TrafficLog:
             leaving or after entering it (allowed off the drivable region).
         kinds: actor kind per column.
         repairs: vehicles removed by the last-resort repair.
+        lights: int8 ``[F, S]`` state of each signalised junction arm per frame (0 green,
+            1 yellow, 2 red); ``light_arms`` names them as ``(junction, arm)``.
     """
 
     boxes: np.ndarray
@@ -78,6 +81,8 @@ class TrafficLog:
     maneuver: np.ndarray
     kinds: list[str]
     repairs: int = 0
+    lights: np.ndarray | None = None
+    light_arms: list[tuple[int, int]] = dataclasses.field(default_factory=list)
 
 
 class TrafficSimulation:
@@ -112,6 +117,7 @@ class TrafficSimulation:
         )
         self.router = Router(road_map, config, self.rng, self.dt)
         self.conflicts = ConflictResolver(road_map, self.dt)
+        self.users = RoadUsers(road_map, config, seed, self.dt)  # lights, pedestrians, cyclists
         self.actors: dict[int, Actor] = {}
         self.vehicles: dict[int, SceneVehicle] = {}
         self.parked_ids: list[int] = []
@@ -257,6 +263,7 @@ class TrafficSimulation:
                 s += spacing * float(rng.uniform(0.6, 1.4))
         self.pullouts.schedule(rng, self.n_frames * self.dt, cfg.pullouts)
         self.parkins.schedule(rng, m.parking_spots, cfg.parkins, self.pullouts.plans)
+        self.users.populate(self)
         self.road.refresh()
 
     def _try_place(self, idx: LaneIndex, info: LaneInfo, s: float) -> None:
@@ -347,9 +354,10 @@ class TrafficSimulation:
             a = self.actors[aid]
             a.boxes[f] = self._parked_box(aid)
             a.speeds[f] = 0.0
+        self.users.log(self)
 
     def _check(self) -> None:
-        ids = list(self.vehicles) + self.parked_ids
+        ids = list(self.vehicles) + self.parked_ids + self.users.pedestrian_ids
         boxes = np.array([self.actors[i].boxes[self.frame] for i in ids])
         pairs = overlapping_pairs(boxes)
         if len(pairs) == 0:
@@ -359,6 +367,12 @@ class TrafficSimulation:
             raise CollisionError(f"actors {a} and {b} overlap at frame {self.frame}")
         for p, q in pairs:
             a, b = ids[p], ids[q]
+            peds = [x for x in (a, b) if x in self.users.pedestrian_ids]
+            if peds:  # a pedestrian gives way (is removed) first
+                del self.actors[peds[0]].boxes[self.frame]
+                self.users.remove_pedestrian(peds[0])
+                self.repairs += 1
+                continue
             cand = [x for x in (a, b) if x in self.vehicles and not self.vehicles[x].is_ego]
             if not cand:
                 continue
@@ -372,15 +386,19 @@ class TrafficSimulation:
     def tick(self) -> None:
         """Advance one time step and log the new frame."""
         self._spawn()
+        self.users.spawn(self)
         self.pullouts.start(self.frame * self.dt)
         self.parkins.update()
         self.road.refresh()
+        self.users.before_resolve(self.frame * self.dt)
         self.conflicts.resolve(self.road.vehicles)
+        self.users.after_resolve(self.road.vehicles)
         self.road.act()
         self.road.step(self.dt)
         self.pullouts.finish(self._attach_existing)
         self.parkins.finish()
         self._removals()
+        self.users.after_step(self)
         self.road.refresh()
         self.frame += 1
         self._log()
@@ -394,6 +412,7 @@ class TrafficSimulation:
         self._check()
         for _ in range(self.n_frames - 1):
             self.tick()
+        self.users.finish()
         return self.to_log()
 
     def to_log(self) -> TrafficLog:
@@ -437,12 +456,16 @@ class TrafficSimulation:
             maneuver=maneuver,
             kinds=[self.actors[i].kind for i in ids],
             repairs=self.repairs,
+            lights=self.users.signals.states_log(f, self.dt),
+            light_arms=self.users.signals.arms,
         )
 
 
 def offroad_frames(log: TrafficLog, drivable: shapely.Geometry) -> np.ndarray:
-    """bool ``[F, A]``: a moving, valid, non-maneuvering actor has a corner off ``drivable``."""
+    """bool ``[F, A]``: a moving, valid, non-maneuvering actor other than a pedestrian (they
+    walk on the sidewalks) has a corner off ``drivable``."""
     moving = log.valid & ~log.parked[None, :] & ~log.maneuver
+    moving &= (log.classes != ACTOR_CLASSES.index("pedestrian"))[None, :]
     out = np.zeros_like(moving)
     f_idx, a_idx = np.nonzero(moving)
     if len(f_idx) == 0:

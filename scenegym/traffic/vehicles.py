@@ -1,8 +1,9 @@
 """highway-env vehicles and road with the behaviour a scene needs.
 
 - :class:`SceneRoad` is a highway-env ``Road`` (``neighbour_vehicles_connected_lanes=True``)
-  whose ``neighbour_vehicles`` runs the on-lane tests vectorized and cached per tick (same
-  answer as highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
+  whose ``neighbour_vehicles`` runs the on-lane tests vectorized and cached per tick, on the
+  lanes that continue the searched one (``continuous_lanes``; with it off, the same answer as
+  highway-env's loop over all vehicles, see ``neighbour_vehicles_reference``),
   and whose ``step`` leaves collision handling to the traffic simulation (which prevents them).
 - :class:`SceneVehicle` is an ``IDMVehicle`` (IDM + MOBIL) with a per-instance size, a lane-level
   route (asked of a :class:`~scenegym.traffic.routing.RouteProvider`), yielding to conflicting
@@ -25,13 +26,20 @@ from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
 from scenegym.maps.lanes import LaneIndex
-from scenegym.traffic.idm import MIN_GAP, idm_stop_acceleration
+from scenegym.traffic.idm import MIN_GAP, acc_blend, idm_stop_acceleration
 from scenegym.traffic.routing import RouteProvider
 
+#: Rear axle behind the box centre, as a fraction of the length, by class (car: wheelbase about
+#: 2.55 m of 4.5 m with equal overhangs; a 12 m bus has a wheelbase of about 6 m and a 3.3 m
+#: rear overhang, a rigid truck about 5.5 m and 2.5 m).
+REAR_AXLE = {"car": 0.28, "suv": 0.28, "truck": 0.25, "bus": 0.22}
+
 __all__ = [
+    "REAR_AXLE",
     "LaneChangePlan",
     "SceneRoad",
     "SceneVehicle",
@@ -86,7 +94,10 @@ def lane_hits(lane: AbstractLane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 class SceneRoad(Road):
-    """A highway-env road with a spatially pruned ``neighbour_vehicles``."""
+    """A highway-env road with a spatially pruned ``neighbour_vehicles`` (on the lanes that
+    continue the searched one, see ``continuous_lanes``)."""
+
+    CONTINUITY_TOL = 0.5  # [m] a lane continues another when it starts this close to its end
 
     def __init__(self, network: RoadNetwork, np_random: np.random.Generator, **kw: Any) -> None:
         super().__init__(
@@ -101,13 +112,23 @@ class SceneRoad(Road):
             for to, lanes in to_dict.items():
                 self._prev.setdefault(to, []).append(lanes)
         self._positions = np.zeros((0, 2))
+        #: search only the lanes continuing this one (highway-env's connected-lane search
+        #: takes lane ``id`` of every road after the lane's end node: at a junction, the
+        #: connectors of the other approach lanes too, whose vehicles become phantom leaders)
+        self.continuous_lanes = True
+        self._offsets: dict[LaneIndex, tuple[AbstractLane, list[tuple[AbstractLane, float]]]] = {}
+        self._hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._cands: dict[LaneIndex, list[tuple[int, float]]] = {}
+        #: ``SceneVehicle.candidate_lanes`` by (target lane, lane, next lane)
+        self.candidate_cache: dict[tuple, list[LaneIndex]] = {}
 
     def refresh(self) -> None:
         """Cache the vehicles' positions; call whenever vehicles moved, came or went."""
         self._positions = (
             np.array([v.position for v in self.vehicles]) if self.vehicles else np.zeros((0, 2))
         )
-        self._hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._hits = {}
+        self._cands = {}
 
     def _lane_hits(self, lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
         key = id(lane)
@@ -119,9 +140,32 @@ class SceneRoad(Road):
     def _lanes_offsets(
         self, lane_index: LaneIndex
     ) -> tuple[AbstractLane, list[tuple[AbstractLane, float]]]:
+        """The lane of ``lane_index`` and the lanes searched for its neighbours with their
+        longitudinal offsets (cached: the network does not change)."""
+        hit = self._offsets.get(lane_index)
+        if hit is None:
+            hit = self._offsets[lane_index] = self._lanes_offsets_uncached(lane_index)
+        return hit
+
+    def _lanes_offsets_uncached(
+        self, lane_index: LaneIndex
+    ) -> tuple[AbstractLane, list[tuple[AbstractLane, float]]]:
         lane = self.network.get_lane(lane_index)
         lanes_offsets: list[tuple[AbstractLane, float]] = [(lane, 0)]
         _from, _to, _id = lane_index
+        if self.continuous_lanes:
+            # The lanes that start where this one ends and end where it starts.
+            end, start = lane.position(lane.length, 0.0), lane.position(0.0, 0.0)
+            tol = self.CONTINUITY_TOL
+            for next_lanes in self.network.graph.get(_to, {}).values():
+                for ln in next_lanes:
+                    if np.linalg.norm(ln.position(0.0, 0.0) - end) < tol:
+                        lanes_offsets.append((ln, lane.length))
+            for prev_lanes in self._prev.get(_from, []):
+                for ln in prev_lanes:
+                    if np.linalg.norm(ln.position(ln.length, 0.0) - start) < tol:
+                        lanes_offsets.append((ln, -ln.length))
+            return lane, lanes_offsets
         for next_lanes in self.network.graph.get(_to, {}).values():
             if _id < len(next_lanes):
                 lanes_offsets.append((next_lanes[_id], lane.length))
@@ -136,6 +180,23 @@ class SceneRoad(Road):
                 continue
             lanes_offsets.append((prev_lane, -prev_lane.length))
         return lane, lanes_offsets
+
+    def _candidates(
+        self, lane_index: LaneIndex, lanes_offsets: list[tuple[AbstractLane, float]]
+    ) -> list[tuple[int, float]]:
+        """``(vehicle index, station on lane_index's frame)`` of the vehicles on the searched
+        lanes, by index; cached until the next ``refresh``."""
+        hit = self._cands.get(lane_index)
+        if hit is None:
+            # Each vehicle counts on the first searched lane that holds it (as in highway-env).
+            first: dict[int, float] = {}
+            for search_lane, offset in lanes_offsets:
+                idx, lon = self._lane_hits(search_lane)
+                for i, s_v in zip(idx.tolist(), lon.tolist()):
+                    if i not in first:
+                        first[i] = s_v + offset
+            hit = self._cands[lane_index] = sorted(first.items())
+        return hit
 
     def neighbour_vehicles(
         self, vehicle: Any, lane_index: LaneIndex | None = None
@@ -155,18 +216,11 @@ class SceneRoad(Road):
         v_front = v_rear = None
         if len(self._positions) != len(self.vehicles):
             self.refresh()
-        # Each vehicle counts on the first searched lane that holds it (as in highway-env).
-        first: dict[int, float] = {}
-        for search_lane, offset in lanes_offsets:
-            idx, lon = self._lane_hits(search_lane)
-            for i, s_v in zip(idx.tolist(), lon.tolist()):
-                if i not in first:
-                    first[i] = s_v + offset
-        for i in sorted(first):
-            v = self.vehicles[i]
+        vehicles = self.vehicles
+        for i, s_v in self._candidates(lane_index, lanes_offsets):
+            v = vehicles[i]
             if v is vehicle:
                 continue
-            s_v = first[i]
             if s <= s_v and (s_front is None or s_v <= s_front):
                 s_front = s_v
                 v_front = v
@@ -238,14 +292,18 @@ class SceneVehicle(IDMVehicle):
       ``lat_speed``, ``LC_MIN`` to ``LC_MAX`` s at the start speed), a slowly drifting offset in
       the lane (an Ornstein-Uhlenbeck process, low-pass filtered, softly kept inside the lane),
       tracked by a lateral-position / heading cascade with lane-curvature feed-forward; a
-      kinematic bicycle with the rear axle ``0.3 * LENGTH`` behind the centre (a wheelbase of
-      60% of the length);
-    - longitudinal: per-driver IDM parameters (``set_driver``), the command rate-limited
+      kinematic bicycle with the rear axle ``rear_axle`` behind the centre (``REAR_AXLE`` of the
+      length by class: cars about 0.28, trucks and buses, with their long rear overhangs, less;
+      the wheelbase twice that);
+    - longitudinal: per-driver IDM parameters (``set_driver``) in the ACC model (IDM blended
+      with the constant-acceleration heuristic, ``acc_blend``: no hard braking for leaders that
+      cut in close ahead at their speed), the command rate-limited
       (``JERK_UP``, ``JERK_DOWN``) except in emergencies (a request harder than
       ``COMFORT_BRAKE``), braking released quickly; an optional ``approach`` slows the vehicle
       to the start of a parking manoeuvre.
     """
 
+    ACC_MODEL = True  # IDM blended with the constant-acceleration heuristic (``acc_blend``)
     MAX_BRAKE = 8.0  # [m/s^2] emergency braking used when yielding
     COMFORT_BRAKE = 3.0  # [m/s^2] braking harder than this is an emergency (no jerk limit)
     JERK_UP = 2.5  # [m/s^3] rate limit of a rising acceleration command
@@ -292,9 +350,25 @@ class SceneVehicle(IDMVehicle):
         self.drift_rng: np.random.Generator | None = None
         self._margins: dict[LaneIndex, float] = {}
         self.approach: tuple[LaneIndex, float, float] | None = None
-        super().__init__(road, position, heading, speed, target_lane_index=target_lane_index, **kw)
+        # highway-env looks up the closest lane of every new vehicle (a loop over all lanes);
+        # a plain scene vehicle is put on its target lane (the simulation attaches it there).
+        plain = target_lane_index is not None and type(self) is SceneVehicle and road is not None
+        start_lane = target_lane_index
+        super().__init__(
+            None if plain else road,
+            position,
+            heading,
+            speed,
+            target_lane_index=target_lane_index,
+            **kw,
+        )
+        if plain and start_lane is not None:
+            self.road = road
+            self.lane_index = start_lane
+            self.lane = road.network.get_lane(start_lane)
         self.actor_id = -1
         self.actor_class = "car"
+        self.rear_axle = REAR_AXLE["car"] * self.LENGTH
         self.height = 1.5
         self.is_ego = False
         self.movement: str | None = None  # planned movement at the next junction
@@ -305,6 +379,7 @@ class SceneVehicle(IDMVehicle):
         """Per-instance ``LENGTH``/``WIDTH`` [m] and the derived ``diagonal``."""
         self.LENGTH = float(length)
         self.WIDTH = float(width)
+        self.rear_axle = REAR_AXLE.get(self.actor_class, REAR_AXLE["car"]) * self.LENGTH
         self.diagonal = math.hypot(self.LENGTH, self.WIDTH)
         self._margins = {}
 
@@ -425,17 +500,24 @@ class SceneVehicle(IDMVehicle):
         rate = v * curvature + utils.wrap_to_pi(lane_heading + heading_cmd - self.heading) / (
             self.TAU_YAW
         )
-        lr = 0.3 * self.LENGTH
+        lr = self.rear_axle
         beta = math.asin(max(-0.9, min(0.9, rate * lr / v)))
-        return float(
-            np.clip(
-                math.atan(2 * math.tan(beta)), -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE
-            )
-        )
+        m = self.MAX_STEERING_ANGLE
+        return float(min(max(math.atan(2 * math.tan(beta)), -m), m))
 
     def candidate_lanes(self) -> list[LaneIndex]:
         """Lanes the vehicle can be on after one step: its target and current lanes, their
         neighbours on the same road, and the planned next lane."""
+        key = (self.target_lane_index, self.lane_index, self.next_lane)
+        cache = getattr(self.road, "candidate_cache", None)
+        if cache is not None:
+            hit = cache.get(key)
+            if hit is None:
+                hit = cache[key] = self._candidate_lanes()
+            return hit
+        return self._candidate_lanes()
+
+    def _candidate_lanes(self) -> list[LaneIndex]:
         net = self.road.network
         out: list[LaneIndex] = []
         for idx in (self.target_lane_index, self.lane_index):
@@ -560,10 +642,61 @@ class SceneVehicle(IDMVehicle):
         )
         return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * np.sqrt(ab))
 
+    def acceleration(
+        self, ego_vehicle: Any, front_vehicle: Any = None, rear_vehicle: Any = None
+    ) -> float:
+        """highway-env's IDM acceleration (the same arithmetic, without numpy scalar calls),
+        blended toward the constant-acceleration heuristic (the ACC model, ``acc_blend``)
+        behind a leader when ``ACC_MODEL``."""
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        target = getattr(ego_vehicle, "target_speed", 0)
+        lane = ego_vehicle.lane
+        if lane and lane.speed_limit is not None:
+            target = min(max(target, 0), lane.speed_limit)
+        acc = self.COMFORT_ACC_MAX * (
+            1 - np.power(max(ego_vehicle.speed, 0) / abs(utils.not_zero(target)), self.DELTA)
+        )
+        if front_vehicle:
+            d = ego_vehicle.lane_distance_to(front_vehicle)
+            g = self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d)
+            acc -= self.COMFORT_ACC_MAX * (g * g)
+            if self.ACC_MODEL:
+                gap = d - (ego_vehicle.LENGTH + front_vehicle.LENGTH) / 2
+                acc = acc_blend(
+                    float(acc),
+                    ego_vehicle.speed,
+                    front_vehicle.speed,
+                    float(getattr(front_vehicle, "acc_prev", 0.0)),
+                    gap,
+                    self.COMFORT_ACC_MAX,
+                    -self.COMFORT_ACC_MIN,
+                )
+        return acc
+
+    def _idm_act(self) -> None:
+        """highway-env's ``IDMVehicle.act`` (MOBIL, steering, IDM on the current and the target
+        lane), with scalar clipping."""
+        action: dict[str, float] = {}
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        m = self.MAX_STEERING_ANGLE
+        action["steering"] = min(max(self.steering_control(self.target_lane_index), -m), m)
+        front, rear = self.road.neighbour_vehicles(self, self.lane_index)
+        acc = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+        if self.lane_index != self.target_lane_index:
+            front, rear = self.road.neighbour_vehicles(self, self.target_lane_index)
+            acc = min(
+                acc, self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
+            )
+        action["acceleration"] = min(max(acc, -self.ACC_MAX), self.ACC_MAX)
+        self.action = action
+
     def act(self, action: Any = None) -> None:
         if self.crashed:
             return
-        super().act()
+        self._idm_act()
         acc = float(self.action["acceleration"])
         router = self.router
         if router is not None:
@@ -589,18 +722,18 @@ class SceneVehicle(IDMVehicle):
             acc = min(max(acc, prev - self.JERK_DOWN * dt), rise)
         if self.speed + acc * dt < 0:
             acc = -self.speed / dt  # brake to a stop, never reverse
-        acc = float(np.clip(acc, -self.MAX_BRAKE, self.ACC_MAX))
+        acc = float(min(max(acc, -self.MAX_BRAKE), self.ACC_MAX))
         self.action["acceleration"] = acc
 
     def step(self, dt: float) -> None:
-        """Kinematic bicycle (rear axle ``0.3 * LENGTH`` behind the centre), then the lateral
+        """Kinematic bicycle (rear axle ``rear_axle`` behind the centre), then the lateral
         plan, the offset process and the lane-change timers advance by ``dt`` [s]."""
         self.timer += dt
         self.clip_actions()
         beta = math.atan(0.5 * math.tan(self.action["steering"]))
         h = self.heading + beta
         self.position += self.speed * dt * np.array([math.cos(h), math.sin(h)])
-        self.heading += self.speed * math.sin(beta) / (0.3 * self.LENGTH) * dt
+        self.heading += self.speed * math.sin(beta) / self.rear_axle * dt
         acc = self.action["acceleration"]
         self.speed += acc * dt
         if self.speed < 0:

@@ -21,6 +21,7 @@ from scenegym.bev import BEV_MAP_LAYERS
 from scenegym.geometry import box_corners
 from scenegym.presets import Preset, get_preset
 from scenegym.records import Detections
+from scenegym.scene import CLASS_GROUPS
 from scenegym.viz.palette import (
     GT_FUTURE_COLOR,
     LAYER_COLORS,
@@ -29,7 +30,7 @@ from scenegym.viz.palette import (
     prediction_color,
 )
 from scenegym.viz.recording import set_frame
-from scenegym.viz.shapes import as_numpy
+from scenegym.viz.shapes import as_numpy, class_colors, class_indices
 
 __all__ = ["bev_pixels", "log_bev", "log_bev_predictions"]
 
@@ -238,11 +239,13 @@ def log_bev_predictions(
 
     Args:
         rec: the recording.
-        detections: ``K`` detections in the ego frame (numpy or torch).
+        detections: ``K`` detections in the ego frame (numpy or torch); with ``classes``
+            (``CLASS_GROUPS`` indices) outlined in their class's colour (as ``log_predictions``).
         preset: gives the grid.
         name: model name (the colour and the entity path, as in ``log_predictions``).
         orfp_flags: bool ``[K, T_f]``, True where a waypoint is an off-road false positive.
-        labels: ``K`` box labels; the scores if None.
+        labels: ``K`` box labels; if None, the class name and score (detections with
+            classes) or the score.
     """
     pre = get_preset(preset)
     boxes = as_numpy(detections.boxes).reshape(-1, 5)
@@ -251,17 +254,26 @@ def log_bev_predictions(
     k = boxes.shape[0]
     if traj.ndim != 3 or traj.shape[0] != k:
         raise ValueError(f"detections.trajectories must be [K={k}, T_f, 5], got {list(traj.shape)}")
-    text = [f"{v:.2f}" for v in scores] if labels is None else list(labels)
+    given = getattr(detections, "classes", None)
+    cls = None if given is None else class_indices(given, k, "detections.classes")
+    if labels is None:
+        text = [
+            f"{v:.2f}" if cls is None or cls[i] < 0 else f"{CLASS_GROUPS[cls[i]]} {v:.2f}"
+            for i, v in enumerate(scores)
+        ]
+    else:
+        text = list(labels)
     if len(text) != k:
         raise ValueError(f"labels must name the {k} detections, got {len(text)}")
     color = prediction_color(name)
     base = f"bev/predictions/{name}"
     ok = np.all(np.isfinite(boxes), axis=-1)
+    box_colors, _ = class_colors(None if cls is None else cls[ok], color)
     rec.log(
         f"{base}/boxes",
         rr.LineStrips2D(
             _bev_pixels(boxes[ok], pre),
-            colors=[color],
+            colors=box_colors,
             labels=[t for t, o in zip(text, ok) if o],
             draw_order=3,
         ),

@@ -59,6 +59,7 @@ LAYER_COLORS: dict[str, RGB] = {
     "junctions": (200, 120, 60),
     "parking": (60, 120, 200),
     "sidewalks": (170, 150, 120),
+    "crosswalks": (245, 245, 245),
 }
 
 #: RGB per structure material (``scenegym.scene.MATERIALS``).
@@ -71,6 +72,8 @@ MATERIAL_COLORS: dict[str, RGB] = {
     "building": (190, 120, 90),
     "pole": (200, 200, 200),
     "vegetation": (40, 130, 40),
+    "pedestrian": (255, 105, 180),
+    "cyclist": (255, 235, 60),
 }
 
 

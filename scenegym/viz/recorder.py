@@ -34,7 +34,8 @@ class RerunRecorder(gymnasium.Wrapper):
 
     At ``reset`` the episode's scene (``env.unwrapped.scene``) is logged as static data and its
     first frame. Each ``step`` logs, at the frame the action answers: the action as the env reads
-    it (``Detections.from_action(action, max_detections, preset.t_future)``) under
+    it (``Detections.from_action(action, max_detections, preset.t_future)``: in their class's
+    colour and labelled with it when the action has ``classes``) under
     ``world/predictions/agent``, those at or above the env's ``reward_config.score_threshold``,
     with the off-road false positives of ``info["metrics"]["orfp_flags"]`` (bool ``[K, T_f]``)
     in red; the reward and the numeric entries of ``info`` and ``info["metrics"]``

@@ -3,7 +3,8 @@
 Boxes are the 2D ``(x, y, l, w, theta)`` boxes of scenegym (metres, radians) extruded by a
 ``(z_bottom, height)`` pair; strips are built directly as Arrow arrays, skipping Rerun's per-strip
 Python conversion, since a frame holds one strip per actor. Also :func:`as_numpy` for inputs that
-may be torch tensors.
+may be torch tensors, and the class colours of detections (:func:`class_indices`,
+:func:`class_colors`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,15 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS
+from scenegym.viz.palette import CLASS_COLORS
+
 __all__ = [
     "as_numpy",
     "boxes3d",
+    "GROUP_ACTOR_CLASS",
+    "class_colors",
+    "class_indices",
     "future_strips",
     "future_strips_reference",
     "strip_batch",
@@ -125,3 +132,35 @@ def future_strips_reference(centres: np.ndarray, valid: np.ndarray, z: float) ->
         if n >= 2:
             strips.append(np.c_[centres[:n, i], np.full(n, z)].astype(np.float32))
     return strips
+
+
+#: The ``ACTOR_CLASSES`` index that stands for each ``CLASS_GROUPS`` entry in the replays (its
+#: colour and legend entry): vehicle -> car, pedestrian, cyclist.
+GROUP_ACTOR_CLASS: tuple[int, ...] = tuple(
+    ACTOR_CLASSES.index("car" if g == "vehicle" else g) for g in CLASS_GROUPS
+)
+
+
+def class_indices(value: Any, n: int, name: str) -> np.ndarray:
+    """int64 ``[n]`` ``CLASS_GROUPS`` indices (-1 unknown); raises ValueError naming ``name``."""
+    arr = as_numpy(value).reshape(-1)
+    bad = arr.size and (arr.min() < -1 or arr.max() >= len(CLASS_GROUPS))
+    if arr.shape != (n,) or bad or not np.array_equal(arr, np.round(arr)):
+        raise ValueError(
+            f"{name} must be [{n}] indices into CLASS_GROUPS {list(CLASS_GROUPS)} (or -1), "
+            f"got {arr.tolist()[:8]}"
+        )
+    return arr.astype(np.int64)
+
+
+def class_colors(
+    groups: np.ndarray | None, default: tuple[int, int, int]
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(colors [K, 3] or [1, 3], class_ids [K] or None)`` of detections of ``CLASS_GROUPS``
+    indices: the colour and ``ACTOR_CLASSES`` legend id of each group (``GROUP_ACTOR_CLASS``),
+    ``default`` for -1; ``([default], None)`` without groups."""
+    if groups is None:
+        return np.array([default], np.uint8), None
+    ids = np.array(GROUP_ACTOR_CLASS + (0,), np.int64)[np.where(groups >= 0, groups, -1)]
+    table = np.array([CLASS_COLORS[i] for i in GROUP_ACTOR_CLASS] + [default], np.uint8)
+    return table[np.where(groups >= 0, groups, len(GROUP_ACTOR_CLASS))], ids.astype(np.uint16)

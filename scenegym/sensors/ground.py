@@ -1,0 +1,203 @@
+"""The ground's relief: raised sidewalks behind curbs, road camber, grass verges.
+
+The ground is a height field on the cells of the scene's :class:`MaterialRaster` (same corner,
+cell and shape): each cell is flat at its height (``GroundRaster.heights``, uint8 codes of
+``STEP`` metres). Heights are drawn per map (per scene seed) from a :class:`GroundConfig`:
+
+- road (asphalt and lane paint: the drivable surface, junctions and parking lots) is cambered:
+  it rises from its edge at ``camber`` (a cross slope, drawn per map) up to ``crown_cap`` metres
+  from the edge, so a two-lane road's crown is a few centimetres above its gutters;
+- sidewalks (concrete) are raised to the curb height (drawn per map): the step where they meet
+  the road is the curb;
+- grass slopes from the sidewalk's height down to the road's over ``verge`` metres from the
+  nearest sidewalk (level with the road far from sidewalks: a highway's shoulder has no curb).
+
+The casters (``scenegym.sensors.raycast``) march each ray over this field; :func:`curb_lines`
+gives the curbs as lines (the sidewalk edges along the road) for the map raster.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import cv2
+import numpy as np
+import shapely
+
+from scenegym.scene import MapLayers
+from scenegym.sensors.materials import MaterialRaster, material_index
+
+__all__ = ["STEP", "TILE", "GroundConfig", "GroundRaster", "curb_lines"]
+
+#: Height quantum of ``GroundRaster.heights`` [m]: uint8 codes cover 0 .. 0.51 m.
+STEP = 0.002
+# Cells of the material raster per cell of the grid the camber and verges are computed on.
+_COARSE = 4
+#: Cells per side of the tiles of ``GroundRaster.tile_max``.
+TILE = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundConfig:
+    """How the ground's relief is drawn per map.
+
+    Attributes:
+        curb_height: ``(low, high)`` range of the curb height drawn per map [m] (uniform).
+        camber: ``(low, high)`` range of the road's cross slope drawn per map (rise / run).
+        crown_cap: distance from the road's edge beyond which the road is level [m].
+        verge: width over which grass falls from the sidewalk's height to the road's [m].
+        flat: no relief at all (every height 0): the plane ``z = 0`` of the older sensor.
+    """
+
+    curb_height: tuple[float, float] = (0.10, 0.20)
+    camber: tuple[float, float] = (0.015, 0.025)
+    crown_cap: float = 3.5
+    verge: float = 3.0
+    flat: bool = False
+
+    def __post_init__(self) -> None:
+        lo, hi = (float(v) for v in self.curb_height)
+        if not 0 <= lo <= hi <= 0.3:
+            raise ValueError(
+                f"GroundConfig.curb_height must be (low, high) with 0 <= low <= high <= 0.3 m, "
+                f"got {self.curb_height}"
+            )
+        c_lo, c_hi = (float(v) for v in self.camber)
+        if not 0 <= c_lo <= c_hi <= 0.05:
+            raise ValueError(
+                f"GroundConfig.camber must be (low, high) with 0 <= low <= high <= 0.05, "
+                f"got {self.camber}"
+            )
+        for name in ("crown_cap", "verge"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"GroundConfig.{name} must be positive [m], got {value}")
+        if self.curb_height[1] + self.camber[1] * self.crown_cap > 255 * STEP:
+            raise ValueError("GroundConfig: the highest ground must stay under 0.51 m")
+
+    def draw(self, seed: int) -> tuple[float, float]:
+        """``(curb height [m], camber)`` of the map of scene ``seed`` (0, 0 if ``flat``)."""
+        if self.flat:
+            return 0.0, 0.0
+        gen = np.random.Generator(np.random.PCG64([int(seed), 0xC0B5]))
+        u, v = gen.random(2)
+        curb = self.curb_height[0] + u * (self.curb_height[1] - self.curb_height[0])
+        camber = self.camber[0] + v * (self.camber[1] - self.camber[0])
+        return float(curb), float(camber)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GroundRaster:
+    """The ground's height per cell, on the cells of a :class:`MaterialRaster`.
+
+    Attributes:
+        heights: uint8 ``[n_y, n_x]``: ``heights[j, i] * STEP`` is the height [m] of the cell
+            ``x in [x0 + i*cell, ...)``, ``y in [y0 + j*cell, ...)``.
+        x0, y0, cell: as the material raster's.
+        default: height code outside the raster.
+        curb: the curb height of this map [m].
+        camber: the road's cross slope of this map.
+    """
+
+    heights: np.ndarray
+    x0: float
+    y0: float
+    cell: float
+    default: int
+    curb: float = 0.0
+    camber: float = 0.0
+
+    @functools.cached_property
+    def h_min(self) -> float:
+        """Lowest ground [m] (the default outside included)."""
+        return STEP * min(int(self.heights.min()), self.default)
+
+    @functools.cached_property
+    def h_max(self) -> float:
+        """Highest ground [m]."""
+        return STEP * max(int(self.heights.max()), self.default)
+
+    @functools.cached_property
+    def tile_max(self) -> np.ndarray:
+        """uint8 ``[ceil(n_y / TILE), ceil(n_x / TILE)]``: the highest code within one tile
+        (``TILE`` cells) of each tile, its eight neighbours included: every cell within a tile's
+        width of a point of tile ``(J, I)`` is at most ``tile_max[J, I]`` (the fast caster's
+        skip test)."""
+        n_y, n_x = self.heights.shape
+        t_y, t_x = -(-n_y // TILE), -(-n_x // TILE)
+        pad = np.zeros((t_y * TILE, t_x * TILE), np.uint8)
+        pad[:n_y, :n_x] = self.heights
+        tiles = pad.reshape(t_y, TILE, t_x, TILE).max(axis=(1, 3))
+        return cv2.dilate(tiles, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+
+    @staticmethod
+    def flat(materials: MaterialRaster) -> GroundRaster:
+        """Height 0 everywhere (one cell: lookups outside it return the default, 0)."""
+        return GroundRaster(np.zeros((1, 1), np.uint8), materials.x0, materials.y0, 1.0, 0)
+
+    @staticmethod
+    def from_materials(materials: MaterialRaster, config: GroundConfig, seed: int) -> GroundRaster:
+        """The relief of the map whose ground materials are ``materials`` (see the module)."""
+        curb, camber = config.draw(seed)
+        if config.flat or (curb == 0 and camber == 0):
+            return GroundRaster.flat(materials)
+        codes = materials.codes
+        road = (codes == material_index("asphalt")) | (codes == material_index("lane_paint"))
+        sidewalk = codes == material_index("concrete")
+        n_y, n_x = codes.shape
+        # The smooth parts (camber, verges) from distances on a grid COARSE times coarser,
+        # interpolated back (their slopes are a few percent: a coarse cell's error is a few
+        # millimetres); the curbs from the full-resolution masks.
+        f = _COARSE
+        size = (max(1, -(-n_x // f)), max(1, -(-n_y // f)))
+        coarse_cell = materials.cell * f
+        road_c = cv2.resize(road.view(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
+        walk_c = cv2.resize(sidewalk.view(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
+        d_edge = cv2.distanceTransform(road_c.astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
+        d_side = cv2.distanceTransform((~walk_c).astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
+        camber_c = np.minimum(d_edge, config.crown_cap) * (camber / STEP)
+        verge_c = np.clip(1.0 - d_side / config.verge, 0.0, 1.0) * (curb / STEP)
+        up = cv2.INTER_LINEAR
+        heights = cv2.resize(np.round(camber_c).astype(np.uint8), (n_x, n_y), interpolation=up)
+        verge = cv2.resize(np.round(verge_c).astype(np.uint8), (n_x, n_y), interpolation=up)
+        np.copyto(heights, verge, where=~road)
+        heights[sidewalk] = np.uint8(round(curb / STEP))
+        heights.setflags(write=False)
+        return GroundRaster(
+            heights, materials.x0, materials.y0, materials.cell, 0, float(curb), float(camber)
+        )
+
+    def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Ground height [m] at world points (any shape), float64."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        i = np.floor((x - self.x0) / self.cell)
+        j = np.floor((y - self.y0) / self.cell)
+        n_y, n_x = self.heights.shape
+        inside = (i >= 0) & (i < n_x) & (j >= 0) & (j < n_y)
+        ii = np.where(inside, i, 0).astype(np.int64)
+        jj = np.where(inside, j, 0).astype(np.int64)
+        code = np.where(inside, self.heights[jj, ii], self.default)
+        return STEP * code.astype(np.float64)
+
+
+def curb_lines(scene_map: MapLayers, tolerance: float = 0.05) -> shapely.Geometry:
+    """The curbs of a map as lines: the parts of the sidewalks' outlines along the drivable
+    surface (within ``tolerance`` metres of it), world frame. Empty without sidewalks."""
+    sidewalks = scene_map.layers.get("sidewalks")
+    drivable = scene_map.layers.get("drivable")
+    if sidewalks is None or drivable is None or sidewalks.is_empty or drivable.is_empty:
+        return shapely.MultiLineString()
+    edges = shapely.boundary(sidewalks)
+    near = shapely.buffer(shapely.boundary(drivable), tolerance)
+    curbs = shapely.intersection(edges, near)
+    lines = [
+        g
+        for g in shapely.get_parts(curbs)
+        if shapely.get_type_id(g) in (1, 2) and g.length > tolerance
+    ]
+    return (
+        shapely.line_merge(shapely.MultiLineString(lines)) if lines else shapely.MultiLineString()
+    )
