@@ -43,13 +43,15 @@ def _share_the_cores() -> None:
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     if workers <= 1:
         return
-    share = str(max(1, (os.cpu_count() or 1) // workers))
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, share)
-    torch.set_num_threads(int(share))
-    import numba  # already imported (the LiDAR), so its pool is sized at runtime
+    share = max(1, (os.cpu_count() or 1) // workers)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # the processes tests start
+        os.environ.setdefault(var, str(share))
+    torch.set_num_threads(share)
+    # numba's pool is already launched (the LiDAR is imported): it is sized at runtime, for
+    # this thread. (NUMBA_NUM_THREADS must not change after launch: numba refuses it.)
+    import numba
 
-    numba.set_num_threads(min(int(share), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(share, numba.config.NUMBA_NUM_THREADS))
 
 
 _share_the_cores()
