@@ -39,7 +39,8 @@ LidarFn = Callable[[int], tuple[np.ndarray, np.ndarray]]
 def _share_the_cores() -> None:
     """Under xdist, give each worker (and the processes it starts) its share of the cores:
     with torch's default of one thread per core, ``-n 2`` on 2 cores runs 4 spinning threads
-    (and numba as many) and the learner's tests slow down several times."""
+    and the learner's tests slow down several times. (numba's pool is left alone: sizing it
+    per worker made numba refuse its own configuration in later tests.)"""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     if workers <= 1:
         return
@@ -47,11 +48,6 @@ def _share_the_cores() -> None:
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # the processes tests start
         os.environ.setdefault(var, str(share))
     torch.set_num_threads(share)
-    # numba's pool is already launched (the LiDAR is imported): it is sized at runtime, for
-    # this thread. (NUMBA_NUM_THREADS must not change after launch: numba refuses it.)
-    import numba
-
-    numba.set_num_threads(min(share, numba.config.NUMBA_NUM_THREADS))
 
 
 _share_the_cores()
