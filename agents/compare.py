@@ -64,6 +64,7 @@ from agents.evaluate import (
     write_json_atomic,
     write_prediction_replay,
 )
+from agents.frozen import FirstStageCache, FirstStageStore
 from agents.pooling import (
     Records,
     load_records,
@@ -73,7 +74,14 @@ from agents.pooling import (
     seed_table,
 )
 from agents.report import markdown
-from agents.train import CachedDataset, load_checkpoint, open_dataset, train
+from agents.train import (
+    CachedDataset,
+    build_model,
+    init_weights,
+    load_checkpoint,
+    open_dataset,
+    train,
+)
 from scenegym import cli_support
 from scenegym.dataset import read_manifest
 from scenegym.dataset.manifest import scene_seed
@@ -134,6 +142,11 @@ class CompareConfig:
     """Evaluate on at most this many samples per split; 0 = all (quick: 4)."""
     resamples: int = 1000
     """Bootstrap resamples of the test scenes for the ratio intervals."""
+    freeze_first_stage: bool = True
+    """Every model trains its second stage alone on its seed's pretrained backbone and detector
+    (frozen; their outputs computed once per seed and shared): the models of a seed see the
+    same features and detections, and a step costs the RoI head alone. False fine-tunes the
+    whole network per model."""
     oracle: bool = True
     """Also run every model's second stage on the ground-truth boxes (the oracle-RoI table)."""
     device: str = "cpu"
@@ -234,6 +247,10 @@ class _Runner:
             map_channels=0,
         )
         self.trained = 0
+        self._cache: FirstStageCache | None = None
+        self._cache_key: str | None = None
+        self._store: FirstStageStore | None = None
+        self._store_key: tuple[str, str] | None = None
         self.train_seconds: dict[str, float] = {}  # per run, as measured when it was trained
         self.eval_seconds: dict[str, float] = {}
 
@@ -260,12 +277,39 @@ class _Runner:
             bf16=self.cfg.bf16,
             ckpt_every=max(steps // 2, 1),
             model=self.model,
+            freeze_first_stage=self.cfg.freeze_first_stage and init is not None,
         )
 
     def _tag(self) -> str:
         return f"b{self.batch_size}_r{self.cfg.stride}_v{self.n_val}" + (
             "_quick" if self.cfg.quick else ""
         )
+
+    def first_stage_store(self, tcfg: TrainConfig, split: str) -> FirstStageStore | None:
+        """The shared first-stage outputs of a split for the frozen first stage of ``tcfg``
+        (its evaluations of every model of a seed compute it once); the latest is kept."""
+        if not tcfg.freeze_first_stage or tcfg.init is None:
+            return None
+        key = (tcfg.init, split)
+        if self._store_key != key:
+            self._store = None
+            self._store = FirstStageStore()
+            self._store_key = key
+        return self._store
+
+    def first_stage_cache(self, tcfg: TrainConfig) -> FirstStageCache | None:
+        """The first-stage outputs of the training set for ``tcfg.init``'s weights, computed
+        once per pretraining and shared by its runs (the latest one is kept)."""
+        if not tcfg.freeze_first_stage or tcfg.init is None:
+            return None
+        if self._cache_key != tcfg.init:
+            self._cache = None  # free the previous seed's first
+            device = torch.device(self.cfg.device)
+            model = build_model(tcfg.model, tcfg.loss_config, device, tcfg.channels_last)
+            init_weights(model, tcfg.init, tcfg.model, device, first_stage=True)
+            self._cache = FirstStageCache(model, self.train_set, device, progress=False)
+            self._cache_key = tcfg.init
+        return self._cache
 
     def pretrain_config(self, seed: int) -> TrainConfig | None:
         if self.pretrain_steps == 0:
@@ -281,7 +325,7 @@ class _Runner:
         init = None if pre is None else str(Path(pre.out) / "checkpoint.pt")
         name = (
             f"{kind}_t{truncation}_l{lam_s}_s{seed}_n{self.steps}_p{self.pretrain_steps}_"
-            f"{self._tag()}"
+            f"{self._tag()}" + ("_frozen" if self.cfg.freeze_first_stage and init else "")
         )
         loss = LossConfig(kind=kind, truncation=truncation, lam=lam)  # type: ignore[arg-type]
         return self._base_config(name, loss, seed, self.steps, init)
@@ -295,7 +339,10 @@ class _Runner:
             if tcfg.init:
                 self.pretrain(tcfg.seed)
             summary = train(
-                dataclasses.replace(tcfg, resume=True), dataset=self.train_set, progress=False
+                dataclasses.replace(tcfg, resume=True),
+                dataset=self.train_set,
+                progress=False,
+                first_stage_cache=self.first_stage_cache(tcfg),
             )
             self.trained += 1
             write_json_atomic(summary_path, summary)
@@ -337,6 +384,7 @@ class _Runner:
             progress=False,
             oracle=self.cfg.oracle and split != "val",
             records=records_path,
+            first_stage=self.first_stage_store(tcfg, split),
         )
         result.update(kind=kind, truncation=truncation, lam=lam, seed=seed, split=split)
         write_json_atomic(result_path, result)
@@ -453,8 +501,12 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     models = _model_runs(cfg, chosen)
     per_seed: dict[str, list[dict[str, Any]]] = {}
     records: dict[str, list[Records]] = {}
+    runs: dict[str, dict[int, dict[str, Any]]] = {name: {} for name in models}
+    for s in seeds:  # seed by seed: a seed's models share its first stage
+        for name, (kind, trunc, lam) in models.items():
+            runs[name][s] = runner.run(kind, trunc, lam, s, "test")
     for name, (kind, trunc, lam) in models.items():
-        per_seed[name] = [runner.run(kind, trunc, lam, s, "test") for s in seeds]
+        per_seed[name] = [runs[name][s] for s in seeds]
         records[name] = [runner.records(kind, trunc, lam, s) for s in seeds]
 
     results = _results(cfg, runner, command, models, per_seed, records)

@@ -22,6 +22,7 @@ from scenegym.scene import CLASS_GROUPS
 
 __all__ = [
     "ARCHITECTURE_FIELDS",
+    "FIRST_STAGE_FIELDS",
     "DEFAULT_LAMBDA",
     "DEVICES",
     "LOSS_KINDS",
@@ -169,6 +170,19 @@ class ModelConfig:
     the second stage reads at the RoI centre and refines (False: the second stage alone)."""
     motion_weight: float = 1.0
     """Weight of the first-stage trajectory loss."""
+    history_roi: bool = False
+    """The second stage also reads the actor's own LiDAR history at the grid's resolution: each
+    sweep's occupancy (any height) sampled in a rotated window around the RoI (history_front /
+    history_back / history_half_width at history_samples), so it sees how far the points moved
+    between sweeps (the FPN features at the output stride blur that)."""
+    history_samples: tuple[int, int] = (32, 12)
+    """Samples of the history window along and across the heading."""
+    history_front: float = 4.0
+    """History window extent ahead of the actor centre [m]."""
+    history_back: float = 9.0
+    """History window extent behind the actor centre [m] (where its past sweeps are)."""
+    history_half_width: float = 2.4
+    """History window half width [m]."""
     roi_detections: float = 0.5
     """Share of second-stage training RoIs taken from the model's own matched detections (the
     paper trains on detections); the rest are jittered ground-truth boxes."""
@@ -191,6 +205,13 @@ class ModelConfig:
         object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
         object.__setattr__(self, "roi_samples", tuple(int(r) for r in self.roi_samples))
+        object.__setattr__(self, "history_samples", tuple(int(r) for r in self.history_samples))
+        if len(self.history_samples) != 2 or min(self.history_samples) < 4:
+            raise ValueError(
+                f"ModelConfig.history_samples must be 2 ints >= 4, got {self.history_samples}"
+            )
+        for name in ("history_front", "history_back", "history_half_width"):
+            _positive("ModelConfig", name, getattr(self, name))
         if len(self.widths) != 3 or min(self.widths) < 1:
             raise ValueError(f"ModelConfig.widths must be 3 positive ints, got {self.widths}")
         if len(self.blocks) != 3 or min(self.blocks) < 0:
@@ -243,6 +264,21 @@ class ModelConfig:
         return self.lidar_channels + self.map_channels
 
 
+#: The ``ModelConfig`` fields of ``ARCHITECTURE_FIELDS`` that shape the first stage (backbone
+#: and detection head): a frozen first stage (``TrainConfig.freeze_first_stage``) initialises
+#: from a checkpoint when these agree, whatever its second stage.
+FIRST_STAGE_FIELDS: tuple[str, ...] = (
+    "preset",
+    "classes",
+    "lidar_channels",
+    "map_channels",
+    "widths",
+    "blocks",
+    "fpn_channels",
+    "output_stride",
+    "first_stage_motion",
+)
+
 #: ``ModelConfig`` fields that shape the network's weights: a checkpoint initialises a model
 #: (``TrainConfig.init``) only when they agree; the others only change how it is trained or decoded.
 ARCHITECTURE_FIELDS: tuple[str, ...] = (
@@ -257,6 +293,8 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "roi_samples",
     "traj_hidden",
     "first_stage_motion",
+    "history_roi",
+    "history_samples",
 )
 
 
@@ -340,6 +378,10 @@ class TrainConfig:
     """DataLoader worker processes."""
     cache: bool = True
     """Keep featurized samples in memory after the first epoch (the BEV is recomputed otherwise)."""
+    freeze_first_stage: bool = False
+    """Train the second stage (the trajectory head) alone on the backbone and detection head of
+    --init, frozen: their outputs are computed once per sample and kept in memory, so a step
+    costs the RoI head alone, and every loss sees the same features and detections."""
     bf16: bool = False
     """bf16 autocast (CPU with AMX, or CUDA)."""
     channels_last: bool = True
@@ -376,6 +418,11 @@ class TrainConfig:
         _positive("TrainConfig", "lr", self.lr)
         if self.weight_decay < 0 or self.grad_clip < 0:
             raise ValueError("TrainConfig.weight_decay and grad_clip must be >= 0")
+        if self.freeze_first_stage and not self.init:
+            raise ValueError(
+                "TrainConfig.freeze_first_stage needs TrainConfig.init (--init): the checkpoint "
+                "whose backbone and detection head are kept"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (``config.json``, checkpoints): ``dataclasses.asdict`` with the loss

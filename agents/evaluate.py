@@ -154,6 +154,7 @@ def evaluate_model(
     progress: bool = True,
     oracle: bool = True,
     records: str | os.PathLike[str] | None = None,
+    first_stage: Any = None,
 ) -> dict[str, Any]:
     """Run the model over a dataset and compute the metrics (:class:`scenegym.evaluation.Evaluator`).
 
@@ -168,6 +169,8 @@ def evaluate_model(
             inputs and its predictions against the ground truth (:class:`PredictionReplay`).
         oracle: also run the second stage from the ground-truth boxes (the ``oracle`` metrics).
         records: write the per-actor metric terms (``Evaluator.records``) to this ``.npz``.
+        first_stage: an ``agents.frozen.FirstStageStore`` shared by models with the same frozen
+            first stage (it is computed once per sample for all of them).
 
     Returns:
         ``EvaluationResult.as_dict()`` plus ``samples`` and ``seconds``.
@@ -197,7 +200,10 @@ def evaluate_model(
     for batch in progress_bar(loader, desc="evaluate", disable=not progress):
         inputs = {k: v.to(device) for k, v in batch.items()}
         if hasattr(model, "infer"):
-            dets, oracle_traj = model.infer(inputs, oracle=oracle)
+            if first_stage is not None:
+                dets, oracle_traj = model.infer(inputs, oracle=oracle, first_stage=first_stage)
+            else:
+                dets, oracle_traj = model.infer(inputs, oracle=oracle)
         else:  # any module that returns Detections per sample
             dets, oracle_traj = model(inputs), None
         for i, det in enumerate(dets):

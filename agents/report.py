@@ -97,7 +97,14 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
             "samples): no --test-data was given, so the tables are not on held-out data."
         ),
         f"- Training: per seed a vanilla pretraining of {runner.pretrain_steps} steps shared by "
-        f"every loss, then {runner.steps} steps per model; batch {runner.batch_size}; "
+        f"every loss, then {runner.steps} steps per model"
+        + (
+            " of the second stage alone on the pretraining's frozen backbone and detector "
+            "(every model of a seed has the same detections)"
+            if cfg.freeze_first_stage and runner.pretrain_steps
+            else " of the whole network"
+        )
+        + f"; batch {runner.batch_size}; "
         f"{cfg.seeds} seeds; model {dataclasses.asdict(runner.model)}.",
         f"- Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs visible, torch {torch.__version__} with {torch.get_num_threads()} "

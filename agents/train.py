@@ -41,11 +41,13 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from agents.config import (
     ARCHITECTURE_FIELDS,
+    FIRST_STAGE_FIELDS,
     LossConfig,
     ModelConfig,
     TrainConfig,
     resume_mismatch,
 )
+from agents.frozen import FirstStageCache, SecondStageView, freeze_first_stage
 from agents.model import MultiXNet
 from scenegym import cli_support
 from scenegym.dataset import SceneDataset
@@ -114,8 +116,24 @@ def open_dataset(
     return ds
 
 
+class _Bits:
+    """A binary tensor stored as packed bits (``np.packbits``): 1/8 of a uint8 copy."""
+
+    __slots__ = ("bits", "shape")
+
+    def __init__(self, t: torch.Tensor) -> None:
+        self.shape = tuple(t.shape)
+        self.bits = np.packbits(t.numpy().astype(bool, copy=False).reshape(-1))
+
+    def float(self) -> torch.Tensor:
+        n = int(np.prod(self.shape))
+        flat = np.unpackbits(self.bits, count=n).astype(np.float32)
+        return torch.from_numpy(flat.reshape(self.shape))
+
+
 class CachedDataset(Dataset):
-    """Keeps samples in memory after their first read; binary rasters are stored as uint8.
+    """Keeps samples in memory after their first read; binary rasters are stored as packed
+    bits (a cpu-preset sample takes about 0.3 MB).
 
     :meth:`fill` reads every sample once in index order: a ``SceneDataset`` keeps only a few
     decoded scenes, so reading in a shuffled order would decode a scene for almost every sample.
@@ -123,17 +141,17 @@ class CachedDataset(Dataset):
 
     def __init__(self, base: Dataset) -> None:
         self.base = base
-        self.cache: dict[int, dict[str, torch.Tensor]] = {}
+        self.cache: dict[int, dict[str, Any]] = {}
 
     def __len__(self) -> int:
         return len(self.base)  # type: ignore[arg-type]
 
-    def _load(self, index: int) -> dict[str, torch.Tensor]:
+    def _load(self, index: int) -> dict[str, Any]:
         item = self.cache.get(index)
         if item is None:
             sample = self.base[index]
             item = {
-                k: (v.to(torch.uint8) if k in _BINARY_KEYS and _is_binary(v) else v)
+                k: (_Bits(v) if k in _BINARY_KEYS and _is_binary(v) else v)
                 for k, v in sample.items()
             }
             self.cache[index] = item
@@ -317,8 +335,19 @@ def load_checkpoint(
     return state
 
 
-def init_weights(model: MultiXNet, path: str, model_cfg: ModelConfig, device: torch.device) -> int:
+def init_weights(
+    model: MultiXNet,
+    path: str,
+    model_cfg: ModelConfig,
+    device: torch.device,
+    first_stage: bool = False,
+) -> int:
     """Load the weights of checkpoint ``path`` into ``model`` (``TrainConfig.init``).
+
+    With ``first_stage`` (a frozen first stage) only the first stage's architecture must match
+    (``FIRST_STAGE_FIELDS``): its weights are loaded, and the second stage's too where its
+    architecture matches as well; otherwise the second stage keeps its fresh initialisation
+    (a new trajectory head on a pretrained detector).
 
     Returns:
         The step the checkpoint was written at.
@@ -330,6 +359,12 @@ def init_weights(model: MultiXNet, path: str, model_cfg: ModelConfig, device: to
     state = load_checkpoint(path, map_location=device)
     saved = config_from_dict(state["config"]).model
     differ = [k for k in ARCHITECTURE_FIELDS if getattr(saved, k) != getattr(model_cfg, k)]
+    if first_stage and differ and not set(differ) & set(FIRST_STAGE_FIELDS):
+        weights = {
+            k: v for k, v in state["model"].items() if k.startswith(("backbone.", "det_head."))
+        }
+        model.load_state_dict(weights, strict=False)
+        return int(state["step"])
     if differ:
         raise ValueError(f"--init {path!r} was trained with a different model: {differ}")
     model.load_state_dict(state["model"])
@@ -444,6 +479,7 @@ def train(
     callback: Callable[[int, dict[str, float]], None] | None = None,
     progress: bool = True,
     dataset: Any = None,
+    first_stage_cache: FirstStageCache | None = None,
 ) -> dict[str, Any]:
     """Run one training job.
 
@@ -454,6 +490,9 @@ def train(
         progress: show a progress bar (rank 0).
         dataset: use this dataset instead of opening ``cfg.data`` (``compare`` shares one
             in-memory copy between runs).
+        first_stage_cache: with ``cfg.freeze_first_stage``, the first-stage outputs of
+            ``dataset`` for ``cfg.init``'s weights (``compare`` shares one between the runs of
+            a pretraining); computed here when None.
 
     Returns:
         ``{"out": dir, "step": final step, "last": last logged terms, "seconds": wall time,
@@ -500,13 +539,18 @@ def train(
     model_cfg = _resolve_model_config(cfg, dataset[0])
     cfg = dataclasses.replace(cfg, model=model_cfg)
     model = build_model(model_cfg, cfg.loss_config, device, cfg.channels_last)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    trainable = list(model.parameters())
+    if cfg.freeze_first_stage:
+        if distributed:
+            raise ValueError("TrainConfig.freeze_first_stage runs in one process (no DDP)")
+        trainable = freeze_first_stage(model)
+    optimizer = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _lr_lambda(cfg))
 
     start = 0
     resuming = cfg.resume and ckpt_path.exists()
     if cfg.init and not resuming:
-        init_weights(model, cfg.init, model_cfg, device)
+        init_weights(model, cfg.init, model_cfg, device, first_stage=cfg.freeze_first_stage)
     if resuming:
         state = load_checkpoint(ckpt_path, map_location=device)
         saved = config_from_dict(state["config"])
@@ -525,6 +569,12 @@ def train(
     if rank == 0:
         _write_text_atomic(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
 
+    cache = None
+    if cfg.freeze_first_stage:
+        cache = first_stage_cache
+        if cache is None or len(cache) != len(dataset):
+            cache = FirstStageCache(model, dataset, device, progress and rank == 0)
+        dataset = SecondStageView(dataset, lidar=model_cfg.history_roi)
     train_model: torch.nn.Module = model
     if distributed:
         train_model = torch.nn.parallel.DistributedDataParallel(
@@ -547,6 +597,8 @@ def train(
         scalars = ScalarLogger(cfg.rrd)
 
     model.train()
+    if cfg.freeze_first_stage:
+        freeze_first_stage(model)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
     bar = progress_bar(
         total=cfg.steps,
@@ -562,7 +614,12 @@ def train(
         for batch in loader:
             batch = _to_device(batch, device)
             with autocast:
-                terms = train_model(batch)
+                if cache is not None:
+                    feats, motion, dets = cache.gather(batch["index"].tolist(), device)
+                    dets_or_none = dets if model.config.roi_detections > 0 else None
+                    terms = model.second_stage_losses(batch, feats, motion, dets_or_none)
+                else:
+                    terms = train_model(batch)
             terms = {k: v.float() for k, v in terms.items()}
             for name, value in terms.items():
                 if not torch.isfinite(value):

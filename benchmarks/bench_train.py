@@ -7,7 +7,9 @@ with a realistic number of actors. Prints a table; with ``--json`` the last
 line is one JSON object with seconds per step and ratios against the baseline. Also reports the
 minutes one default training (``TrainConfig().steps``) takes at the measured rate, and the cost
 of the model's parts: the first-stage trajectory (MultiXNet's stage one, refined by the second)
-and second-stage RoIs from the model's own detections, each switched off in a variant.
+and second-stage RoIs from the model's own detections, each switched off in a variant; and the
+step of the second stage alone on a frozen first stage (``TrainConfig.freeze_first_stage``),
+with and without the history RoI.
 
 ``--recall DATA`` also measures the time to 0.8 recall: it trains the default model on DATA's
 train split and evaluates the validation split every ``--recall-every`` steps until the model
@@ -94,6 +96,40 @@ def time_steps(
     step()
     if device == "cuda":
         torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    if device == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - t0) / steps
+
+
+def time_second_stage(
+    batch: dict, kind: str, steps: int, device: str, model_cfg: ModelConfig | None = None
+) -> float:
+    """Mean seconds per step of the second stage alone on a frozen first stage (its outputs
+    computed once, as ``agents.frozen.FirstStageCache`` keeps them): what a
+    ``freeze_first_stage`` run (``agents compare``'s default) costs per step."""
+    from agents.frozen import freeze_first_stage
+
+    torch.manual_seed(0)
+    model = MultiXNet(model_cfg or ModelConfig(), LossConfig(kind=kind)).to(device)  # type: ignore[arg-type]
+    model.train()
+    opt = torch.optim.AdamW(freeze_first_stage(model), lr=1e-3)
+    batch = {k: v.to(device) for k, v in batch.items()}
+    with torch.no_grad():
+        feats, logits, codes, motion = model.first_stage(batch)
+        dets = model.decode(logits, codes)
+    head_batch = {k: v for k, v in batch.items() if k not in ("map",)}
+
+    def step() -> None:
+        terms = model.second_stage_losses(head_batch, feats, motion, dets)
+        total = torch.stack([v.float() for v in terms.values()]).sum()
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+
+    step()
     t0 = time.perf_counter()
     for _ in range(steps):
         step()
@@ -189,6 +225,12 @@ def main() -> None:
     for name, mcfg in parts:
         sec = time_steps(batch, "ellipse", "1", True, False, args.steps, args.device, mcfg)
         rows.append((name, sec))
+    for name, kind, mcfg in (
+        ("second stage alone (frozen first stage), vanilla", "vanilla", None),
+        ("second stage alone (frozen first stage), ellipse", "ellipse", None),
+        ("second stage alone + history RoI, ellipse", "ellipse", ModelConfig(history_roi=True)),
+    ):
+        rows.append((name, time_second_stage(batch, kind, args.steps, args.device, mcfg)))
     base = rows[0][1]
     default_steps = TrainConfig().steps
     print(

@@ -12,6 +12,7 @@ import torch
 from rerun.chunk import RrdReader
 
 from agents.evaluate import evaluate_model, format_table, main
+from agents.model import MultiXNet
 from agents.train import main as train_main
 from agents.train import open_dataset
 from scenegym.presets import get_preset
@@ -209,3 +210,34 @@ def test_prediction_replay_carries_the_scene(data_dir, tmp_path):
     first = labels[0][0]
     assert "#" in first and first.split()[0] in ("car", "suv", "truck", "bus"), first
     assert first.endswith(" 1.00"), first
+
+
+def test_shared_first_stage_gives_each_models_own_evaluation(data_dir, tiny_model):
+    """``FirstStageStore``: two models with one frozen first stage and different heads,
+    evaluated through one store, get exactly the results of their own evaluations (the store
+    computes the first stage once); a model with another first stage is refused."""
+    from agents.frozen import FirstStageStore
+
+    ds = open_dataset(data_dir, "all", stride=10)
+    torch.manual_seed(0)
+    a = MultiXNet(tiny_model)
+    b = MultiXNet(tiny_model)
+    b.backbone.load_state_dict(a.backbone.state_dict())
+    b.det_head.load_state_dict(a.det_head.state_dict())
+    a.det_head.cls.weight.data.zero_()  # detect everywhere: the second stages matter
+    a.det_head.cls.bias.data.fill_(2.0)
+    b.det_head.load_state_dict(a.det_head.state_dict())
+    store = FirstStageStore()
+    shared = [evaluate_model(m, ds, progress=False, first_stage=store) for m in (a, b)]
+    assert len(store) == len(ds)
+    own = [evaluate_model(m, ds, progress=False) for m in (a, b)]
+    for s, o in zip(shared, own):
+        s.pop("seconds"), o.pop("seconds")
+        assert json.dumps(s, sort_keys=True, default=str) == json.dumps(
+            o, sort_keys=True, default=str
+        )
+    assert shared[0]["num_detections"] > 0
+    assert shared[0]["oracle"]["l2_avg"] != shared[1]["oracle"]["l2_avg"]  # other heads
+    c = MultiXNet(tiny_model)
+    with pytest.raises(ValueError, match="FirstStageStore"):
+        evaluate_model(c, ds, progress=False, first_stage=store)

@@ -331,3 +331,52 @@ def test_multiclass_model_labels_and_background(tiny_model, synthetic_batch):
             ) < len(CLASS_GROUPS)
     with pytest.raises(ValueError, match="classes"):
         ModelConfig(classes=("vehicle", "truck"))
+
+
+def test_history_roi_reads_the_actors_own_past_sweeps(tiny_model, synthetic_batch):
+    """``history_roi``: the window of sweep t sees a point where it lies in the actor frame
+    (a point 4 m behind a car heading +y, in sweep 2 only); the model trains (every parameter
+    gets a gradient) and evaluates with it, and the trajectories depend on the history."""
+    from agents.model.history import history_occupancy, history_roi
+    from scenegym.presets import get_preset
+
+    pr = get_preset("cpu")
+    g = pr.grid
+    v, th = pr.n_z, pr.t_history
+    lidar = torch.zeros(1, v * th, *g.shape)
+    x, y = 10.2, -3.8  # a cell centre 4 m behind an actor at (10.2, 0.2) heading +y
+    i, j = int((x - g.x_min) / g.cell), int((y - g.y_min) / g.cell)
+    lidar[0, 2 * v + 1, i, j] = 1.0  # sweep 2, height bin 1
+    occ = history_occupancy(lidar, th)
+    assert occ.shape == (1, th, *g.shape) and occ[0, 2, i, j] == 1 and occ.sum() == 1
+    roi = torch.tensor([[10.2, 0.2, 4.0, 2.0, math.pi / 2]])
+    # one sample per 0.4 m cell centre: u in [-7.8, 4.2], v in [-2.2, 2.2]
+    win = history_roi(occ, roi, torch.zeros(1, dtype=torch.long), g, (30, 11),
+                      front=4.2, back=7.8, half_width=2.2)  # fmt: skip
+    assert win.shape == (1, th, 30, 11)
+    assert win[0, [0, 1, 3, 4]].abs().max() == 0
+    hot = torch.nonzero(win[0, 2] > 0.5).tolist()
+    assert hot == [[9, 5]] and float(win[0, 2, 9, 5]) > 0.99  # u = -4 m, v = 0
+    assert float(win[0, 2].sum()) == pytest.approx(1.0, abs=1e-4)
+
+    cfg = dataclasses.replace(tiny_model, history_roi=True, history_samples=(8, 4))
+    torch.manual_seed(0)
+    model = MultiXNet(cfg, LossConfig(kind="ellipse")).train()
+    batch = synthetic_batch()
+    terms = model(batch)
+    sum(terms.values()).backward()
+    assert not [n for n, p in model.named_parameters() if p.grad is None]
+    assert any(n.startswith("history.") for n, _ in model.named_parameters())
+    model.eval()
+    rois = batch["gt_boxes"][0, :3].float()
+    idx = torch.zeros(3, dtype=torch.long)
+    with torch.no_grad():
+        feats, _, _, motion = model.first_stage(batch)
+        a = model.predict_trajectories(feats[:1], rois, idx, motion[:1], batch["lidar"][:1])
+        b = model.predict_trajectories(
+            feats[:1], rois, idx, motion[:1], torch.zeros_like(batch["lidar"][:1])
+        )
+        assert len(model(batch)) == batch["lidar"].shape[0]
+    assert not torch.allclose(a, b)
+    with pytest.raises(ValueError, match="history_roi"):
+        model.predict_trajectories(feats[:1], rois, idx, motion[:1])

@@ -365,3 +365,118 @@ def test_ddp_two_gloo_processes(tiny_model_args, repo_root, tmp_path, data_dir):
     assert state["step"] == 3
     lines = (out / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 3  # rank 0 alone writes
+
+
+def test_frozen_first_stage_trains_the_head_alone(make_cfg, synthetic_batch, tmp_path):
+    """``freeze_first_stage``: backbone and detection head (BN statistics included) end exactly
+    as --init left them, the trajectory head moves; the cached step's loss equals the full
+    model's second-stage loss on the same batch; kill-and-resume is exact; no --init is an
+    error naming the field."""
+    from agents.frozen import FirstStageCache, SecondStageView
+    from agents.train import build_model
+
+    data = SyntheticSamples(synthetic_batch, 4)
+    pre = tmp_path / "pre"
+    train(make_cfg(pre, loss_config=LossConfig(kind="vanilla")), dataset=data, progress=False)
+    ckpt = str(pre / "checkpoint.pt")
+    cfg = make_cfg(tmp_path / "ft", init=ckpt, freeze_first_stage=True, lr=1e-2)
+    train(cfg, dataset=data, progress=False)
+    a = load_checkpoint(pre / "checkpoint.pt")["model"]
+    b = load_checkpoint(tmp_path / "ft" / "checkpoint.pt")["model"]
+    frozen = [k for k in a if k.startswith(("backbone.", "det_head."))]
+    head = [k for k in a if k.startswith("traj_head.") and a[k].is_floating_point()]
+    assert frozen and head
+    assert all(torch.equal(a[k], b[k]) for k in frozen)
+    assert any(not torch.equal(a[k], b[k]) for k in head)
+
+    # The cached features give the loss the full forward gives (no RoI jitter, GT RoIs).
+    model_cfg = dataclasses.replace(cfg.model, roi_jitter_xy=0.0, roi_jitter_theta=0.0)
+    model_cfg = dataclasses.replace(model_cfg, roi_detections=0.0)
+    model = build_model(model_cfg, cfg.loss_config, torch.device("cpu"), False)
+    model.load_state_dict(b)
+    model.eval()
+    cache = FirstStageCache(model, data, torch.device("cpu"), progress=False)
+    view = SecondStageView(data)
+    batch = torch.utils.data.default_collate([view[0], view[1]])
+    assert "lidar" not in batch and batch["index"].tolist() == [0, 1]
+    feats, motion, _ = cache.gather([0, 1], torch.device("cpu"))
+    cached = model.second_stage_losses(batch, feats, motion, None)
+    full_batch = torch.utils.data.default_collate([data[0], data[1]])
+    with torch.no_grad():
+        f, _, _, m = model.first_stage(full_batch)
+    direct = model.second_stage_losses(full_batch, f, m, None)
+    assert set(cached) == set(direct)
+    for k in cached:  # float16 storage of the features
+        assert torch.allclose(cached[k], direct[k], rtol=2e-2, atol=1e-3), k
+
+    with pytest.raises(Killed):
+        train(
+            make_cfg(tmp_path / "k", init=ckpt, freeze_first_stage=True, lr=1e-2),
+            dataset=data,
+            progress=False,
+            callback=_kill_at_3,
+        )
+    resumed = train(
+        make_cfg(tmp_path / "k", init=ckpt, freeze_first_stage=True, lr=1e-2, resume=True),
+        dataset=data,
+        progress=False,
+    )
+    straight = json.loads((tmp_path / "ft" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert resumed["last"]["total"] == straight["total"]
+    with pytest.raises(ValueError, match="freeze_first_stage needs TrainConfig.init"):
+        make_cfg(tmp_path / "bad", freeze_first_stage=True)
+
+
+def test_cached_dataset_returns_the_samples_it_packs(synthetic_batch):
+    """CachedDataset keeps binary rasters as packed bits and gives back exactly the float
+    samples of the dataset it wraps (non-binary values too)."""
+    from agents.train import CachedDataset, _Bits
+
+    data = SyntheticSamples(synthetic_batch, 3)
+    data.items[1]["map"] = data.items[1]["map"] * 0.5  # not binary: kept as it is
+    cached = CachedDataset(data).fill(progress=False)
+    assert isinstance(cached.cache[0]["lidar"], _Bits)
+    assert not isinstance(cached.cache[1]["map"], _Bits)
+    for i in range(3):
+        a, b = data[i], cached[i]
+        assert set(a) == set(b)
+        for k in a:
+            assert b[k].dtype == (
+                torch.float32 if k in ("lidar", "map", "drivable") else a[k].dtype
+            )
+            assert torch.equal(a[k].to(b[k].dtype), b[k]), (i, k)
+    assert cached.cache[0]["lidar"].bits.nbytes * 8 >= data[0]["lidar"].numel()
+
+
+def test_frozen_first_stage_takes_a_new_head_on_a_pretrained_detector(
+    make_cfg, synthetic_batch, tmp_path
+):
+    """A frozen first stage initialises from a checkpoint whose second stage differs (a new
+    trajectory head on a pretrained detector): the first stage is the checkpoint's; without
+    freezing, or with another first stage, the init is refused naming the fields."""
+    data = SyntheticSamples(synthetic_batch, 2)
+    pre = tmp_path / "pre"
+    train(
+        make_cfg(pre, steps=2, loss_config=LossConfig(kind="vanilla")), dataset=data, progress=False
+    )
+    ckpt = str(pre / "checkpoint.pt")
+    base = make_cfg(tmp_path / "x").model
+    head = dataclasses.replace(base, history_roi=True, history_samples=(8, 4))
+    train(
+        make_cfg(tmp_path / "new", steps=2, init=ckpt, freeze_first_stage=True, model=head),
+        dataset=data,
+        progress=False,
+    )
+    a = load_checkpoint(pre / "checkpoint.pt")["model"]
+    b = load_checkpoint(tmp_path / "new" / "checkpoint.pt")["model"]
+    assert any(k.startswith("history.") for k in b)
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith(("backbone.", "det_head.")))
+    with pytest.raises(ValueError, match="history_roi"):
+        train(make_cfg(tmp_path / "bad", init=ckpt, model=head), dataset=data, progress=False)
+    other = dataclasses.replace(head, fpn_channels=base.fpn_channels + 1)
+    with pytest.raises(ValueError, match="fpn_channels"):
+        train(
+            make_cfg(tmp_path / "bad2", init=ckpt, freeze_first_stage=True, model=other),
+            dataset=data,
+            progress=False,
+        )

@@ -8,6 +8,8 @@ loss terms whose sum is the training loss. Eval mode: ``model(batch)`` returns o
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 from torch import nn
@@ -17,6 +19,7 @@ from agents.losses import detection_terms, trajectory_terms
 from agents.losses.regression import vanilla
 from agents.model.backbone import BEVBackbone
 from agents.model.detection import DetectionHead, build_targets, detect
+from agents.model.history import HistoryEncoder, history_occupancy, history_roi
 from agents.model.roi import point_features, rotated_roi_features
 from agents.model.trajectory import TrajectoryHead, actor_to_ego
 from scenegym.geometry import Grid
@@ -75,6 +78,10 @@ class MultiXNet(nn.Module):
             torch.tensor([CLASS_GROUPS.index(c) for c in config.classes]),
             persistent=False,
         )
+        self.t_history = preset.t_history
+        self.history: HistoryEncoder | None = None
+        if config.history_roi:
+            self.history = HistoryEncoder(self.t_history, config.history_samples)
         self.traj_head = TrajectoryHead(
             config.fpn_channels,
             config.roi_samples,
@@ -82,6 +89,7 @@ class MultiXNet(nn.Module):
             config.traj_hidden,
             config.traj_scale,
             prior=config.first_stage_motion,
+            extra=0 if self.history is None else self.history.out_features,
         )
 
     def _inputs(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -136,45 +144,90 @@ class MultiXNet(nn.Module):
         rois: torch.Tensor,
         batch_index: torch.Tensor,
         motion: torch.Tensor | None = None,
+        lidar: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Second stage: ``[K, T_f, 5]`` ego-frame waypoints for RoIs ``[K, 5]``.
 
         ``motion`` is the first-stage trajectory map ``(B, 3 T_f, H, W)``; read at each RoI
         centre it is the prior the second stage refines (required when the model has one).
+        ``lidar`` is the input occupancy ``(B, V * T_h, n_x, n_y)`` (required with
+        ``history_roi``).
         """
         roi_feats = self._roi_features(feats, rois, batch_index)
+        extra = None
+        if self.history is not None:
+            if lidar is None:
+                raise ValueError("this model reads the LiDAR history (history_roi): pass lidar")
+            c = self.config
+            windows = history_roi(
+                history_occupancy(lidar, self.t_history).to(roi_feats.dtype),
+                rois,
+                batch_index,
+                self.grid,
+                c.history_samples,
+                front=c.history_front,
+                back=c.history_back,
+                half_width=c.history_half_width,
+            )
+            extra = self.history(windows)
         prior = None
         if self.config.first_stage_motion:
             if motion is None:
                 raise ValueError("this model refines a first-stage trajectory: pass motion")
             at = point_features(motion, rois[:, :2].float(), batch_index, self.grid, self.stride)
             prior = self._local_motion(at)
-        local = self.traj_head(roi_feats, rois, prior)
+        local = self.traj_head(roi_feats, rois, prior, extra)
         return actor_to_ego(rois.float(), local)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | list[Detections]:
-        feats = self.backbone(self._inputs(batch))
-        logits, codes, motion = self.det_head(feats)
+        feats, logits, codes, motion = self.first_stage(batch)
         if self.training:
             return self._losses(batch, feats, logits, codes, motion)
-        return self._detect(feats, logits, codes, motion)
+        return self._detect(feats, logits, codes, motion, batch["lidar"])
+
+    def first_stage(
+        self, batch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Backbone and detection head: ``feats (B, C, H, W)``, objectness ``logits
+        (B, H, W, K)``, box ``codes (B, H, W, K, 6)`` and the first-stage trajectory map
+        ``motion (B, 3 T_f, H, W)`` (None without ``first_stage_motion``), ``H, W`` the grid
+        over ``output_stride``."""
+        feats = self.backbone(self._inputs(batch))
+        logits, codes, motion = self.det_head(feats)
+        return feats, logits, codes, motion
+
+    def decode(
+        self, logits: torch.Tensor, codes: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """First-stage outputs -> per-sample ``(scores [D], boxes [D, 5], labels [D])`` after
+        class-aware NMS (``labels`` index ``config.classes``)."""
+        return self._decode(logits.float(), codes.float())
 
     @torch.no_grad()
     def infer(
-        self, batch: dict[str, torch.Tensor], *, oracle: bool = False
+        self,
+        batch: dict[str, torch.Tensor],
+        *,
+        oracle: bool = False,
+        first_stage: Callable[..., tuple[torch.Tensor, ...]] | None = None,
     ) -> tuple[list[Detections], list[torch.Tensor] | None]:
         """Eval-mode detections, and with ``oracle`` the second stage run on the ground-truth
         boxes (``batch["gt_boxes"]`` where ``batch["gt_valid"]``): one ``[A_b, T_f, 5]`` per
-        sample, in slot order. One backbone pass serves both."""
-        feats = self.backbone(self._inputs(batch))
-        logits, codes, motion = self.det_head(feats)
-        dets = self._detect(feats, logits, codes, motion)
+        sample, in slot order. One backbone pass serves both. ``first_stage(model, batch)``
+        replaces :meth:`first_stage` (``agents.frozen.FirstStageStore``: models sharing a
+        frozen first stage)."""
+        if first_stage is None:
+            feats, logits, codes, motion = self.first_stage(batch)
+        else:
+            feats, logits, codes, motion = first_stage(self, batch)
+        dets = self._detect(feats, logits, codes, motion, batch["lidar"])
         if not oracle:
             return dets, None
         valid = batch["gt_valid"].bool()
         batch_index, actor = torch.nonzero(valid, as_tuple=True)
         rois = torch.nan_to_num(batch["gt_boxes"].float()[batch_index, actor])
-        traj = self.predict_trajectories(feats, rois, batch_index, motion).float()
+        traj = self.predict_trajectories(feats, rois, batch_index, motion, batch["lidar"])
+        traj = traj.float()
         counts = valid.sum(dim=1).tolist()
         return dets, list(torch.split(traj, counts))
 
@@ -212,6 +265,30 @@ class MultiXNet(nn.Module):
             detection["motion"] = c.motion_weight * self._motion_term(
                 motion, assigned, gt_boxes, gt_future, future_valid
             )
+        dets = None
+        if c.roi_detections > 0:
+            dets = self._decode(logits.detach(), codes.detach())
+        return {**detection, **self.second_stage_losses(batch, feats, motion, dets)}
+
+    def second_stage_losses(
+        self,
+        batch: dict[str, torch.Tensor],
+        feats: torch.Tensor,
+        motion: torch.Tensor | None,
+        dets: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None,
+    ) -> dict[str, torch.Tensor]:
+        """The trajectory terms of a batch, from first-stage outputs (:meth:`first_stage`) and
+        their decoded detections (:meth:`decode`; None: ground-truth RoIs only).
+
+        Batch keys: ``gt_boxes``, ``gt_valid``, ``gt_future``, ``gt_future_valid``,
+        ``gt_inside``, ``drivable`` (and ``gt_classes`` where present; ``lidar`` with
+        ``history_roi``).
+        """
+        c = self.config
+        gt_boxes = batch["gt_boxes"].float()
+        gt_valid = batch["gt_valid"].bool() & (self.labels_of(batch) >= 0)
+        gt_future = torch.nan_to_num(batch["gt_future"].float())
+        future_valid = batch["gt_future_valid"].bool()
 
         # Second stage on the ground-truth actors with a future: each one's RoI is the model's
         # own matched detection (with probability roi_detections, where one matches) or its
@@ -224,9 +301,11 @@ class MultiXNet(nn.Module):
             rois = rois.clone()
             rois[:, :2] += noise[:, :2] * c.roi_jitter_xy
             rois[:, 4] += noise[:, 2] * c.roi_jitter_theta
-        if c.roi_detections > 0 and rois.shape[0] > 0:
-            rois = self._detection_rois(logits, codes, gt_boxes, use, batch_index, actor, rois)
-        pred = self.predict_trajectories(feats, rois, batch_index, motion).float()
+        if c.roi_detections > 0 and dets is not None and rois.shape[0] > 0:
+            rois = self._detection_rois(dets, gt_boxes, use, batch_index, actor, rois)
+        pred = self.predict_trajectories(
+            feats, rois, batch_index, motion, batch.get("lidar")
+        ).float()
         with torch.autocast(pred.device.type, enabled=False):  # the losses run in float32
             terms = trajectory_terms(
                 pred,
@@ -238,7 +317,7 @@ class MultiXNet(nn.Module):
                 self.grid,
                 self.loss_config,
             )
-        return {**detection, **terms}
+        return terms
 
     def labels_of(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """int64 ``[B, A]``: the model's class of each ground-truth slot (``batch["gt_classes"]``,
@@ -295,8 +374,7 @@ class MultiXNet(nn.Module):
     @torch.no_grad()
     def _detection_rois(
         self,
-        logits: torch.Tensor,
-        codes: torch.Tensor,
+        dets: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
         gt_boxes: torch.Tensor,
         use: torch.Tensor,
         batch_index: torch.Tensor,
@@ -306,7 +384,6 @@ class MultiXNet(nn.Module):
         """Replace RoIs by the matched detections (IoU >= 0.5, greedy by score, any class) of
         their actors, each with probability ``roi_detections``."""
         c = self.config
-        dets = self._decode(logits.detach(), codes.detach())
         out = rois.clone()
         take = torch.rand(rois.shape[0], device=rois.device) < c.roi_detections
         row = {(int(b), int(a)): k for k, (b, a) in enumerate(zip(batch_index, actor))}
@@ -329,6 +406,7 @@ class MultiXNet(nn.Module):
         logits: torch.Tensor,
         codes: torch.Tensor,
         motion: torch.Tensor | None,
+        lidar: torch.Tensor | None = None,
     ) -> list[Detections]:
         dets = self._decode(logits.float(), codes.float())
         rois = torch.cat([b for _, b, _ in dets]) if dets else feats.new_zeros((0, 5))
@@ -338,7 +416,7 @@ class MultiXNet(nn.Module):
                 for i, (_, b, _) in enumerate(dets)
             ]
         )
-        traj = self.predict_trajectories(feats, rois, batch_index, motion).float()
+        traj = self.predict_trajectories(feats, rois, batch_index, motion, lidar).float()
         out: list[Detections] = []
         start = 0
         for scores, boxes, labels in dets:

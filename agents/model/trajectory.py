@@ -61,6 +61,7 @@ class TrajectoryHead(nn.Module):
         hidden: MLP width.
         scale: output scale [m per unit] of dx, dy.
         prior: whether a prior is read (:meth:`forward` then requires one).
+        extra: width of extra per-RoI features ``(K, extra)`` read beside the RoI's (0: none).
     """
 
     def __init__(
@@ -71,9 +72,11 @@ class TrajectoryHead(nn.Module):
         hidden: int,
         scale: float,
         prior: bool = False,
+        extra: int = 0,
     ) -> None:
         super().__init__()
         self.t_future = t_future
+        self.extra = extra
         self.scale = scale
         self.prior = prior
         self.conv = nn.Sequential(
@@ -84,7 +87,7 @@ class TrajectoryHead(nn.Module):
         )
         su, sv = ((samples[0] + 1) // 2, (samples[1] + 1) // 2)
         self.mlp = nn.Sequential(
-            nn.Linear(channels * su * sv + 2 + (3 * t_future if prior else 0), hidden),
+            nn.Linear(channels * su * sv + 2 + (3 * t_future if prior else 0) + extra, hidden),
             nn.ReLU(inplace=True),
             nn.Linear(hidden, hidden),
             nn.ReLU(inplace=True),
@@ -97,11 +100,20 @@ class TrajectoryHead(nn.Module):
         nn.init.zeros_(last.bias)
 
     def forward(
-        self, roi_feats: torch.Tensor, rois: torch.Tensor, prior: torch.Tensor | None = None
+        self,
+        roi_feats: torch.Tensor,
+        rois: torch.Tensor,
+        prior: torch.Tensor | None = None,
+        extra: torch.Tensor | None = None,
     ) -> torch.Tensor:
         h = self.conv(roi_feats).flatten(1)
         size = rois[:, 2:4].clamp(min=0.1).log().to(h.dtype)
         parts = [h, size]
+        if self.extra:
+            if extra is None or tuple(extra.shape) != (rois.shape[0], self.extra):
+                shape = None if extra is None else tuple(extra.shape)
+                raise ValueError(f"extra must be (K, {self.extra}), got {shape}")
+            parts.append(extra.to(h.dtype))
         if self.prior:
             if prior is None or tuple(prior.shape) != (rois.shape[0], self.t_future, 3):
                 shape = None if prior is None else tuple(prior.shape)
