@@ -101,8 +101,13 @@ LAMBDA_GRID: dict[str, tuple[float, ...]] = {
 RATIO_KEYS = METRICS
 QUICK_MODEL = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
 #: Default budget on 2 CPU cores (the whole comparison in about 100 min).
-PRETRAIN_STEPS = 800
-FINETUNE_STEPS = 200
+PRETRAIN_STEPS = 1500
+FINETUNE_STEPS = 600
+#: Batch of the models' second-stage runs on a frozen first stage (a step is cheap there).
+HEAD_BATCH_SIZE = 8
+#: The network of the comparison: the default MultiXNet with the history RoI (the second stage
+#: reads the actor's own sweeps at grid resolution: l2@3s 0.99 -> 0.91 m in a 2000-step trial).
+COMPARE_MODEL = ModelConfig(history_roi=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,11 +128,14 @@ class CompareConfig:
     quick: bool = False
     """Tiny everything (a few steps, a tiny network, one-value lambda grids): the harness test."""
     pretrain_steps: int | None = None
-    """Steps of the shared vanilla pretraining per seed; None = 800 (quick: 2); 0 = none."""
+    """Steps of the shared vanilla pretraining per seed; None = 1500 (quick: 2); 0 = none."""
     steps: int | None = None
-    """Training steps of every model from the pretraining; None = 200 (quick: 2)."""
+    """Training steps of every model from the pretraining; None = 600 (quick: 2)."""
     batch_size: int | None = None
-    """Batch size; None = TrainConfig's default (quick: 2)."""
+    """Batch size of the pretraining (and of the models when the first stage is not frozen);
+    None = TrainConfig's default (quick: 2)."""
+    head_batch_size: int | None = None
+    """Batch size of the models' second-stage runs on a frozen first stage; None = 8 (quick: 2)."""
     lambda_grid: bool = True
     """Choose lambda on the validation split from a small grid; False uses the defaults."""
     l2_tolerance: float = 0.03
@@ -167,6 +175,10 @@ class CompareConfig:
         if self.device not in DEVICES:
             raise ValueError(
                 f"CompareConfig.device must be one of {list(DEVICES)}, got {self.device!r}"
+            )
+        if self.head_batch_size is not None and self.head_batch_size < 1:
+            raise ValueError(
+                f"CompareConfig.head_batch_size must be >= 1, got {self.head_batch_size}"
             )
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"CompareConfig.steps must be >= 1, got {self.steps}")
@@ -240,8 +252,9 @@ class _Runner:
         pre = cfg.pretrain_steps
         self.pretrain_steps = (2 if cfg.quick else PRETRAIN_STEPS) if pre is None else pre
         self.batch_size = cfg.batch_size or (2 if cfg.quick else base.batch_size)
+        self.head_batch_size = cfg.head_batch_size or (2 if cfg.quick else HEAD_BATCH_SIZE)
         self.model = dataclasses.replace(
-            QUICK_MODEL if cfg.quick else base.model,
+            QUICK_MODEL if cfg.quick else COMPARE_MODEL,
             preset=cfg.preset,
             lidar_channels=0,
             map_channels=0,
@@ -263,6 +276,7 @@ class _Runner:
         return ds
 
     def _base_config(self, name: str, loss: LossConfig, seed: int, steps: int, init: str | None):
+        frozen = self.cfg.freeze_first_stage and init is not None
         return TrainConfig(
             data=self.cfg.data,
             out=str(self.work / name),
@@ -271,13 +285,13 @@ class _Runner:
             init=init,
             device=self.cfg.device,  # type: ignore[arg-type]
             steps=steps,
-            batch_size=self.batch_size,
+            batch_size=self.head_batch_size if frozen else self.batch_size,
             stride=self.cfg.stride,
             warmup=min(TrainConfig().warmup, max(0, steps // 10)),
             bf16=self.cfg.bf16,
             ckpt_every=max(steps // 2, 1),
             model=self.model,
-            freeze_first_stage=self.cfg.freeze_first_stage and init is not None,
+            freeze_first_stage=frozen,
         )
 
     def _tag(self) -> str:
@@ -325,7 +339,8 @@ class _Runner:
         init = None if pre is None else str(Path(pre.out) / "checkpoint.pt")
         name = (
             f"{kind}_t{truncation}_l{lam_s}_s{seed}_n{self.steps}_p{self.pretrain_steps}_"
-            f"{self._tag()}" + ("_frozen" if self.cfg.freeze_first_stage and init else "")
+            f"{self._tag()}"
+            + (f"_frozen_h{self.head_batch_size}" if self.cfg.freeze_first_stage and init else "")
         )
         loss = LossConfig(kind=kind, truncation=truncation, lam=lam)  # type: ignore[arg-type]
         return self._base_config(name, loss, seed, self.steps, init)
@@ -488,7 +503,9 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     print(
         f"compare: {len(runner.train_set)} training samples, {len(runner.val_set)} validation, "
         f"{len(runner.test_set)} test; pretraining {runner.pretrain_steps} steps, then "
-        f"{runner.steps} steps x batch {runner.batch_size} per model",
+        f"{runner.steps} steps x batch "
+        f"{runner.head_batch_size if cfg.freeze_first_stage else runner.batch_size} per model"
+        + (" (second stage on the frozen first stage)" if cfg.freeze_first_stage else ""),
         flush=True,
     )
 
@@ -637,6 +654,8 @@ def _results(
             "pretrain_steps": runner.pretrain_steps,
             "steps": runner.steps,
             "batch_size": runner.batch_size,
+            "head_batch_size": runner.head_batch_size,
+            "freeze_first_stage": cfg.freeze_first_stage,
         },
         "table1": table1,
         "table2": table2,

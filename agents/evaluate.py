@@ -29,7 +29,7 @@ from agents.model import MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.compliance import VectorMap
-from scenegym.evaluation import METRICS, Evaluator
+from scenegym.evaluation import FROM_DETECTION, METRICS, Evaluator
 from scenegym.metrics import match_detections, orfp
 from scenegym.presets import get_preset
 from scenegym.progress import progress as progress_bar
@@ -483,6 +483,8 @@ def format_table(result: dict[str, Any]) -> str:
         columns.append((f"moving ({moving.get('num_tp', 0)})", moving.get("model") or {}))
         if "constant_velocity" in moving:
             columns.append(("moving const. vel.", moving["constant_velocity"]))
+        if FROM_DETECTION in moving:
+            columns.append(("moving cv from det.", moving[FROM_DETECTION]))
     header = ["metric", *(name for name, _ in columns)]
     rows = [header]
     for key, label in METRIC_KEYS.items():

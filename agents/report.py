@@ -104,7 +104,13 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
             if cfg.freeze_first_stage and runner.pretrain_steps
             else " of the whole network"
         )
-        + f"; batch {runner.batch_size}; "
+        + f"; batch {runner.batch_size}"
+        + (
+            f" (the models' second stages: {runner.head_batch_size})"
+            if cfg.freeze_first_stage and runner.pretrain_steps
+            else ""
+        )
+        + "; "
         f"{cfg.seeds} seeds; model {dataclasses.asdict(runner.model)}.",
         f"- Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs visible, torch {torch.__version__} with {torch.get_num_threads()} "

@@ -39,7 +39,13 @@ ROWS = [
     ("offroad_traj", "OffRoad traj [%]", 100.0),
     ("edge_dist_3s", "Edge dist @3s [m]", 1.0),
 ]
-BASELINES = {"const. vel.": "constant_velocity", "const. turn": "constant_turn_rate"}
+# The kinematic baselines from the true track, and constant velocity from the model's own
+# detected box (the true velocity): the model's l2 against the last one is its prediction alone.
+BASELINES = {
+    "const. vel.": "constant_velocity",
+    "const. turn": "constant_turn_rate",
+    "cv from det.": "constant_velocity_from_detection",
+}
 
 
 def run(cmd: list[str]) -> None:

@@ -26,6 +26,11 @@ from typing import Any
 import numpy as np
 
 from scenegym.baselines import BASELINES
+
+#: The baseline key of constant velocity rolled out from each true positive's detected box
+#: (its position and heading) with the actor's true velocity: the model's own start, so the
+#: model's l2 against it measures the prediction alone (the ``BASELINES`` start from the true box).
+FROM_DETECTION = "constant_velocity_from_detection"
 from scenegym.compliance import VectorMap, dac, edge_distance, offroad_trajectory
 from scenegym.geometry import Grid
 from scenegym.metrics import (
@@ -38,6 +43,7 @@ from scenegym.metrics import (
 )
 
 __all__ = [
+    "FROM_DETECTION",
     "METRICS",
     "MOVING_DISTANCE",
     "ActorRows",
@@ -302,6 +308,7 @@ class Evaluator:
         self._gt_moving: list[np.ndarray] = []
         self._gt_rows: list[ActorRows] = []
         self._baseline_rows: dict[str, list[ActorRows]] = {name: [] for name in BASELINES}
+        self._tp_cv_rows: list[ActorRows] = []
         self._oracle_rows: list[ActorRows] = []
         self._num_gt = 0
 
@@ -392,6 +399,12 @@ class Evaluator:
             self._baseline_rows[name].append(
                 score_predictions(rollout, gf, fv, drivable, self.grid, **score)
             )
+        # Constant velocity from each true positive's detected box (the model's own start, the
+        # true velocity): what the model's prediction adds beyond where it detected the actor.
+        rollout = BASELINES["constant_velocity"](d[det], vel[gt_idx], rate[gt_idx], t, self.dt)
+        self._tp_cv_rows.append(
+            score_predictions(rollout, gf[gt_idx], fv[gt_idx], drivable, self.grid, **score)
+        )
         if oracle_traj is not None:
             o = _to_numpy(oracle_traj, "oracle_traj")
             if o.shape != (a, t, 5):
@@ -442,11 +455,14 @@ class Evaluator:
         rows, gt = tp_rows.take(sel), tp_gt[sel]
         moving = np.concatenate(self._gt_moving)[gt]
         baselines = {n: summarize_rows(r.take(gt), self.horizon) for n, r in base.items()}
+        from_det = ActorRows.concat(self._tp_cv_rows, self._t or self.horizon).take(sel)
+        baselines[FROM_DETECTION] = summarize_rows(from_det, self.horizon)
         subsets = {
             "moving": {
                 "num_tp": int(moving.sum()),
                 "model": summarize_rows(rows.take(moving), self.horizon),
                 **{n: summarize_rows(r.take(gt[moving]), self.horizon) for n, r in base.items()},
+                FROM_DETECTION: summarize_rows(from_det.take(moving), self.horizon),
             }
         }
         gt_summary = summarize_rows(gt_rows.take(gt), self.horizon)

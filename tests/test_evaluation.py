@@ -221,3 +221,20 @@ def test_moving_actors_uses_the_last_known_waypoint() -> None:
     np.testing.assert_array_equal(evaluation.moving_actors(gt, fut, valid, 30), [True, False])
     valid[0, 1:] = False  # 1 m at t = 1: not more than 1 m
     np.testing.assert_array_equal(evaluation.moving_actors(gt, fut, valid, 30), [False, False])
+
+
+def test_constant_velocity_from_detection_starts_at_the_detected_box() -> None:
+    """The ``constant_velocity_from_detection`` baseline rolls the true velocity out from each
+    true positive's detected box: detections 0.5 m off the truth give l2 = 0.5 m at every
+    horizon where constant velocity from the true box is exact."""
+    gt, fut, vel = _frame()
+    ev = evaluation.Evaluator(GRID, horizon=30)
+    det = gt.copy()
+    det[:, 0] += 0.5  # still IoU > 0.5
+    ev.add(det, np.array([0.9, 0.8]), fut, gt, fut, _raster(), gt_velocity=vel)
+    res = ev.result()
+    assert res.num_tp == 2
+    assert res.baselines["constant_velocity"]["l2_3s"] == pytest.approx(0.0, abs=1e-9)
+    from_det = res.baselines[evaluation.FROM_DETECTION]
+    assert from_det["l2_3s"] == pytest.approx(0.5) and from_det["l2_avg"] == pytest.approx(0.5)
+    assert res.subsets["moving"][evaluation.FROM_DETECTION]["l2_3s"] == pytest.approx(0.5)
