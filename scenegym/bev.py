@@ -14,6 +14,13 @@ the ground is flat, so moving a sweep between ego frames is a 2D rigid motion an
   where ``shapely.contains_xy`` holds at its centre. Line layers (lane boundaries, markings,
   centerlines) are buffered by ``half_width`` (default ``0.5 * grid.cell``: a 1-cell-wide
   stroke at every resolution) and the raster is exact for the buffered geometry.
+- ``traffic_lights`` (the last map channel, ``DYNAMIC_LAYERS``): 1 on the lane strips that end at
+  the stop line of a signalised approach whose light is red or yellow at that frame (its
+  traffic must stop there, unless already too close to stop comfortably at a yellow), 0 at
+  green, at unsignalised approaches and everywhere else. It is painted per frame from
+  ``scene.metadata`` (``lights`` ``[F, S]`` and the stop-line strips ``light_boxes`` /
+  ``light_box_arms``, see ``scenegym.world.generate_scene``); ``map_raster`` without a frame's
+  state leaves it 0.
 - ``featurize(scene, frame, preset) -> BevSample``: all three for one frame of a scene.
 """
 
@@ -27,16 +34,19 @@ from typing import Any
 
 import numba
 import numpy as np
+import shapely
 
-from scenegym.geometry import Grid, wrap_angle
+from scenegym.geometry import Grid, box_corners, wrap_angle
 from scenegym.presets import Preset, get_preset
 from scenegym.raster import RasterGeometry, prepare_geometry, rasterize
 from scenegym.scene import MapLayers, Scene
 from scenegym.sensors.ground import curb_lines
+from scenegym.traffic.signals import GREEN, RED
 
 __all__ = [
     "BEV_MAP_LAYERS",
     "DERIVED_LAYERS",
+    "DYNAMIC_LAYERS",
     "BevSample",
     "default_half_width",
     "drivable_mask",
@@ -45,6 +55,8 @@ __all__ = [
     "map_raster",
     "prepared_layer",
     "relative_pose",
+    "traffic_light_arrays",
+    "traffic_light_geometry",
     "voxelize",
     "voxelize_history",
     "voxelize_history_indices",
@@ -62,7 +74,13 @@ BEV_MAP_LAYERS: tuple[str, ...] = (
     "sidewalks",
     "crosswalks",
     "curbs",
+    "traffic_lights",
 )
+
+#: Map raster channels that change from frame to frame, painted from a frame's state rather than
+#: from the static map: ``traffic_lights`` (``traffic_light_geometry``). On the static map alone
+#: (``layer_geometry``, ``map_raster`` without ``dynamic``) they are empty.
+DYNAMIC_LAYERS: tuple[str, ...] = ("traffic_lights",)
 
 #: BEV layers derived from a map's layers rather than stored with it: the curbs (the sidewalk
 #: edges along the road, where the LiDAR's ground steps up; ``scenegym.sensors.curb_lines``).
@@ -75,9 +93,89 @@ def layer_geometry(map_layers: MapLayers, name: str) -> Any:
         return map_layers.layers[name]
     if name in DERIVED_LAYERS:
         return DERIVED_LAYERS[name](map_layers)
-    raise ValueError(
-        f"layer must be one of {sorted(map_layers.layers) + sorted(DERIVED_LAYERS)}, got {name!r}"
-    )
+    if name in DYNAMIC_LAYERS:
+        return shapely.Polygon()
+    raise ValueError(f"layer must be one of {_layer_names(map_layers)}, got {name!r}")
+
+
+def _layer_names(map_layers: MapLayers) -> list[str]:
+    return sorted(map_layers.layers) + sorted(DERIVED_LAYERS) + sorted(DYNAMIC_LAYERS)
+
+
+def traffic_light_arrays(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(lights int8 [F, S], boxes float64 [N, 5], arms int64 [N])`` of a scene's traffic
+    lights (``scene.metadata``: ``lights``, ``light_boxes``, ``light_box_arms``), checked; None
+    for a scene without any. Raises ValueError naming the bad entry."""
+    meta = scene.metadata
+    raw = meta.get("lights")
+    if raw is None:
+        return None
+    lights = np.asarray(raw)
+    if lights.size == 0:
+        return None
+    if (
+        lights.ndim != 2
+        or lights.shape[0] != scene.n_frames
+        or not np.issubdtype(lights.dtype, np.integer)
+        or lights.min() < GREEN
+        or lights.max() > RED
+    ):
+        raise ValueError(
+            f"scene.metadata['lights'] must be an integer [F={scene.n_frames}, S] array of light "
+            f"states 0 (green), 1 (yellow) or 2 (red), got {lights.dtype} {list(lights.shape)}"
+        )
+    if meta.get("light_boxes") is None or meta.get("light_box_arms") is None:
+        raise ValueError(
+            "scene.metadata has 'lights' but no 'light_boxes' / 'light_box_arms' (the stop lines "
+            "of the signalised arms); regenerate the scene (datasets need schema version 4)"
+        )
+    boxes = np.asarray(meta["light_boxes"], dtype=np.float64).reshape(-1, 5)
+    arms = np.asarray(meta["light_box_arms"])
+    s = lights.shape[1]
+    if (
+        arms.shape != (boxes.shape[0],)
+        or (arms.size and not np.issubdtype(arms.dtype, np.integer))
+        or (arms.size and (arms.min() < 0 or arms.max() >= s))
+    ):
+        raise ValueError(
+            f"scene.metadata['light_box_arms'] must be {boxes.shape[0]} integers in [0, {s}) "
+            f"(one column of 'lights' per box of 'light_boxes'), got {arms.dtype} {arms.shape}"
+        )
+    return lights.astype(np.int8), boxes, arms.astype(np.int64)
+
+
+def traffic_light_geometry(scene: Scene, frame: int) -> Any:
+    """World-frame geometry of the ``traffic_lights`` channel at ``frame``: the union of the
+    stop-line strips (``scene.metadata['light_boxes']``) of the arms whose light is yellow or red
+    (traffic must stop); an empty polygon for a scene without lights."""
+    arrays = traffic_light_arrays(scene)
+    if arrays is None:
+        return shapely.Polygon()
+    lights, boxes, arms = arrays
+    stop = lights[int(frame), arms] != GREEN
+    if not stop.any():
+        return shapely.Polygon()
+    return shapely.union_all(shapely.polygons(box_corners(boxes[stop])))
+
+
+# Prepared traffic-light geometry per scene and set of stopping boxes.
+_LIGHTS: weakref.WeakKeyDictionary[Scene, dict[tuple[bytes, float], RasterGeometry]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _prepared_lights(scene: Scene, frame: int, half_width: float) -> RasterGeometry | None:
+    arrays = traffic_light_arrays(scene)
+    if arrays is None:
+        return None
+    lights, _, arms = arrays
+    key = ((lights[int(frame), arms] != GREEN).tobytes(), float(half_width))
+    cache = _LIGHTS.setdefault(scene, {})
+    rg = cache.get(key)
+    if rg is None:
+        rg = prepare_geometry(traffic_light_geometry(scene, frame), half_width)
+        cache[key] = rg
+    return rg
 
 
 def default_half_width(grid: Grid) -> float:
@@ -104,11 +202,8 @@ def prepared_layer(map_layers: MapLayers, name: str, half_width: float) -> Raste
         raise ValueError(
             f"map_layers must be a scenegym.scene.MapLayers, got {type(map_layers).__name__}"
         )
-    if name not in map_layers.layers and name not in DERIVED_LAYERS:
-        raise ValueError(
-            f"layer must be one of {sorted(map_layers.layers) + sorted(DERIVED_LAYERS)}, "
-            f"got {name!r}"
-        )
+    if name not in map_layers.layers and name not in DERIVED_LAYERS and name not in DYNAMIC_LAYERS:
+        raise ValueError(f"layer must be one of {_layer_names(map_layers)}, got {name!r}")
     cache = _PREPARED.setdefault(map_layers, {})
     key = (name, float(half_width))
     rg = cache.get(key)
@@ -139,6 +234,7 @@ def map_raster(
     *,
     layers: Sequence[str] = BEV_MAP_LAYERS,
     half_width: float | None = None,
+    dynamic: Mapping[str, Any] | None = None,
 ) -> np.ndarray:
     """Rasterize map layers in the frame of ``pose``.
 
@@ -148,6 +244,9 @@ def map_raster(
         grid: the BEV grid.
         layers: layer names, one channel each (default ``BEV_MAP_LAYERS``).
         half_width: buffer half-width [m] of line geometry; default ``0.5 * grid.cell``.
+        dynamic: world-frame geometry (shapely, or a prepared ``RasterGeometry``) of
+            ``DYNAMIC_LAYERS`` at this frame, e.g. ``{"traffic_lights":
+            traffic_light_geometry(scene, frame)}``; a dynamic layer not given is all 0.
 
     Returns:
         uint8 ``[len(layers), n_x, n_y]``.
@@ -155,9 +254,15 @@ def map_raster(
     hw = default_half_width(grid) if half_width is None else float(half_width)
     if not (math.isfinite(hw) and hw > 0):
         raise ValueError(f"half_width must be a positive number [m], got {half_width!r}")
+    dyn = dict(dynamic or {})
+    unknown = sorted(set(dyn) - set(DYNAMIC_LAYERS))
+    if unknown:
+        raise ValueError(f"dynamic keys must be among {list(DYNAMIC_LAYERS)}, got {unknown}")
     out = np.empty((len(layers), *grid.shape), dtype=np.uint8)
     for m, name in enumerate(layers):
-        rasterize(prepared_layer(map_layers, name, hw), pose, grid, out=out[m])
+        geom = dyn.get(name)
+        rg = prepared_layer(map_layers, name, hw) if geom is None else prepare_geometry(geom, hw)
+        rasterize(rg, pose, grid, out=out[m])
     return out
 
 
@@ -487,9 +592,12 @@ def featurize(
         poses[t] = scene.ego_pose(f)
     lidar = voxelize_history(clouds, poses, pr, out=lidar_out)
     grid = pr.grid
+    hw = default_half_width(grid) if half_width is None else float(half_width)
+    lights = _prepared_lights(scene, frame, hw) if math.isfinite(hw) and hw > 0 else None
+    dynamic = None if lights is None else {"traffic_lights": lights}
     return BevSample(
         lidar=lidar,
-        map=map_raster(scene.map, pose, grid, half_width=half_width),
+        map=map_raster(scene.map, pose, grid, half_width=half_width, dynamic=dynamic),
         drivable=drivable_mask(scene.map, pose, grid),
         frame=frame,
         pose=pose,

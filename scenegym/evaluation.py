@@ -26,11 +26,6 @@ from typing import Any
 import numpy as np
 
 from scenegym.baselines import BASELINES
-
-#: The baseline key of constant velocity rolled out from each true positive's detected box
-#: (its position and heading) with the actor's true velocity: the model's own start, so the
-#: model's l2 against it measures the prediction alone (the ``BASELINES`` start from the true box).
-FROM_DETECTION = "constant_velocity_from_detection"
 from scenegym.compliance import VectorMap, dac, edge_distance, offroad_trajectory
 from scenegym.geometry import Grid
 from scenegym.metrics import (
@@ -54,6 +49,11 @@ __all__ = [
     "score_predictions",
     "summarize_rows",
 ]
+
+#: The baseline key of constant velocity rolled out from each true positive's detected box
+#: (its position and heading) with the actor's true velocity: the model's own start, so the
+#: model's l2 against it measures the prediction alone (the ``BASELINES`` start from the true box).
+FROM_DETECTION = "constant_velocity_from_detection"
 
 #: The prediction metrics of the tables (``results.json`` keys), in order.
 METRICS: tuple[str, ...] = (

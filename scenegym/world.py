@@ -117,7 +117,9 @@ def generate_scene(
         ``maneuver`` (bool [F, A], leaving a parking slot), ``kinds``, ``blocks``,
         ``lane_width``, ``lanes_per_direction``, ``attempt``, ``repairs`` and the traffic
         lights: ``lights`` (int8 [F, S], 0 green, 1 yellow, 2 red) of the signalised junction
-        arms ``light_arms`` (``(junction, arm)`` each).
+        arms ``light_arms`` (``(junction, arm)`` each), and their stop lines as lane strips
+        ``light_boxes`` (float64 [N, 5], front edge on the stop line) with ``light_box_arms``
+        (int64 [N], each box's column in ``lights``): the BEV ``traffic_lights`` channel.
     """
     seed = _check_seed(seed)
     duration_s = _check_duration(duration_s)
@@ -169,5 +171,7 @@ def generate_scene(
             "duration_s": duration_s,
             "lights": log.lights,
             "light_arms": log.light_arms,
+            "light_boxes": log.light_boxes,
+            "light_box_arms": log.light_box_arms,
         },
     )

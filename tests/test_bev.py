@@ -12,6 +12,7 @@ from shapely.geometry import LineString, MultiLineString, Polygon
 
 from scenegym.bev import (
     BEV_MAP_LAYERS,
+    DYNAMIC_LAYERS,
     BevSample,
     default_half_width,
     drivable_mask,
@@ -19,6 +20,7 @@ from scenegym.bev import (
     layer_geometry,
     map_raster,
     relative_pose,
+    traffic_light_geometry,
     voxelize,
     voxelize_history,
     voxelize_history_indices,
@@ -286,7 +288,8 @@ def test_featurize_frames_before_zero_are_empty_and_maps_are_exact(synthetic_sce
     for m, name in enumerate(BEV_MAP_LAYERS):
         ref = rasterize_reference(polygonal(layer_geometry(scene.map, name), hw), pose, g)
         assert (s.map[m] == ref).all(), name
-        assert s.map[m].sum() > 0, name
+        # The dynamic layers (traffic lights) are empty on a scene without them.
+        assert (s.map[m].sum() > 0) == (name not in DYNAMIC_LAYERS), name
     # Sweeps passed in are used instead of scene.lidar.
     empty = {f: np.zeros((0, 4), np.float32) for f in range(scene.n_frames)}
     assert featurize(scene, 1, CPU, sweeps=empty).lidar.sum() == 0
@@ -405,7 +408,12 @@ def check_scene_bev(scene: Scene, frame: int) -> None:
     assert 0 < s.drivable.sum() < s.drivable.size
     hw = default_half_width(g)
     for m, name in enumerate(BEV_MAP_LAYERS):
-        ref = rasterize_reference(polygonal(layer_geometry(scene.map, name), hw), pose, g)
+        geom = (
+            traffic_light_geometry(scene, frame)
+            if name == "traffic_lights"
+            else layer_geometry(scene.map, name)
+        )
+        ref = rasterize_reference(polygonal(geom, hw), pose, g)
         assert int((s.map[m] != ref).sum()) == 0, name
     # Occupancy of the current sweep: the plain loop over its points.
     assert (s.lidar[:v] == voxelize_reference(sweeps[frame], pr)).all()

@@ -30,13 +30,15 @@ def test_stored_sweeps_keep_time_ring_and_deskew(hand_scene, write_hand_dataset,
     assert set(np.unique(got[:, 5]).astype(int)) <= set(range(lidar.n_beams))
 
 
-def test_a_version_1_dataset_is_refused_naming_both_versions(
-    hand_scene, write_hand_dataset, tmp_path: Path
+@pytest.mark.parametrize("old", [1, 3])
+def test_an_old_dataset_is_refused_naming_both_versions(
+    hand_scene, write_hand_dataset, tmp_path: Path, old: int
 ):
-    assert SCHEMA_VERSION == 3
+    # Version 4 stores the traffic lights' stop lines (the BEV traffic_lights channel).
+    assert SCHEMA_VERSION == 4
     root = write_hand_dataset(tmp_path / "old", [hand_scene(n_frames=8, n_actors=4)], 1)
     manifest = json.loads((root / MANIFEST_NAME).read_text())
-    manifest["schema_version"] = 1
+    manifest["schema_version"] = old
     (root / MANIFEST_NAME).write_text(json.dumps(manifest))
-    with pytest.raises(SchemaVersionError, match=r"version 1\b.*reads version 3"):
+    with pytest.raises(SchemaVersionError, match=rf"version {old}\b.*reads version 4"):
         open_dataset(root)

@@ -471,6 +471,44 @@ def test_deterministic_and_seeded_per_frame():
     assert (r0[r0 > 0] <= lidar.max_range).all() and (r0[r0 > 0] >= lidar.min_range - 0.2).all()
 
 
+def test_recycled_buffers_and_shared_map_rasters():
+    """Sweeps come from recycled buffers: a live sweep is never overwritten by a later one, a
+    freed buffer is reused; the sources of one map share its rasters."""
+    from scenegym.sensors import buffers
+
+    big = (64, 4096)
+    a = buffers.empty(big, np.float32)
+    a[:] = 1.0
+    b = buffers.empty(big, np.float32)
+    assert a.base is not b.base and not np.shares_memory(a, b)
+    view = a[3:5]
+    pooled = a.base is not None
+    del a
+    c = buffers.empty(big, np.float32)
+    assert not np.shares_memory(c, view), "a buffer with a live view is not reused"
+    np.testing.assert_array_equal(view, 1.0)
+    held = len(buffers._buffers)
+    del view, c
+    d = buffers.empty(big, np.int32)
+    if pooled:
+        assert len(buffers._buffers) == held and any(d.base is x for x in buffers._buffers)
+    del b, d
+    scene_map, boxes, valid, z, classes = random_world(5)
+    lidar = PRESETS["cpu"].lidar
+    src = LidarSource(scene_map, boxes, valid, z, classes, 0, lidar, 3, cache_frames=0)
+    same = LidarSource(scene_map, boxes, valid, z, classes, 0, lidar, 3, cache_frames=0)
+    assert same.materials is src.materials and same.ground is src.ground
+    first = src.sweep(0)
+    kept = [first.range.copy(), first.intensity.copy(), first.owner.copy(), first.true_range.copy()]
+    for frame in (1, 0, 1):
+        src.sweep(frame)
+    for arr, copy in zip((first.range, first.intensity, first.owner, first.true_range), kept):
+        np.testing.assert_array_equal(arr, copy)
+    again = src.sweep(0)
+    np.testing.assert_array_equal(again.range, first.range)
+    np.testing.assert_array_equal(again.owner, first.owner)
+
+
 def test_max_range_limits_returns(scene_factory):
     lidar = dataclasses.replace(QUIET, max_range=20.0, min_range=0.5)
     scene = scene_factory(

@@ -723,6 +723,36 @@ def test_replay_of_generated_scene(tmp_path: Path) -> None:
     assert len(pts) > 1000 and np.median(dist) < 40 and dist.max() <= 121
 
 
+def test_replay_shows_the_traffic_lights(tmp_path: Path) -> None:
+    from scenegym.bev import traffic_light_arrays
+    from scenegym.viz.palette import LIGHT_COLORS
+    from scenegym.viz.scene import stop_line_strips
+
+    scene = generate_scene("intersection", seed=0, preset="cpu", duration_s=0.5)
+    lights, boxes, arms = traffic_light_arrays(scene)
+    out = replay_scene_to_rrd(scene, tmp_path / "lights.rrd")
+    verify(out)
+    rows = read_rows(out)
+    assert rows["/world/lights"]["rows"] == scene.n_frames
+    assert rows["/world/lights"]["timelines"] == {"frame", "time"}
+    # One stop line per strip, coloured by its arm's light of that frame.
+    strips = _column(out, "/world/lights", "LineStrips3D:strips")
+    colors = _column(out, "/world/lights", "LineStrips3D:colors")
+    assert len(strips) == len(colors) == scene.n_frames
+    want = np.asarray(LIGHT_COLORS, np.uint32)[lights[:, arms]]
+    packed = (want[..., 0] << 24) | (want[..., 1] << 16) | (want[..., 2] << 8) | 0xFF
+    for f in range(scene.n_frames):
+        assert len(strips[f]) == boxes.shape[0]
+        assert [int(c) for c in colors[f]] == packed[f].tolist()
+    np.testing.assert_allclose(
+        np.array(strips[0], dtype=np.float64), stop_line_strips(boxes), atol=1e-4
+    )
+    # The stop line is the strip's front edge, across the lane.
+    edge = stop_line_strips(boxes)
+    width = np.linalg.norm(edge[:, 1, :2] - edge[:, 0, :2], axis=-1)
+    np.testing.assert_allclose(width, boxes[:, 3], rtol=1e-5)
+
+
 def _static(path: Path, entity: str, component: str) -> list:
     for chunk in RrdReader(path).stream():
         if chunk.entity_path == entity and chunk.is_static:

@@ -121,7 +121,7 @@ def test_crosswalks_round_trip_through_the_maps_table(small):
     )
     maps = _maps_table(scene, 0)
     back = decode_map(maps)
-    assert SCHEMA_VERSION == 3
+    assert SCHEMA_VERSION >= 3  # crosswalks are stored since version 3
     assert back.layers["crosswalks"].equals(sim.map.layers.layers["crosswalks"])
 
 
@@ -275,3 +275,30 @@ def test_deterministic(small):
     # the scene length, so compare the pedestrians of the first frames).
     assert np.array_equal(a.boxes[:, ped], b.boxes[:25, : len(a.classes)][:, ped], equal_nan=True)
     assert np.array_equal(a.lights, b.lights[:25]) and a.lights.shape == (25, 4)
+
+
+def test_lights_rank_junction_lanes_through_the_resolver_hook(small):
+    from scenegym.traffic.signals import PRIORITY_BOOST
+
+    sim, _, _ = small
+    sig = sim.users.signals
+    assert sim.conflicts.priority == sig.priority and sig.plans
+
+    def map_untouched() -> None:
+        for site in sim.map.junctions:
+            for idx, prio in site.base_priority.items():
+                assert sim.map.lanes[idx].priority == prio
+
+    map_untouched()  # after a whole run, the shared map keeps its ranks
+    for t in (0.0, 11.0):
+        sig.update(t)
+        map_untouched()
+        for j, plan in sig.plans.items():
+            site = sim.map.junctions[j]
+            states = plan.states(t)
+            for k, lanes in enumerate(site.connectors):
+                boost = PRIORITY_BOOST if states[k] != RED else -PRIORITY_BOOST
+                for idx in lanes:
+                    base = site.base_priority[idx]
+                    assert sig.priority(idx, base) == base + boost
+    assert sig.priority(("nowhere", "x", 0), 2) == 2

@@ -18,6 +18,7 @@ from scenegym.dataset.schema import (
     ROW_GROUP_FRAMES,
     decode_map,
     decode_range_image,
+    decode_scene_metadata,
     read_metadata,
 )
 from scenegym.scene import ACTOR_CLASSES, MapLayers, Scene
@@ -262,7 +263,7 @@ class StoredDataset:
             beam_angles=np.asarray(lidar["beam_angles"], dtype=np.float64),
             azimuths=np.asarray(lidar["azimuths"], dtype=np.float64),
             sensor_offset=np.asarray(lidar["sensor_offset"], dtype=np.float64),
-            metadata=dict(rec.get("metadata", {})),
+            metadata=decode_scene_metadata(rec.get("metadata", {})),
         )
 
     def scene_frames(self) -> list[int]:

@@ -32,7 +32,12 @@ The frames schema metadata key ``scenegym`` holds JSON with the LiDAR tables (``
 ``azimuths`` [rad], ``sensor_offset`` [m], ``n_beams``, ``n_azimuth``, ``range_unit``,
 ``column_offsets_s`` (each column's firing time from the frame time [s]) and ``rings``), ``dt``,
 ``actor_classes`` and one record per scene (``scene_id``, ``seed``, ``scenario``, ``preset``,
-``n_frames``, ``n_actors``, ``ego_index``, ``metadata``).
+``n_frames``, ``n_actors``, ``ego_index``, ``metadata``). A scene's ``metadata`` carries its traffic
+lights (``scenegym.world.generate_scene``): ``lights`` (the state of each signalised arm per frame,
+0 green, 1 yellow, 2 red, ``[F, S]``), ``light_arms`` (``(junction, arm)`` per column) and the stop
+lines as lane strips, ``light_boxes`` ``[N, 5]`` with ``light_box_arms`` ``[N]`` (each box's
+column); readers give them back with their generated dtypes (``decode_scene_metadata``), so the
+BEV ``traffic_lights`` channel of a stored scene is that of the generated one.
 
 Maps table: ``scene_id`` int64, ``layer`` string (``MAP_LAYERS`` then ``structures``), ``geometry``
 binary (ISO WKB, GeoParquet 1.1 metadata under the key ``geo``, CRS unknown: a local metric frame),
@@ -69,6 +74,7 @@ __all__ = [
     "scene_to_tables",
     "write_parquet_bytes",
     "frames_metadata",
+    "decode_scene_metadata",
 ]
 
 #: Version of the on-disk format; readers refuse other versions. Version 2: rolling-shutter
@@ -76,7 +82,9 @@ __all__ = [
 #: ``b``, column ``a`` of frame ``f`` has ring ``rings[b]`` and time
 #: ``time_s[f] + column_offsets_s[a]``), the tables in the LiDAR metadata.
 #: Version 3: the maps table has the ``crosswalks`` layer (``scenegym.scene.MAP_LAYERS``).
-SCHEMA_VERSION = 3
+#: Version 4: scene metadata has the traffic lights' stop lines (``light_boxes``,
+#: ``light_box_arms``) beside their states (``lights``), for the BEV ``traffic_lights`` channel.
+SCHEMA_VERSION = 4
 
 #: Rows per Parquet row group in the frames table (1 s of frames): fixed so that files are
 #: byte-identical whatever wrote them, small so that random access decodes little.
@@ -201,6 +209,33 @@ def scene_record(scene: Scene, scene_id: int) -> dict[str, Any]:
         # Round-trip through JSON so that what is stored is exactly what is read back.
         "metadata": json.loads(_canonical_json(scene.metadata)),
     }
+
+
+#: Scene-metadata arrays restored with their generated dtype and shape: key -> (dtype, row width).
+_METADATA_ARRAYS: dict[str, tuple[type, int | None]] = {
+    "lights": (np.int8, None),
+    "light_boxes": (np.float64, 5),
+    "light_box_arms": (np.int64, None),
+}
+
+
+def decode_scene_metadata(metadata: dict[str, Any]) -> dict[str, Any]:
+    """A stored scene's ``metadata`` (JSON) with the traffic-light entries as the generator makes
+    them: ``lights`` int8 ``[F, S]``, ``light_boxes`` float64 ``[N, 5]``, ``light_box_arms``
+    int64 ``[N]``, ``light_arms`` a list of ``(junction, arm)`` tuples; the rest as stored."""
+    out = dict(metadata)
+    for key, (dtype, width) in _METADATA_ARRAYS.items():
+        if key not in out or out[key] is None:
+            continue
+        arr: np.ndarray = np.asarray(out[key], dtype=dtype)
+        if width is not None:
+            arr = arr.reshape(-1, width)
+        elif key == "lights" and arr.ndim != 2:
+            arr = arr.reshape(arr.shape[0] if arr.ndim else 0, -1)
+        out[key] = arr
+    if out.get("light_arms") is not None:
+        out["light_arms"] = [(int(j), int(k)) for j, k in out["light_arms"]]
+    return out
 
 
 def lidar_tables(scene: Scene) -> dict[str, Any]:

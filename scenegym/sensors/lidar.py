@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import NamedTuple
@@ -32,6 +33,7 @@ import scipy.special
 
 from scenegym.presets import LidarConfig
 from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers
+from scenegym.sensors import buffers
 from scenegym.sensors.ground import GroundConfig, GroundRaster
 from scenegym.sensors.materials import MaterialRaster, material_index
 from scenegym.sensors.raycast import (
@@ -302,6 +304,30 @@ def draw_reflectivity(lidar: LidarConfig, classes: np.ndarray, seed: int) -> np.
     return np.where(vehicle, paint, other).astype(np.float32)
 
 
+# Per map object (weakly: dropped with the map), its material raster and reliefs, shared by
+# every LidarSource of the map: building them takes about a second for an urban map. The map's
+# layers must not change once a source has used them.
+_MAP_RASTERS: weakref.WeakKeyDictionary[MapLayers, dict] = weakref.WeakKeyDictionary()
+_MAP_LOCK = threading.Lock()
+
+
+def _map_raster(
+    scene_map: MapLayers, config: GroundConfig | None, seed: int
+) -> MaterialRaster | GroundRaster:
+    """The map's ``MaterialRaster`` (``config`` None) or its ``GroundRaster`` for ``(config,
+    seed)``, built on first use and cached per map object."""
+    with _MAP_LOCK:
+        per_map = _MAP_RASTERS.setdefault(scene_map, {})
+        if "materials" not in per_map:
+            per_map["materials"] = MaterialRaster.from_map(scene_map)
+        if config is None:
+            return per_map["materials"]
+        key = (config, int(seed))
+        if key not in per_map:
+            per_map[key] = GroundRaster.from_materials(per_map["materials"], config, seed)
+        return per_map[key]
+
+
 class LidarSource:
     """The LiDAR of one scene; call it with a frame index.
 
@@ -430,19 +456,24 @@ class LidarSource:
 
     @property
     def materials(self) -> MaterialRaster:
-        """The ground's material raster (world frame), built from the map on first use."""
+        """The ground's material raster (world frame), built from the map on first use (once
+        per map object: the sources of one map share it)."""
         with self._lock:
             if self._materials is None:
-                self._materials = MaterialRaster.from_map(self.scene_map)
+                raster = _map_raster(self.scene_map, None, self.seed)
+                assert isinstance(raster, MaterialRaster)
+                self._materials = raster
             return self._materials
 
     @property
     def ground(self) -> GroundRaster:
-        """The ground's relief (curbs, camber; world frame), built with the materials."""
-        materials = self.materials
+        """The ground's relief (curbs, camber; world frame), built with the materials (once per
+        map object, ground configuration and seed)."""
         with self._lock:
             if self._ground is None:
-                self._ground = GroundRaster.from_materials(materials, self.ground_config, self.seed)
+                ground = _map_raster(self.scene_map, self.ground_config, self.seed)
+                assert isinstance(ground, GroundRaster)
+                self._ground = ground
             return self._ground
 
     def ground_height(self, frame: int) -> float:
@@ -618,8 +649,7 @@ class LidarSource:
         key = self._noise_key(frame) if noise else 0
         origins, headings = self.sensor_poses(frame) if poses is None else poses
         raster = self.materials
-        finish = _finish_kernel if fast else _finish_reference
-        rng_m, inten, material, owner = finish(
+        args = (
             hits.t,
             hits.prim,
             hits.cos_incidence,
@@ -644,6 +674,19 @@ class LidarSource:
             np.uint64(key),
             bool(noise),
         )
+        if fast:
+            # Recycled buffers (no page faults); the kernel writes every element.
+            shape = hits.t.shape
+            outs = (
+                buffers.empty(shape, np.float32),
+                buffers.empty(shape, np.uint8),
+                buffers.empty(shape, np.int8),
+                buffers.empty(shape, np.int32),
+            )
+            _finish_kernel(*args, *outs)
+            rng_m, inten, material, owner = outs
+        else:
+            rng_m, inten, material, owner = _finish_reference(*args)
         return Sweep(rng_m, inten, material, owner, hits.t)
 
     def _check_frame(self, frame: int) -> None:
@@ -920,14 +963,20 @@ def _finish_kernel(
     params: np.ndarray,
     key: np.uint64,
     noise: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    rng_out: np.ndarray,
+    inten_out: np.ndarray,
+    mat_out: np.ndarray,
+    own_out: np.ndarray,
+) -> None:
     """Materials (ground ones from the raster), owners, reflectivity, detection, noise and
-    intensity per ray. Same arguments and results as :func:`_finish_reference`."""
+    intensity per ray. Same arguments as :func:`_finish_reference`; its results are written
+    to ``rng_out`` (float32), ``inten_out`` (uint8), ``mat_out`` (int8), ``own_out`` (int32),
+    all ``[B, Az]`` (any contents on entry: every element is written)."""
     n_b, n_az = t.shape
-    rng_out = np.zeros((n_b, n_az), dtype=np.float32)
-    inten_out = np.zeros((n_b, n_az), dtype=np.uint8)
-    mat_out = np.full((n_b, n_az), -1, dtype=np.int8)
-    own_out = np.full((n_b, n_az), NO_RETURN_OWNER, dtype=np.int32)
+    rng_out[:] = 0.0
+    inten_out[:] = 0
+    mat_out[:] = -1
+    own_out[:] = NO_RETURN_OWNER
     n_y, n_x = codes.shape
     table = _NORMAL_TABLE
     min_r = params[_P_MIN]
@@ -1021,7 +1070,6 @@ def _finish_kernel(
                     inten_out[b, a] = np.uint8(math.floor(i_s * 255.0 + 0.5))
                     mat_out[b, a] = -1
                     own_out[b, a] = SPURIOUS_OWNER
-    return rng_out, inten_out, mat_out, own_out
 
 
 def make_lidar_source(

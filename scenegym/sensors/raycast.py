@@ -49,6 +49,7 @@ import math
 import numba
 import numpy as np
 
+from scenegym.sensors import buffers
 from scenegym.sensors.ground import STEP, TILE, GroundRaster
 
 __all__ = [
@@ -1234,10 +1235,11 @@ def cast_rays(
         float(max_range),
     )
     ptr, idx = _bin_lists(a_lo, a_cnt, active, n_az, _BIN_COLUMNS)
-    out_t = np.empty((n_b, n_az))
-    out_prim = np.empty((n_b, n_az), dtype=np.int32)
-    out_cos = np.empty((n_b, n_az), dtype=np.float32)
-    out_local = np.empty((2, n_b, n_az), dtype=np.float32)
+    # Recycled buffers (no page faults); the kernel writes every element.
+    out_t = buffers.empty((n_b, n_az), np.float64)
+    out_prim = buffers.empty((n_b, n_az), np.int32)
+    out_cos = buffers.empty((n_b, n_az), np.float32)
+    out_local = buffers.empty((2, n_b, n_az), np.float32)
     relief = _has_relief(ground)
     if relief:
         assert ground is not None

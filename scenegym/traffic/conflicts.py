@@ -5,6 +5,7 @@ seconds ahead along its lanes and tells the vehicle that must give way how hard 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import shapely
@@ -12,7 +13,7 @@ from highway_env.road.lane import StraightLane
 
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
-from scenegym.maps.lanes import lane_headings, sample_lane
+from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_headings, sample_lane
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle
 
 __all__ = [
@@ -148,11 +149,23 @@ class ConflictResolver:
     Args:
         road_map: the map (lane graph and lane metadata).
         dt: time step of the simulation [s].
+        priority: optional hook ``(lane, map rank) -> rank now`` that adjusts the right of way
+            of a lane (the traffic lights' ``SignalController.priority``); None: the map's.
     """
 
-    def __init__(self, road_map: RoadMap, dt: float) -> None:
+    def __init__(
+        self,
+        road_map: RoadMap,
+        dt: float,
+        priority: Callable[[LaneIndex, int], int] | None = None,
+    ) -> None:
         self.map = road_map
         self.dt = float(dt)
+        self.priority = priority
+
+    def _priority(self, idx: LaneIndex, info: LaneInfo) -> int:
+        base = int(info.priority)
+        return base if self.priority is None else int(self.priority(idx, base))
 
     def _predict(self, v: SceneVehicle, speed: float) -> tuple[np.ndarray, np.ndarray]:
         """Predicted centres ``[K, 2]`` and headings ``[K]`` at ``HORIZON`` at constant speed
@@ -230,11 +243,11 @@ class ConflictResolver:
         if isinstance(v, PullOutVehicle):
             return (-1, 0, 0.0, -v.actor_id)
         on_junction = 1 if info is not None and info.junction else 0
-        prio = info.priority if info is not None else 0
+        prio = self._priority(v.target_lane_index, info) if info is not None else 0
         if not on_junction and v.next_lane is not None:
             nxt = self.map.lanes[v.next_lane]
             if nxt.junction:
-                prio = nxt.priority
+                prio = self._priority(v.next_lane, nxt)
         lane = self.map.network.get_lane(v.target_lane_index)
         s, _ = lane.local_coordinates(v.position)
         eta = (lane.length - s) / max(v.speed, 1.0)

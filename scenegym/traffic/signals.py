@@ -6,10 +6,11 @@ green, yellow, all red. The cycle length, the split and the offset are drawn per
 (per seed). Pedestrians crossing an arm walk while the *other* group is green (parallel to the
 traffic that has green), and start only while enough of that green is left to cross.
 
-:class:`SignalController` drives the lights of one simulation: it raises the right-of-way rank
-of the junction lanes of the arms with green (or yellow) and lowers those of red arms (so that the
-conflict resolver lets green traffic go first), tells which arms must stop, and logs the light
-state per frame.
+:class:`SignalController` drives the lights of one simulation: its ``priority`` hook (passed
+as ``ConflictResolver(priority=...)``) raises the right-of-way rank of the junction lanes of the
+arms with green (or yellow) and lowers those of red arms, so that the conflict resolver lets
+green traffic go first, without writing into the (shared) map; it tells which arms must stop and
+logs the light state per frame.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from scenegym.maps.crosswalks import JunctionSite
 from scenegym.maps.generate import RoadMap
+from scenegym.maps.lanes import LaneIndex
 
 __all__ = [
     "GREEN",
@@ -99,7 +101,7 @@ class SignalController:
     """The traffic lights of one simulation; deterministic in the draws of ``rng``.
 
     Args:
-        road_map: the map (its ``junctions``; their lanes' priorities are set each tick).
+        road_map: the map (its ``junctions``; it is only read).
         probability: chance that a 4-way junction is signalised.
         cycle: ``(min, max)`` cycle length [s].
         rng: the generator the plans are drawn from.
@@ -114,9 +116,6 @@ class SignalController:
     ) -> None:
         self.map = road_map
         self.plans: dict[int, SignalPlan] = {}
-        for site in road_map.junctions:  # an earlier attempt may have left boosts behind
-            for idx, prio in site.base_priority.items():
-                road_map.lanes[idx].priority = prio
         for site in road_map.junctions:
             if site.n_arms != 4 or probability <= 0 or rng.random() >= probability:
                 continue
@@ -132,6 +131,7 @@ class SignalController:
             self.plans[site.index] = plan
         self.time = 0.0
         self._states: dict[int, np.ndarray] = {}
+        self._boost: dict[LaneIndex, int] = {}  # junction lane -> rank added by its light
 
     @property
     def arms(self) -> list[tuple[int, int]]:
@@ -139,7 +139,7 @@ class SignalController:
         return [(j, k) for j, plan in self.plans.items() for k in range(len(plan.groups))]
 
     def update(self, t: float) -> None:
-        """Set the lights to time ``t`` [s]: their states and the junction-lane priorities."""
+        """Set the lights to time ``t`` [s]: their states and the junction lanes' boosts."""
         self.time = float(t)
         for j, plan in self.plans.items():
             states = plan.states(t)
@@ -148,14 +148,16 @@ class SignalController:
             for k, lanes in enumerate(site.connectors):
                 boost = PRIORITY_BOOST if states[k] != RED else -PRIORITY_BOOST
                 for idx in lanes:
-                    self.map.lanes[idx].priority = site.base_priority[idx] + boost
+                    self._boost[idx] = boost
+
+    def priority(self, idx: LaneIndex, base: int) -> int:
+        """Right-of-way rank of lane ``idx`` now, given its map rank ``base``: raised by
+        ``PRIORITY_BOOST`` on the junction lanes of arms with green or yellow, lowered on
+        those of red arms, unchanged elsewhere (the ``ConflictResolver`` hook)."""
+        return base + self._boost.get(idx, 0)
 
     def restore(self) -> None:
-        """Give the map's junction lanes their base priorities back."""
-        for j in self.plans:
-            site = self.map.junctions[j]
-            for idx, prio in site.base_priority.items():
-                self.map.lanes[idx].priority = prio
+        """End of a run (the lights no longer write into the map: nothing to give back)."""
 
     def state(self, junction: int, arm: int) -> int:
         """The light of ``arm`` of ``junction`` now (``GREEN`` at unsignalised junctions)."""

@@ -69,6 +69,9 @@ class TrafficLog:
         repairs: vehicles removed by the last-resort repair.
         lights: int8 ``[F, S]`` state of each signalised junction arm per frame (0 green,
             1 yellow, 2 red); ``light_arms`` names them as ``(junction, arm)``.
+        light_boxes: float64 ``[N, 5]``: the lane strips ending at the stop lines of those arms
+            (``scenegym.traffic.stops.stop_line_boxes``: front edge on the stop line, heading the
+            direction of travel); ``light_box_arms`` int64 ``[N]``: each box's column in ``lights``.
     """
 
     boxes: np.ndarray
@@ -83,6 +86,10 @@ class TrafficLog:
     repairs: int = 0
     lights: np.ndarray | None = None
     light_arms: list[tuple[int, int]] = dataclasses.field(default_factory=list)
+    light_boxes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
+    light_box_arms: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64)
+    )
 
 
 class TrafficSimulation:
@@ -116,8 +123,8 @@ class TrafficSimulation:
             road_map.network, np.random.default_rng(np.random.SeedSequence([int(seed), 0x686576]))
         )
         self.router = Router(road_map, config, self.rng, self.dt)
-        self.conflicts = ConflictResolver(road_map, self.dt)
         self.users = RoadUsers(road_map, config, seed, self.dt)  # lights, pedestrians, cyclists
+        self.conflicts = ConflictResolver(road_map, self.dt, priority=self.users.signals.priority)
         self.actors: dict[int, Actor] = {}
         self.vehicles: dict[int, SceneVehicle] = {}
         self.parked_ids: list[int] = []
@@ -443,6 +450,7 @@ class TrafficSimulation:
                     if fr >= first:
                         maneuver[fr, col] = True
         valid = np.isfinite(boxes).all(-1)
+        light_boxes, light_box_arms = self.users.light_boxes()
         return TrafficLog(
             boxes=boxes,
             valid=valid,
@@ -458,6 +466,8 @@ class TrafficSimulation:
             repairs=self.repairs,
             lights=self.users.signals.states_log(f, self.dt),
             light_arms=self.users.signals.arms,
+            light_boxes=light_boxes,
+            light_box_arms=light_box_arms,
         )
 
 

@@ -10,6 +10,7 @@ successors). :func:`stop_acceleration` is the braking that stops a vehicle there
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,12 +28,15 @@ __all__ = [
     "StopZones",
     "stop_acceleration",
     "required_deceleration",
+    "STOP_STRIP",
+    "stop_line_boxes",
 ]
 
 VEHICLE_REACH = 1.4  # [m] a lane's centre line this close to a zone means its vehicles touch it
 STOP_MARGIN = 0.8  # [m] vehicles stop this far before a zone
 COMFORT_STOP = 3.0  # [m/s^2] the hardest braking a vehicle takes for a light turning yellow
 REACTION = 0.7  # [s] time before a braking request takes full effect (jerk limit, reaction)
+STOP_STRIP = 2.0  # [m] length of the lane strip that ends at a stop line (BEV channel, replays)
 
 
 def stop_acceleration(v: Any, distance: float) -> float:
@@ -52,6 +56,41 @@ def required_deceleration(speed: float, distance: float, reaction: float = REACT
         return 0.0
     d = distance - STOP_MARGIN - speed * reaction
     return math.inf if d <= 0.05 else speed**2 / (2 * d)
+
+
+def stop_line_boxes(
+    road_map: RoadMap, lines: Sequence[Mapping[LaneIndex, float]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lane strips that end at stop lines, as oriented boxes.
+
+    Args:
+        road_map: the map (its lanes).
+        lines: per stop line, lane -> station [m] of the line on that lane.
+
+    Returns:
+        ``(boxes, line)``: float64 ``[N, 5]`` ``(x, y, l, w, theta)``, one per lane of each line:
+        the lane's full width over the ``STOP_STRIP`` metres before the station (its front edge
+        is the stop line, ``theta`` the direction of travel); int64 ``[N]``: the index of each
+        box's line in ``lines``.
+    """
+    boxes: list[list[float]] = []
+    owner: list[int] = []
+    for i, line in enumerate(lines):
+        for idx, station in line.items():
+            lane = road_map.lanes[idx].lane
+            s1 = float(station)
+            s0 = max(s1 - STOP_STRIP, 0.0)
+            if s1 - s0 < 0.1:
+                continue
+            mid = 0.5 * (s0 + s1)
+            p = lane.position(mid, 0.0)
+            width = float(lane.width_at(mid))
+            boxes.append([float(p[0]), float(p[1]), s1 - s0, width, float(lane.heading_at(mid))])
+            owner.append(i)
+    return (
+        np.asarray(boxes, dtype=np.float64).reshape(-1, 5),
+        np.asarray(owner, dtype=np.int64),
+    )
 
 
 class StopZones:

@@ -3,10 +3,10 @@
 :class:`RoadUsers` holds a simulation's traffic lights (``signals``), pedestrians
 (``pedestrians``) and the stop zones (``stops``), places the pedestrians and cyclists
 (``cyclists``), and per tick: sets the lights (before the conflict resolver runs, so that green
-arms go first), makes the vehicles stop at red and yellow lights they can still stop at
-comfortably and before crossings pedestrians use (after it), steps the pedestrians once the
-vehicles have moved and logs them. The walk network and the zone stations depend only on the map
-and are built once per map.
+arms go first: the resolver reads their ranks through ``signals.priority``), makes the vehicles
+stop at red and yellow lights they can still stop at comfortably and before crossings pedestrians
+use (after it), steps the pedestrians once the vehicles have moved and logs them. The walk
+network and the zone stations depend only on the map and are built once per map.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from scenegym.traffic.stops import (
     StopZones,
     required_deceleration,
     stop_acceleration,
+    stop_line_boxes,
 )
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle
 
@@ -124,12 +125,20 @@ class RoadUsers:
                     line.setdefault(idx, road_map.lanes[idx].length - 0.3)
                 self.stop_lines[(j, k)] = line
         self._decided: dict[tuple[int, int, int], bool] = {}  # (vehicle, junction, arm) -> stops
+        # (vehicle, lane, station) -> whether it waits before that crosswalk (keep-clear rule).
+        self._keep_clear_decided: dict[tuple[int, LaneIndex, float], bool] = {}
         # Lane -> stations where its vehicles reach a crosswalk (the keep-clear rule).
         self.crosswalk_stations: dict[LaneIndex, list[float]] = {}
         if self.zones is not None:
             for c in road_map.crosswalks:
                 for idx, st in self.zones.entries(c.box).items():
                     self.crosswalk_stations.setdefault(idx, []).append(st)
+
+    def light_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stop lines of the signalised arms as lane strips (:func:`stop_line_boxes`):
+        float64 ``[N, 5]`` boxes and int64 ``[N]`` the column of each box's arm in the lights
+        log (``signals.arms`` order)."""
+        return stop_line_boxes(self.map, [self.stop_lines[jk] for jk in self.signals.arms])
 
     @property
     def pedestrian_ids(self) -> list[int]:
@@ -191,7 +200,8 @@ class RoadUsers:
     # -- the tick -------------------------------------------------------------------------
 
     def before_resolve(self, t: float) -> None:
-        """Set the lights to time ``t`` [s] (and the right of way of the junction lanes)."""
+        """Set the lights to time ``t`` [s] (and so the right of way of the junction lanes that
+        the conflict resolver reads through ``signals.priority``)."""
         self.signals.update(t)
         if self._decided:
             for key in [k for k in self._decided if self.signals.state(k[1], k[2]) == GREEN]:
@@ -251,21 +261,25 @@ class RoadUsers:
 
     def _keep_clear(self, vehicles: list[SceneVehicle], chains: dict[int, list]) -> None:
         """Vehicles do not stop on a crosswalk: one that could not clear it behind a slow
-        vehicle standing beyond its entry waits before it."""
+        vehicle standing beyond its entry waits before it, when it can still stop there
+        comfortably (decided when the rule first applies, kept while it applies)."""
         if not vehicles:
+            self._keep_clear_decided = {}
             return
         depth = CROSSWALK_WIDTH + 2 * VEHICLE_REACH
         pos = np.array([v.position for v in vehicles])
         length = np.array([v.LENGTH for v in vehicles])
         slow = np.array([float(v.speed) <= 1.5 for v in vehicles])
+        waiting: dict[tuple[int, LaneIndex, float], bool] = {}
         for k, v in enumerate(vehicles):
             d = None
+            where: tuple[LaneIndex, float] | None = None
             for idx, base in chains[id(v)]:
                 for st in self.crosswalk_stations.get(idx, ()):
                     dd = base + st
                     if 0.0 <= dd <= KEEP_CLEAR_REACH and (d is None or dd < d):
-                        d = dd
-            if d is None:
+                        d, where = dd, (idx, st)
+            if d is None or where is None:
                 continue
             u = np.array([math.cos(v.heading), math.sin(v.heading)])
             rel = pos - pos[k]
@@ -278,7 +292,18 @@ class RoadUsers:
                 continue
             g = float(gap[ahead].min())
             if g > d and g - v.min_gap < d + depth + v.LENGTH:
-                _set_yield(v, stop_acceleration(v, d))
+                # Decided once per crosswalk (as at a yellow light): a vehicle that can no
+                # longer stop comfortably before the crosswalk follows its leader onto it
+                # (the followers' gap keeps it clear of the leader) rather than brake hard.
+                key = (v.actor_id, *where)
+                stops = self._keep_clear_decided.get(key)
+                if stops is None:
+                    speed = max(float(v.speed), 0.0)
+                    stops = required_deceleration(speed, d, 0.3) <= COMFORT_STOP
+                waiting[key] = stops
+                if stops:
+                    _set_yield(v, stop_acceleration(v, d))
+        self._keep_clear_decided = waiting
 
     def after_step(self, sim: SimulationHost) -> None:
         """Step the pedestrians (the vehicles have moved)."""
@@ -304,7 +329,7 @@ class RoadUsers:
             self.crowd.peds.pop(aid, None)
 
     def finish(self) -> None:
-        """End of the run: the map's junction lanes get their base priorities back."""
+        """End of the run (the lights leave the map as it was)."""
         self.signals.restore()
 
 

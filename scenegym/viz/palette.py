@@ -13,6 +13,7 @@ __all__ = [
     "EGO_COLOR",
     "GT_FUTURE_COLOR",
     "LAYER_COLORS",
+    "LIGHT_COLORS",
     "MATERIAL_COLORS",
     "ORFP_COLOR",
     "PARKED_COLOR",
@@ -60,7 +61,11 @@ LAYER_COLORS: dict[str, RGB] = {
     "parking": (60, 120, 200),
     "sidewalks": (170, 150, 120),
     "crosswalks": (245, 245, 245),
+    "traffic_lights": (235, 30, 30),
 }
+
+#: Traffic lights by state (``scenegym.traffic.signals``: 0 green, 1 yellow, 2 red).
+LIGHT_COLORS: tuple[RGB, ...] = ((40, 220, 60), (255, 200, 0), (235, 30, 30))
 
 #: RGB per structure material (``scenegym.scene.MATERIALS``).
 MATERIAL_COLORS: dict[str, RGB] = {

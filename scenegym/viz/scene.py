@@ -6,7 +6,9 @@ styles of the ``metrics/scene/*`` series. Per frame, on the ``frame`` and ``time
 ``world/ego`` (the SDV's Transform3D), ``world/lidar`` (the sweep in the world), ``world/actors/gt``
 (one batched Boxes3D of the valid actors other than the SDV, labelled with class and id),
 ``world/actors/gt_future`` (their future centres as strips), the scalars
-``metrics/scene/{ego_speed,actors,lidar_points}`` and optionally the BEV images
+``metrics/scene/{ego_speed,actors,lidar_points}``, ``world/lights`` (the stop line of each
+signalised approach, coloured by its light: green, yellow, red; scenes with traffic lights only)
+and optionally the BEV images
 (:func:`scenegym.viz.bev.log_bev`). All 3D entities are in the world frame, metres.
 """
 
@@ -17,7 +19,7 @@ from collections.abc import Iterable
 import numpy as np
 import rerun as rr
 
-from scenegym.bev import featurize
+from scenegym.bev import featurize, traffic_light_arrays
 from scenegym.geometry import boxes_world_to_frame
 from scenegym.presets import Preset, get_preset
 from scenegym.progress import progress as progress_bar
@@ -29,6 +31,7 @@ from scenegym.viz.palette import (
     CLASS_COLORS,
     EGO_COLOR,
     GT_FUTURE_COLOR,
+    LIGHT_COLORS,
     MATERIAL_COLORS,
     PARKED_COLOR,
 )
@@ -36,11 +39,44 @@ from scenegym.viz.points import COLOR_BY, DEFAULT_LIDAR_VOXEL, log_lidar
 from scenegym.viz.recording import set_frame
 from scenegym.viz.shapes import boxes3d, future_strips, yaw_quaternions
 
-__all__ = ["log_frame", "log_scene", "log_scene_static"]
+__all__ = ["log_frame", "log_lights", "log_scene", "log_scene_static", "stop_line_strips"]
 
 _DEFAULT_EGO_SIZE = (4.5, 1.9)  # [m] (length, width) of an SDV whose box is never valid
 _DEFAULT_T_FUTURE = 30  # future waypoints drawn for a scene of an unknown preset
 _GT_FUTURE_Z = 0.1  # [m] height of the ground-truth strips
+_LIGHT_Z = 0.15  # [m] height of the stop lines
+_LIGHT_RADIUS = 0.2  # [m] half-thickness of the stop lines
+
+
+def stop_line_strips(boxes: np.ndarray, z: float = _LIGHT_Z) -> np.ndarray:
+    """float32 ``[N, 2, 3]``: the front edge (the stop line) of each stop-line strip box
+    ``[N, 5]``, across the lane, at height ``z``."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    c, s = np.cos(b[:, 4]), np.sin(b[:, 4])
+    front = b[:, :2] + 0.5 * b[:, 2:3] * np.stack([c, s], axis=-1)
+    side = 0.5 * b[:, 3:4] * np.stack([-s, c], axis=-1)
+    out = np.empty((b.shape[0], 2, 3), dtype=np.float32)
+    out[:, 0, :2] = front + side
+    out[:, 1, :2] = front - side
+    out[:, :, 2] = z
+    return out
+
+
+def log_lights(rec: rr.RecordingStream, scene: Scene, frame: int) -> int:
+    """Log ``world/lights`` at the current time: the stop lines of the signalised approaches,
+    coloured by their light at ``frame`` (``LIGHT_COLORS``). Returns the number of stop lines
+    logged (0, and nothing logged, for a scene without traffic lights)."""
+    arrays = traffic_light_arrays(scene)
+    if arrays is None or arrays[1].shape[0] == 0:
+        return 0
+    lights, boxes, arms = arrays
+    states = lights[int(frame), arms]
+    colors = np.asarray(LIGHT_COLORS, dtype=np.uint8)[states]
+    rec.log(
+        "world/lights",
+        rr.LineStrips3D(stop_line_strips(boxes), colors=colors, radii=_LIGHT_RADIUS),
+    )
+    return int(boxes.shape[0])
 
 
 def log_scene_static(
@@ -202,6 +238,7 @@ def log_frame(
     )
     rec.log("world/actors/gt_future", rr.LineStrips3D(strips, colors=[GT_FUTURE_COLOR]))
 
+    log_lights(rec, scene, frame)
     speed = scene.speeds[frame, scene.ego_index]
     rec.log("metrics/scene/ego_speed", rr.Scalars(float(speed) if np.isfinite(speed) else 0.0))
     rec.log("metrics/scene/actors", rr.Scalars(float(idx.size)))
