@@ -632,6 +632,10 @@ def _results(
         for name, runs in per_seed.items()
         if _table_key(name)[0] == "table1"
     }
+    horizon_curves = {
+        name: _by_horizon([r for r, hit in zip(runs, reached[name]) if hit])
+        for name, runs in per_seed.items()
+    }
     test_path = cfg.test_data or cfg.data
     manifest = read_manifest(test_path).get("config", {})
     return {
@@ -668,7 +672,19 @@ def _results(
         "subsets": subsets,
         "oracle": oracle,
         "per_class": per_class,
+        "by_horizon": horizon_curves,
     }
+
+
+def _by_horizon(runs: list[dict[str, Any]]) -> dict[str, list[float | None]]:
+    """Each ``by_horizon`` curve of the seeds' evaluations averaged over the seeds that reached
+    the recall (per waypoint; empty lists when none did)."""
+    curves = [r.get("by_horizon") or {} for r in runs]
+    out: dict[str, list[float | None]] = {}
+    for key in ("l2", "ctr_orfp", "box_orfp"):
+        rows = [c[key] for c in curves if c.get(key)]
+        out[key] = [mean_std(list(col))["mean"] for col in zip(*rows)] if rows else []
+    return out
 
 
 @cli_support.returns_exit_code

@@ -282,17 +282,9 @@ FIRST_STAGE_FIELDS: tuple[str, ...] = (
 #: ``ModelConfig`` fields that shape the network's weights: a checkpoint initialises a model
 #: (``TrainConfig.init``) only when they agree; the others only change how it is trained or decoded.
 ARCHITECTURE_FIELDS: tuple[str, ...] = (
-    "preset",
-    "classes",
-    "lidar_channels",
-    "map_channels",
-    "widths",
-    "blocks",
-    "fpn_channels",
-    "output_stride",
+    *FIRST_STAGE_FIELDS,
     "roi_samples",
     "traj_hidden",
-    "first_stage_motion",
     "history_roi",
     "history_samples",
 )

@@ -20,6 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from agents.model import MultiXNet
+from agents.model.history import history_occupancy
 from scenegym.progress import progress as progress_bar
 
 __all__ = ["FIRST_STAGE_KEYS", "FirstStageCache", "SecondStageView", "freeze_first_stage"]
@@ -98,20 +99,36 @@ class FirstStageCache:
 
 
 class SecondStageView(Dataset):
-    """A dataset's samples with only the second stage's keys (``FIRST_STAGE_KEYS``, and
-    ``lidar`` with ``lidar=True``: a ``history_roi`` model) and their index (``"index"``, int64
-    scalar): what a frozen-first-stage step loads."""
+    """A dataset's samples with only the second stage's keys (``FIRST_STAGE_KEYS``) and their
+    index (``"index"``, int64 scalar): what a frozen-first-stage step loads.
 
-    def __init__(self, base: Any, lidar: bool = False) -> None:
+    With ``t_history`` (a ``history_roi`` model) each sample also carries ``history``
+    ``(T_h, n_x, n_y)``, the per-sweep occupancy of its ``lidar``
+    (:func:`~agents.model.history.history_occupancy`; a ``CachedDataset`` keeps it as packed
+    bits after the first read): a step never unpacks the full ``(V * T_h, n_x, n_y)`` raster.
+    """
+
+    def __init__(self, base: Any, t_history: int | None = None) -> None:
         self.base = base
-        self.keys = (*FIRST_STAGE_KEYS, "lidar") if lidar else FIRST_STAGE_KEYS
+        self.t_history = t_history
 
     def __len__(self) -> int:
         return len(self.base)
 
+    def _read(self, i: int, keys: Sequence[str]) -> dict[str, torch.Tensor]:
+        if hasattr(self.base, "item"):  # CachedDataset: unpack only these rasters
+            return self.base.item(i, keys)
+        return {k: v for k, v in self.base[i].items() if k in keys}
+
+    def _occupancy(self, i: int, t_history: int) -> torch.Tensor:
+        if hasattr(self.base, "history"):  # CachedDataset: kept as packed bits, shared by runs
+            return self.base.history(i, t_history)
+        return history_occupancy(self.base[i]["lidar"][None].float(), t_history)[0]
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        item = self.base[i]
-        out = {k: v for k, v in item.items() if k in self.keys}
+        out = self._read(i, FIRST_STAGE_KEYS)
+        if self.t_history is not None:
+            out["history"] = self._occupancy(i, self.t_history)
         out["index"] = torch.tensor(i, dtype=torch.long)
         return out
 

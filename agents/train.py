@@ -30,7 +30,7 @@ import random
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ from agents.config import (
 )
 from agents.frozen import FirstStageCache, SecondStageView, freeze_first_stage
 from agents.model import MultiXNet
+from agents.model.history import history_occupancy
 from scenegym import cli_support
 from scenegym.dataset import SceneDataset
 from scenegym.progress import progress as progress_bar
@@ -167,7 +168,25 @@ class CachedDataset(Dataset):
         return self.base.scene(index)  # type: ignore[attr-defined]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return self.item(index)
+
+    def history(self, index: int, t_history: int) -> torch.Tensor:
+        """``(T_h, n_x, n_y)`` per-sweep occupancy of sample ``index``'s ``lidar``
+        (``history_occupancy``), computed on the first call and kept as packed bits."""
+        key = f"history{t_history}"
         item = self._load(index)
+        if key not in item:
+            lidar = item["lidar"]
+            lidar = lidar.float() if isinstance(lidar, _Bits) else lidar
+            occ = history_occupancy(lidar[None].float(), t_history)[0]
+            item[key] = _Bits(occ) if _is_binary(occ) else occ
+        return item[key].float()
+
+    def item(self, index: int, keys: Sequence[str] | None = None) -> dict[str, torch.Tensor]:
+        """Sample ``index`` with only ``keys`` (None: all), unpacking only their rasters."""
+        item = self._load(index)
+        keys = [k for k in item if not k.startswith("history")] if keys is None else keys
+        item = {k: item[k] for k in keys if k in item}
         return {k: (v.float() if k in _BINARY_KEYS else v) for k, v in item.items()}
 
 
@@ -574,7 +593,8 @@ def train(
         cache = first_stage_cache
         if cache is None or len(cache) != len(dataset):
             cache = FirstStageCache(model, dataset, device, progress and rank == 0)
-        dataset = SecondStageView(dataset, lidar=model_cfg.history_roi)
+        t_history = model.t_history if model_cfg.history_roi else None
+        dataset = SecondStageView(dataset, t_history=t_history)
     train_model: torch.nn.Module = model
     if distributed:
         train_model = torch.nn.parallel.DistributedDataParallel(

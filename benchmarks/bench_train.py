@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 
 import torch
 
@@ -88,11 +89,20 @@ def time_steps(
     def step() -> None:
         with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=bf16):
             terms = model(batch)
-        total = torch.stack([v.float() for v in terms.values()]).sum()
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        opt.step()
+        _optimize(opt, terms)
 
+    return _mean_seconds(step, steps, device)
+
+
+def _optimize(opt: torch.optim.Optimizer, terms: dict[str, torch.Tensor]) -> None:
+    total = torch.stack([v.float() for v in terms.values()]).sum()
+    opt.zero_grad(set_to_none=True)
+    total.backward()
+    opt.step()
+
+
+def _mean_seconds(step: Callable[[], None], steps: int, device: str) -> float:
+    """Mean seconds of ``step()`` over ``steps`` calls, after one warm-up call."""
     step()
     if device == "cuda":
         torch.cuda.synchronize()
@@ -123,19 +133,9 @@ def time_second_stage(
     head_batch = {k: v for k, v in batch.items() if k not in ("map",)}
 
     def step() -> None:
-        terms = model.second_stage_losses(head_batch, feats, motion, dets)
-        total = torch.stack([v.float() for v in terms.values()]).sum()
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        opt.step()
+        _optimize(opt, model.second_stage_losses(head_batch, feats, motion, dets))
 
-    step()
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        step()
-    if device == "cuda":
-        torch.cuda.synchronize()
-    return (time.perf_counter() - t0) / steps
+    return _mean_seconds(step, steps, device)
 
 
 class _Stop(Exception):

@@ -161,6 +161,29 @@ def score_predictions(
     )
 
 
+def _score_parts(
+    parts: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    drivable: Any,
+    grid: Grid,
+    horizon: int,
+    vector_map: VectorMap | None,
+) -> dict[str, ActorRows]:
+    """:func:`score_predictions` of several prediction sets ``name -> (pred, gt_future,
+    gt_valid)`` of one frame in one call (the rows are independent: the same rows as one call
+    per set)."""
+    names = list(parts)
+    counts = [parts[n][0].shape[0] for n in names]
+    pred, gt, valid = (np.concatenate([parts[n][j] for n in names]) for j in range(3))
+    mask = np.asarray(_to_numpy(drivable, "drivable") >= 0.5, dtype=np.float64)
+    rows = score_predictions(pred, gt, valid, mask, grid, horizon=horizon, vector_map=vector_map)
+    out: dict[str, ActorRows] = {}
+    start = 0
+    for name, k in zip(names, counts):
+        out[name] = rows.take(np.arange(start, start + k))
+        start += k
+    return out
+
+
 def metric_terms(rows: ActorRows, key: str, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-actor numerator and denominator ``([N], [N])`` of metric ``key`` (one of
     :data:`METRICS`): its mean over any set of actors is ``sum(num) / sum(den)``."""
@@ -191,6 +214,20 @@ def summarize_rows(rows: ActorRows, horizon: int) -> dict[str, float | None]:
         num, den = metric_terms(rows, key, horizon)
         out[key] = float(num.sum() / den.sum()) if den.sum() > 0 else None
     return out
+
+
+def by_horizon(rows: ActorRows) -> dict[str, list[float | None]]:
+    """l2 [m] (over the known ground truth), CtrORFP and BoxORFP at each of the ``T``
+    waypoints of ``rows`` (None for l2 where no ground truth is known)."""
+    ok = np.isfinite(rows.err)
+    n = ok.sum(axis=0)
+    l2 = np.where(ok, rows.err, 0.0).sum(axis=0)
+    count = max(len(rows), 1)
+    return {
+        "l2": [float(v / k) if k else None for v, k in zip(l2, n)],
+        "ctr_orfp": [float(v) for v in rows.ctr.sum(axis=0) / count],
+        "box_orfp": [float(v) for v in rows.box.sum(axis=0) / count],
+    }
 
 
 def moving_actors(gt_boxes: Any, gt_future: Any, gt_valid: Any, horizon: int) -> np.ndarray:
@@ -227,6 +264,8 @@ class EvaluationResult:
         subsets: ``{"moving": {"model": metrics, "<baseline>": metrics, "num_tp": n}}``.
         oracle: metrics of the second stage on every ground-truth actor (None if not run).
         ground_truth: the compliance metrics of the true futures on the true positives.
+        by_horizon: ``{"l2", "ctr_orfp", "box_orfp"}`` -> ``[T]`` the metric at each waypoint
+            over the true positives (``l2`` over the known ground truth; empty if not reached).
     """
 
     ap: float
@@ -250,6 +289,7 @@ class EvaluationResult:
     baselines: dict[str, dict[str, float | None]] = dataclasses.field(default_factory=dict)
     subsets: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     oracle: dict[str, float | None] | None = None
+    by_horizon: dict[str, list[float | None]] = dataclasses.field(default_factory=dict)
     ground_truth: dict[str, float | None] = dataclasses.field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -376,6 +416,13 @@ class Evaluator:
                 f"gt_velocity must be [A={a}, 2] and gt_yaw_rate [A={a}], got {vel.shape}, "
                 f"{rate.shape}"
             )
+        o = None
+        if oracle_traj is not None:
+            o = _to_numpy(oracle_traj, "oracle_traj")
+            if o.shape != (a, t, 5):
+                raise ValueError(f"oracle_traj must have shape [A={a}, T={t}, 5], got {o.shape}")
+        elif self._oracle_rows:
+            raise ValueError("oracle_traj must be given for every frame or for none")
         first_gt = self._num_gt
         match = match_detections(d, s, g, iou_threshold=self.iou_threshold)
         tp = match >= 0
@@ -384,34 +431,31 @@ class Evaluator:
         self._tp.append(tp)
         det = np.flatnonzero(tp)
         gt_idx = match[det]
-        score: dict[str, Any] = dict(horizon=self.horizon, vector_map=vector_map)
         self._tp_scores.append(s[det])
         self._tp_gt.append(first_gt + gt_idx)
-        self._tp_rows.append(
-            score_predictions(p[det], gf[gt_idx], fv[gt_idx], drivable, self.grid, **score)
-        )
         self._gt_scene.append(np.full(a, int(scene), dtype=np.int64))
         self._gt_moving.append(moving_actors(g, gf, fv, self.horizon))
-        gt_pred = np.where(fv[..., None], gf, np.repeat(g[:, None], t, axis=1))
-        self._gt_rows.append(score_predictions(gt_pred, gf, fv, drivable, self.grid, **score))
+        # Every prediction set of the frame is scored in one call (rows are independent).
+        parts: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {
+            "tp": (p[det], gf[gt_idx], fv[gt_idx]),
+            "gt": (np.where(fv[..., None], gf, np.repeat(g[:, None], t, axis=1)), gf, fv),
+        }
         for name, baseline in BASELINES.items():
-            rollout = baseline(g, vel, rate, t, self.dt)
-            self._baseline_rows[name].append(
-                score_predictions(rollout, gf, fv, drivable, self.grid, **score)
-            )
+            parts[name] = (baseline(g, vel, rate, t, self.dt), gf, fv)
         # Constant velocity from each true positive's detected box (the model's own start, the
         # true velocity): what the model's prediction adds beyond where it detected the actor.
         rollout = BASELINES["constant_velocity"](d[det], vel[gt_idx], rate[gt_idx], t, self.dt)
-        self._tp_cv_rows.append(
-            score_predictions(rollout, gf[gt_idx], fv[gt_idx], drivable, self.grid, **score)
-        )
-        if oracle_traj is not None:
-            o = _to_numpy(oracle_traj, "oracle_traj")
-            if o.shape != (a, t, 5):
-                raise ValueError(f"oracle_traj must have shape [A={a}, T={t}, 5], got {o.shape}")
-            self._oracle_rows.append(score_predictions(o, gf, fv, drivable, self.grid, **score))
-        elif self._oracle_rows:
-            raise ValueError("oracle_traj must be given for every frame or for none")
+        parts["tp_cv"] = (rollout, gf[gt_idx], fv[gt_idx])
+        if o is not None:
+            parts["oracle"] = (o, gf, fv)
+        rows = _score_parts(parts, drivable, self.grid, self.horizon, vector_map)
+        self._tp_rows.append(rows["tp"])
+        self._gt_rows.append(rows["gt"])
+        for name in BASELINES:
+            self._baseline_rows[name].append(rows[name])
+        self._tp_cv_rows.append(rows["tp_cv"])
+        if "oracle" in rows:
+            self._oracle_rows.append(rows["oracle"])
 
     def _selection(self) -> tuple[dict[str, Any], np.ndarray | None]:
         scores = np.concatenate(self._scores) if self._scores else np.zeros(0)
@@ -475,6 +519,7 @@ class Evaluator:
             subsets=subsets,
             oracle=oracle,
             ground_truth=ground_truth,
+            by_horizon=by_horizon(rows),
         )
 
     def records(self) -> dict[str, np.ndarray]:

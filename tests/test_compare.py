@@ -112,6 +112,13 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
         assert by_class["vehicle"]["num_gt"]["mean"] > 0
     vanilla_class = results["per_class"]["vanilla"]["vehicle"]
     assert vanilla_class["ap"] == results["table1"]["vanilla"]["ap"]
+    # per-waypoint curves of every model that reached the recall (the horizon picture's data)
+    assert set(results["by_horizon"]) == set(results["recall_reached"])
+    for name, curves in results["by_horizon"].items():
+        assert set(curves) == {"l2", "ctr_orfp", "box_orfp"}
+        if all(results["recall_reached"][name]):
+            assert all(len(c) == 30 for c in curves.values())
+            assert all(0 <= v <= 1 for v in curves["box_orfp"])
     # Table 2's truncation 1 is Table 1's ellipse model
     assert results["table2"]["1"] == results["table1"]["ellipse"]
     md = (out / "results.md").read_text()

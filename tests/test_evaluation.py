@@ -200,6 +200,15 @@ def test_evaluator_reports_baselines_subsets_compliance_and_records() -> None:
         assert num.sum() / den.sum() == pytest.approx(getattr(res, key))
     assert rec["constant_velocity/l2_3s/num"].shape == (2,)
     assert set(res.as_dict()) >= {"baselines", "subsets", "oracle", "dac_3s", "ground_truth"}
+    # per waypoint: the drift is 6 t / 29 m on one of two actors; at the horizon the curves are
+    # the @3s metrics
+    curves = res.by_horizon
+    assert [len(c) for c in curves.values()] == [30, 30, 30]
+    np.testing.assert_allclose(curves["l2"], np.linspace(0.0, 6.0, 30) / 2)
+    assert curves["l2"][-1] == pytest.approx(res.l2_3s)
+    assert curves["box_orfp"][-1] == pytest.approx(res.box_orfp_3s)
+    assert curves["ctr_orfp"][-1] == pytest.approx(res.ctr_orfp_3s)
+    assert curves["box_orfp"][0] == 0.0 and max(curves["box_orfp"]) == 0.5
 
 
 def test_evaluator_without_recall_has_no_prediction_metrics() -> None:
@@ -238,3 +247,29 @@ def test_constant_velocity_from_detection_starts_at_the_detected_box() -> None:
     from_det = res.baselines[evaluation.FROM_DETECTION]
     assert from_det["l2_3s"] == pytest.approx(0.5) and from_det["l2_avg"] == pytest.approx(0.5)
     assert res.subsets["moving"][evaluation.FROM_DETECTION]["l2_3s"] == pytest.approx(0.5)
+
+
+def test_frame_scoring_in_one_call_equals_one_call_per_prediction_set() -> None:
+    """``Evaluator.add`` scores all of a frame's prediction sets in one call: the same rows as
+    :func:`score_predictions` on each set alone (rows are independent), empty sets included."""
+    rng = np.random.default_rng(3)
+    vmap = compliance.VectorMap(ROAD)
+    parts = {}
+    for name, n in (("a", 5), ("empty", 0), ("b", 3)):
+        pred = np.zeros((n, 6, 5))
+        pred[..., 0] = rng.uniform(-15, 15, (n, 1)) + np.arange(6) * rng.uniform(0, 2, (n, 1))
+        pred[..., 1] = rng.uniform(-7, 7, (n, 1)) + np.arange(6) * rng.uniform(-1, 1, (n, 1))
+        pred[..., 2], pred[..., 3] = 4.5, 1.9
+        pred[..., 4] = rng.uniform(-0.5, 0.5, (n, 1))
+        gt = pred + rng.normal(0, 1.0, pred.shape) * np.array([1, 1, 0, 0, 0.1])
+        valid = rng.random((n, 6)) > 0.2
+        parts[name] = (pred, gt, valid)
+    got = evaluation._score_parts(parts, _raster(), GRID, 6, vmap)
+    assert list(got) == list(parts)
+    for name, (pred, gt, valid) in parts.items():
+        want = evaluation.score_predictions(
+            pred, gt, valid, _raster(), GRID, horizon=6, vector_map=vmap
+        )
+        for field in ("err", "ctr", "box", "dac", "offroad", "edge"):
+            np.testing.assert_array_equal(getattr(got[name], field), getattr(want, field))
+    assert got["a"].box.any() or got["b"].box.any() or got["a"].dac.min() < 1  # not all trivial

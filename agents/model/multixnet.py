@@ -145,22 +145,28 @@ class MultiXNet(nn.Module):
         batch_index: torch.Tensor,
         motion: torch.Tensor | None = None,
         lidar: torch.Tensor | None = None,
+        history: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Second stage: ``[K, T_f, 5]`` ego-frame waypoints for RoIs ``[K, 5]``.
 
         ``motion`` is the first-stage trajectory map ``(B, 3 T_f, H, W)``; read at each RoI
         centre it is the prior the second stage refines (required when the model has one).
-        ``lidar`` is the input occupancy ``(B, V * T_h, n_x, n_y)`` (required with
-        ``history_roi``).
+        ``lidar`` is the input occupancy ``(B, V * T_h, n_x, n_y)``, or ``history`` its
+        per-sweep occupancy ``(B, T_h, n_x, n_y)`` (:func:`history_occupancy`; one of them is
+        required with ``history_roi``).
         """
         roi_feats = self._roi_features(feats, rois, batch_index)
         extra = None
         if self.history is not None:
-            if lidar is None:
-                raise ValueError("this model reads the LiDAR history (history_roi): pass lidar")
+            if history is None:
+                if lidar is None:
+                    raise ValueError(
+                        "this model reads the LiDAR history (history_roi): pass lidar or history"
+                    )
+                history = history_occupancy(lidar, self.t_history)
             c = self.config
             windows = history_roi(
-                history_occupancy(lidar, self.t_history).to(roi_feats.dtype),
+                history.to(roi_feats.dtype),
                 rois,
                 batch_index,
                 self.grid,
@@ -281,8 +287,8 @@ class MultiXNet(nn.Module):
         their decoded detections (:meth:`decode`; None: ground-truth RoIs only).
 
         Batch keys: ``gt_boxes``, ``gt_valid``, ``gt_future``, ``gt_future_valid``,
-        ``gt_inside``, ``drivable`` (and ``gt_classes`` where present; ``lidar`` with
-        ``history_roi``).
+        ``gt_inside``, ``drivable`` (and ``gt_classes`` where present; ``history``
+        ``(B, T_h, n_x, n_y)`` or ``lidar`` with ``history_roi``).
         """
         c = self.config
         gt_boxes = batch["gt_boxes"].float()
@@ -304,7 +310,7 @@ class MultiXNet(nn.Module):
         if c.roi_detections > 0 and dets is not None and rois.shape[0] > 0:
             rois = self._detection_rois(dets, gt_boxes, use, batch_index, actor, rois)
         pred = self.predict_trajectories(
-            feats, rois, batch_index, motion, batch.get("lidar")
+            feats, rois, batch_index, motion, batch.get("lidar"), batch.get("history")
         ).float()
         with torch.autocast(pred.device.type, enabled=False):  # the losses run in float32
             terms = trajectory_terms(
