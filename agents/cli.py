@@ -1,4 +1,4 @@
-"""``agents`` command line: ``train``, ``evaluate``, ``compare``.
+"""``agents`` command line: ``train``, ``evaluate``, ``compare``, ``figures``.
 
 Each command is the ``main(argv) -> int`` of its module.
 """
@@ -13,6 +13,7 @@ COMMANDS: dict[str, Command] = {
     "train": Command("agents.train:main", "Train a detection + prediction model."),
     "evaluate": Command("agents.evaluate:main", "Evaluate a checkpoint: AP, l2, CtrORFP, BoxORFP."),
     "compare": Command("agents.compare:main", "Reproduce the paper's Table 1 and Table 2."),
+    "figures": Command("agents.figures:main", "Draw the comparison's pictures from results.json."),
 }
 
 

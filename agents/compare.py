@@ -64,6 +64,7 @@ from agents.evaluate import (
     write_json_atomic,
     write_prediction_replay,
 )
+from agents.figures import write_figures
 from agents.frozen import FirstStageCache, FirstStageStore
 from agents.pooling import (
     Records,
@@ -168,6 +169,9 @@ class CompareConfig:
     layer (world/predictions/<loss>) over the same scenes."""
     rrd_frames: int = 100
     """Samples logged to --rrd (the first ones of the test set)."""
+    figures: bool = True
+    """Also draw the pictures under --out (``agents.figures``: ratios.png, orfp_by_horizon.png,
+    truncation.png, cases.png with the seed-0 vanilla and ellipse models)."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -539,6 +543,15 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
             replay_models, runner.test_set, cfg.rrd, frames=cfg.rrd_frames, device=cfg.device
         )
         print(f"  wrote {cfg.rrd} ({n} samples, {len(replay_models)} models)", flush=True)
+
+    if cfg.figures:
+        pair = {}
+        for kind in ("vanilla", "ellipse"):
+            k, trunc, lam = models[kind]
+            ckpt = Path(runner.train_config(k, trunc, lam, 0).out) / "checkpoint.pt"
+            pair[kind] = load_model(str(ckpt), torch.device(cfg.device))[0].cpu().eval()
+        written = write_figures(results, out, models=pair, dataset=runner.test_set)
+        print(f"  wrote {', '.join(p.name for p in written)} under {out}", flush=True)
 
     wall = time.perf_counter() - t0
     results["wall_time_s"] = wall

@@ -125,6 +125,8 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert "## Table 1" in md and "## Table 2" in md and results["command"] in md
     assert "## Per class" in md
     assert "Machine:" in md and "wall time" in md
+    for png in ("ratios.png", "orfp_by_horizon.png", "truncation.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
     # a second invocation reuses every run
     assert main(args) == 0
     assert "Runs trained in this invocation: 0" in (out / "results.md").read_text()

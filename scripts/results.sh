@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The committed results with one command: generate the experiment's data (urban: parking-street
+# merges, junction turns on turn lanes, U-turns, curves; 40 training scenes of seed 0, the last
+# 10 of them the validation split, and 60 test scenes of seed 1000: disjoint seeds), then run
+# `agents compare` (Table 1 and Table 2, 3 seeds, lambda selected on validation) writing
+# docs/results.md, docs/results.json and the pictures (docs/*.png).
+#
+# On 2 CPU cores: about 16 min of data, then the comparison (its wall time is in results.md);
+# re-running reuses complete datasets and runs (DATA=, WORK=, OUT= move them).
+#   bash scripts/results.sh [extra agents compare flags]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+DATA=${DATA:-data}
+WORK=${WORK:-runs/compare}
+OUT=${OUT:-docs}
+WORKERS=${WORKERS:-2}
+start=$(date +%s)
+.venv/bin/scenegym generate --scenario urban --scenes 40 --seed 0 --out "$DATA/urban" --workers "$WORKERS"
+.venv/bin/scenegym generate --scenario urban --scenes 60 --seed 1000 --out "$DATA/urban_test" --workers "$WORKERS"
+data_done=$(date +%s)
+.venv/bin/agents compare --data "$DATA/urban" --test-data "$DATA/urban_test" --seeds 3 \
+  --out "$OUT" --work "$WORK" "$@"
+end=$(date +%s)
+echo "results.sh: data $(( (data_done - start) / 60 )) min, comparison $(( (end - data_done) / 60 )) min"
