@@ -1,8 +1,9 @@
 """The main job: the whole scenegym pipeline on the embedded default.
 
 1. generate a small urban dataset (Parquet shards + manifest),
-2. pretrain a vanilla (MultiXNet) model, then train a vanilla and an ellipse-loss model from it
-   (the same initialisation for both losses),
+2. pretrain a vanilla (MultiXNet) model, then train the second stage of a vanilla and of an
+   ellipse-loss model on its frozen backbone and detector (as ``agents compare`` does: both
+   models have the same detections and differ only in the trajectory head's loss),
 3. evaluate both on the validation split (AP, l2, CtrORFP, BoxORFP at 0.8 recall, the
    vector-map compliance metrics) beside the constant-velocity and constant-turn-rate baselines
    from the true track on the same actors,
@@ -12,7 +13,7 @@ Every step is the project's own command line, so what runs here is what users ru
 reuses finished steps (a complete dataset is left alone; a finished training run is kept).
 
 Usage:
-    python examples/pipeline.py [--out out/demo] [--scenes 12] [--pretrain-steps 600] [--steps 300]
+    python examples/pipeline.py [--out out/demo] [--scenes 12] [--pretrain-steps 600] [--steps 600]
 """
 
 from __future__ import annotations
@@ -79,7 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         help="steps of the shared vanilla pretraining (default 600)",
     )
     parser.add_argument(
-        "--steps", type=int, default=300, help="training steps per model after it (default 300)"
+        "--steps",
+        type=int,
+        default=600,
+        help="second-stage steps (batch 8) per model on the frozen pretraining (default 600)",
     )
     parser.add_argument("--workers", type=int, default=2, help="generation workers (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="dataset and training seed (default 0)")
@@ -98,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
 
     results: dict[str, dict] = {}
     pretrain = out / "runs" / "pretrain"
-    train_flags = ["--data", str(data), "--seed", str(args.seed), "--stride", "2", "--resume"]
+    train_flags = ["--data", str(data), "--seed", str(args.seed), "--stride", "2", "--resume",
+                   "--model.history-roi"]  # fmt: skip
     if not (pretrain / "DONE").exists():
         run([py, "-m", "agents.cli", "train", "--out", str(pretrain), "--steps",
              str(args.pretrain_steps), "--loss", "vanilla", *train_flags])  # fmt: skip
@@ -108,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (run_dir / "checkpoint.pt").exists() or not (run_dir / "DONE").exists():
             run([py, "-m", "agents.cli", "train", "--out", str(run_dir), "--steps",
                  str(args.steps), "--init", str(pretrain / "checkpoint.pt"), *train_flags,
-                 *flags])  # fmt: skip
+                 "--freeze-first-stage", "--batch-size", "8", *flags])  # fmt: skip
             (run_dir / "DONE").write_text("ok\n")
         metrics_path = out / f"eval_{name}.json"
         rrd = out / f"predictions_{name}.rrd"

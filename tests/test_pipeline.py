@@ -26,6 +26,7 @@ def test_pipeline_runs_end_to_end(tmp_path: Path) -> None:
     assert (out / "runs" / "pretrain" / "checkpoint.pt").exists()
     ellipse = json.loads((out / "runs" / "ellipse" / "config.json").read_text())
     assert ellipse["init"] == str(out / "runs" / "pretrain" / "checkpoint.pt")
+    assert ellipse["freeze_first_stage"] and ellipse["model"]["history_roi"]
     for name in ("scene0.rrd", "predictions_vanilla.rrd", "predictions_ellipse.rrd"):
         assert (out / name).stat().st_size > 0, name
         assert str(out / name) in proc.stdout
