@@ -74,7 +74,7 @@ from agents.pooling import (
     pooled_ratio,
     seed_table,
 )
-from agents.report import markdown
+from agents.report import markdown, targets
 from agents.train import (
     CachedDataset,
     build_model,
@@ -532,6 +532,7 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
 
     results = _results(cfg, runner, command, models, per_seed, records)
     results["lambda"] = {kind: {"value": sel.lam, "how": sel.how} for kind, sel in chosen.items()}
+    results["targets"] = targets(results)
 
     if cfg.rrd:
         replay_models = {}
@@ -551,7 +552,8 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
             ckpt = Path(runner.train_config(k, trunc, lam, 0).out) / "checkpoint.pt"
             pair[kind] = load_model(str(ckpt), torch.device(cfg.device))[0].cpu().eval()
         written = write_figures(results, out, models=pair, dataset=runner.test_set)
-        print(f"  wrote {', '.join(p.name for p in written)} under {out}", flush=True)
+        results["figures"] = [p.name for p in written]
+        print(f"  wrote {', '.join(results['figures'])} under {out}", flush=True)
 
     wall = time.perf_counter() - t0
     results["wall_time_s"] = wall

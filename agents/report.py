@@ -14,7 +14,7 @@ import torch
 from agents.evaluate import METRIC_KEYS, PERCENT
 from scenegym.dataset import read_manifest
 
-__all__ = ["PAPER_RATIOS", "markdown"]
+__all__ = ["PAPER_RATIOS", "markdown", "targets"]
 
 #: Ellipse over vanilla in the paper's Table 1.
 PAPER_RATIOS = {"box_orfp_3s": 0.57, "ctr_orfp_3s": 0.46, "l2_3s": 1.012}
@@ -27,6 +27,60 @@ _NAMES = {
     "constant_velocity": "constant velocity (true track)",
     "constant_turn_rate": "constant turn rate (true track)",
 }
+
+
+def _mean(row: dict[str, Any] | None, key: str) -> float | None:
+    v = (row or {}).get(key)
+    return v.get("mean") if isinstance(v, dict) else v
+
+
+def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """The results issue's targets, each ``{"target", "measured", "met"}`` (``met`` None where
+    the measurement is missing), from the ``results.json`` object alone."""
+    ratios = results.get("ratios", {})
+    out: list[dict[str, Any]] = []
+
+    def ratio_target(key: str, limit: float, label: str) -> None:
+        r = ratios.get(key) or {}
+        mean, (lo, hi) = r.get("mean"), (r.get("ci95") or [None, None])
+        met = None if mean is None or hi is None else bool(mean <= limit and hi < 1.0)
+        text = "n/a" if mean is None else f"{mean:.3f} [{lo:.3f}, {hi:.3f}]"
+        out.append(
+            {"target": f"ellipse/vanilla {label} <= {limit}, 95% interval below 1",
+             "measured": text, "met": met}
+        )  # fmt: skip
+
+    ratio_target("box_orfp_3s", 0.6, "BoxORFP@3s")
+    ratio_target("ctr_orfp_3s", 0.6, "CtrORFP@3s")
+    l2 = (ratios.get("l2_3s") or {}).get("mean")
+    out.append({"target": "ellipse/vanilla l2@3s <= 1.03",
+                "measured": "n/a" if l2 is None else f"{l2:.3f}",
+                "met": None if l2 is None else bool(l2 <= 1.03)})  # fmt: skip
+    van = _mean(results.get("table1", {}).get("vanilla"), "l2_3s")
+    cv = (results.get("baselines", {}).get("constant_velocity") or {}).get("l2_3s")
+    rel = None if van is None or not cv else van / cv
+    out.append({"target": "vanilla l2@3s <= 0.7x constant velocity (true track, same actors)",
+                "measured": "n/a" if rel is None else f"{van:.3f} / {cv:.3f} m = {rel:.2f}x",
+                "met": None if rel is None else bool(rel <= 0.7)})  # fmt: skip
+    reached = results.get("recall_reached", {})
+    misses = [f"{m} seed {i}" for m, hits in reached.items() for i, h in enumerate(hits) if not h]
+    out.append({"target": "every model at 0.8 recall on every seed",
+                "measured": "all" if not misses else "not: " + ", ".join(misses),
+                "met": bool(reached) and not misses})  # fmt: skip
+    t2 = results.get("table2", {})
+    box = {t: _mean(t2.get(t), "box_orfp_3s") for t in ("0.5", "1", "2", "none")}
+    l2s = {t: _mean(t2.get(t), "l2_3s") for t in ("0.5", "1", "2", "none")}
+    b0, b1, b5, ln, l1 = box["none"], box["1"], box["0.5"], l2s["none"], l2s["1"]
+    order: dict[str, Any] = {"target": "Table 2 order: BoxORFP@3s none < 1 < 0.5, l2@3s none > 1",
+             "measured": "n/a", "met": None}  # fmt: skip
+    if b0 is not None and b1 is not None and b5 is not None and ln is not None and l1 is not None:
+        order["measured"] = (
+            f"BoxORFP@3s {100 * b0:.2f} / {100 * b1:.2f} / {100 * b5:.2f}%; "
+            f"l2@3s none {ln:.3f} vs 1 {l1:.3f} m"
+        )
+        order["met"] = bool(b0 < b1 < b5 and ln > l1)
+    out.append(order)
+    return out
 
 
 def _fmt(key: str, value: Any, std: Any = None) -> str:
@@ -142,6 +196,21 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
         "left out of those means. results.json holds the same numbers with percentages as "
         "fractions.",
         "",
+        "## Targets (the results issue's, against the paper's effect)",
+        "",
+        "| target | measured | met |",
+        "|---|---|---|",
+        *[
+            f"| {t['target']} | {t['measured']} | "
+            f"{'n/a' if t['met'] is None else ('yes' if t['met'] else '**no**')} |"
+            for t in results.get("targets") or targets(results)
+        ],
+        "",
+        *(
+            [f"Pictures: {', '.join(f'[{n}]({n})' for n in results['figures'])}.", ""]
+            if results.get("figures")
+            else []
+        ),
         "## lambda selection (validation split)",
         "",
         f"vanilla validation l2 Avg: {_fmt('l2_avg', vanilla_val.get('l2_avg'))} m",

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from agents.compare import main, summarize
+from agents.report import targets
 from scenegym.viz.recording import empty_views, entity_rows
 
 METRICS = {
@@ -125,8 +126,28 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert "## Table 1" in md and "## Table 2" in md and results["command"] in md
     assert "## Per class" in md
     assert "Machine:" in md and "wall time" in md
+    assert [t["met"] for t in results["targets"]] == [t["met"] for t in targets(results)]
+    assert len(results["targets"]) == 6 and "## Targets" in (out / "results.md").read_text()
+    assert set(results["figures"]) >= {"ratios.png", "orfp_by_horizon.png", "truncation.png"}
     for png in ("ratios.png", "orfp_by_horizon.png", "truncation.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
     # a second invocation reuses every run
     assert main(args) == 0
     assert "Runs trained in this invocation: 0" in (out / "results.md").read_text()
+
+
+def test_targets_say_met_missed_or_unknown():
+    ratio = {"mean": 0.5, "ci95": [0.4, 0.9]}
+    results = {
+        "ratios": {"box_orfp_3s": ratio, "ctr_orfp_3s": {"mean": 0.5, "ci95": [0.3, 1.2]},
+                   "l2_3s": {"mean": 1.05, "ci95": [1.0, 1.1]}},
+        "table1": {"vanilla": {"l2_3s": {"mean": 0.3, "std": 0.0}}},
+        "baselines": {"constant_velocity": {"l2_3s": 0.5}},
+        "recall_reached": {"vanilla": [True, True], "ellipse": [True, False]},
+        "table2": {t: {"box_orfp_3s": {"mean": b}, "l2_3s": {"mean": l2}}
+                   for t, b, l2 in (("0.5", 0.03, 1.0), ("1", 0.02, 1.0), ("none", 0.01, 2.0))},
+    }  # fmt: skip
+    met = [t["met"] for t in targets(results)]
+    # box: met; ctr: interval crosses 1; l2 1.05 > 1.03; 0.3/0.5 = 0.6x; a seed missed; order
+    assert met == [True, False, False, True, False, True]
+    assert [t["met"] for t in targets({})] == [None, None, None, None, False, None]
