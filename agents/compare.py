@@ -95,7 +95,8 @@ TABLE1 = LOSS_KINDS
 TABLE2 = TRUNCATIONS
 LAMBDA_GRID: dict[str, tuple[float, ...]] = {
     "offroad": (2.0, 5.0, 10.0),
-    "ellipse": (0.5, 1.17, 3.0),
+    # 10: the first 60-scene run chose 3, the top of (0.5, 1.17, 3), within 0.3% of vanilla's l2
+    "ellipse": (0.5, 1.17, 3.0, 10.0),
     "point_dtr": (0.3, 1.0, 3.0),
 }
 #: The ratios of ``results.json["ratios"]`` (ellipse over vanilla) and of every model's row.
@@ -370,8 +371,13 @@ class _Runner:
                 f"{summary['last'].get('total', float('nan')):.3f}",
                 flush=True,
             )
-        if summary_path.exists():
-            self.train_seconds[out.name] = json.loads(summary_path.read_text())["seconds"]
+        self._note_train_seconds(out)
+
+    def _note_train_seconds(self, out: Path | None) -> None:
+        """Record a run's training time as measured when it was trained (its summary)."""
+        summary_path = None if out is None else out / "train_summary.json"
+        if summary_path is not None and summary_path.exists():
+            self.train_seconds[out.name] = json.loads(summary_path.read_text())["seconds"]  # type: ignore[union-attr]
 
     def pretrain(self, seed: int) -> None:
         pre = self.pretrain_config(seed)
@@ -392,6 +398,9 @@ class _Runner:
         if result_path.exists() and records_path.exists():
             result = json.loads(result_path.read_text())
             self.eval_seconds[f"{out.name}/{split}"] = result.get("seconds", 0.0)
+            pre = self.pretrain_config(seed)
+            for run_dir in (out, None if pre is None else Path(pre.out)):
+                self._note_train_seconds(run_dir)
             return result
         self._train(tcfg)
         model, _ = load_model(str(out / "checkpoint.pt"), torch.device(self.cfg.device))

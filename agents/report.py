@@ -134,7 +134,8 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
     lines = [
         "# Results: the paper's Table 1 and Table 2 on scenegym data",
         "",
-        f"Produced by `{results['command']}` (wall time {wall / 60:.1f} min).",
+        f"Produced by `{results['command']}` (wall time of this invocation {wall / 60:.1f} min; "
+        f"{runner.trained} runs trained in it, the others reused from --work).",
         "",
         "## Setup",
         "",
