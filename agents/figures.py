@@ -214,8 +214,18 @@ def find_cases(dataset: Any) -> list[Case]:
     """The first test sample (in dataset order) of each of :data:`CASE_KINDS`, by the rule of
     :func:`_case_kind` on the ground truth alone (never on the models' outputs)."""
     found: dict[str, Case] = {}
+    keys = (
+        "gt_valid",
+        "gt_boxes",
+        "gt_future",
+        "gt_future_valid",
+        "gt_velocity",
+        "scene_index",
+        "frame",
+    )
     for i in range(len(dataset)):
-        item = dataset[i]
+        # a CachedDataset unpacks only these keys (not the LiDAR and map rasters)
+        item = dataset.item(i, keys) if hasattr(dataset, "item") else dataset[i]
         valid = item["gt_valid"].bool().numpy()
         boxes = item["gt_boxes"].numpy()
         future = np.nan_to_num(item["gt_future"].numpy())

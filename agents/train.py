@@ -143,6 +143,8 @@ class CachedDataset(Dataset):
     def __init__(self, base: Dataset) -> None:
         self.base = base
         self.cache: dict[int, dict[str, Any]] = {}
+        #: ``(index, t_history) -> `` per-sweep occupancy (packed bits), beside the samples.
+        self.histories: dict[tuple[int, int], Any] = {}
 
     def __len__(self) -> int:
         return len(self.base)  # type: ignore[arg-type]
@@ -173,19 +175,18 @@ class CachedDataset(Dataset):
     def history(self, index: int, t_history: int) -> torch.Tensor:
         """``(T_h, n_x, n_y)`` per-sweep occupancy of sample ``index``'s ``lidar``
         (``history_occupancy``), computed on the first call and kept as packed bits."""
-        key = f"history{t_history}"
-        item = self._load(index)
-        if key not in item:
-            lidar = item["lidar"]
+        key = (index, t_history)
+        if key not in self.histories:
+            lidar = self._load(index)["lidar"]
             lidar = lidar.float() if isinstance(lidar, _Bits) else lidar
             occ = history_occupancy(lidar[None].float(), t_history)[0]
-            item[key] = _Bits(occ) if _is_binary(occ) else occ
-        return item[key].float()
+            self.histories[key] = _Bits(occ) if _is_binary(occ) else occ
+        return self.histories[key].float()
 
     def item(self, index: int, keys: Sequence[str] | None = None) -> dict[str, torch.Tensor]:
         """Sample ``index`` with only ``keys`` (None: all), unpacking only their rasters."""
         item = self._load(index)
-        keys = [k for k in item if not k.startswith("history")] if keys is None else keys
+        keys = list(item) if keys is None else keys
         item = {k: item[k] for k in keys if k in item}
         return {k: (v.float() if k in _BINARY_KEYS else v) for k, v in item.items()}
 

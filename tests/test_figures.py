@@ -58,3 +58,53 @@ def test_case_rules_on_hand_tracks() -> None:
     box, future, valid, speed = _track(6.0, math.pi / 2, 8.0, 12.0)
     valid[-1] = False
     assert figures._case_kind(box, future, valid, speed) is None  # the 3 s truth is unknown
+
+
+class _Samples:
+    """Two hand samples: a parked car, then a U-turn (actor 1); records the keys read."""
+
+    def __init__(self, with_item: bool) -> None:
+        self.read: list[tuple[str, ...] | None] = []
+        if with_item:
+            self.item = self._item
+
+    def __len__(self) -> int:
+        return 2
+
+    def _sample(self, i: int) -> dict:
+        import torch
+
+        box, future, valid, _ = _track(5.0, math.pi, 6.0, 2.0)
+        parked, pfuture, _, _ = _track(0.0, 0.0, 0.0, 0.0)
+        boxes = np.stack([parked, box if i == 1 else parked])
+        futures = np.stack([pfuture, future if i == 1 else pfuture])
+        vel = np.array([[0.0, 0.0], [5.0 if i == 1 else 0.0, 0.0]])
+        return {
+            "gt_valid": torch.ones(2),
+            "gt_boxes": torch.tensor(boxes),
+            "gt_future": torch.tensor(futures),
+            "gt_future_valid": torch.ones(2, 30),
+            "gt_velocity": torch.tensor(vel),
+            "scene_index": torch.tensor(7),
+            "frame": torch.tensor(10 * i),
+            "lidar": torch.zeros(3, 4, 4),
+        }
+
+    def __getitem__(self, i: int) -> dict:
+        self.read.append(None)
+        return self._sample(i)
+
+    def _item(self, i: int, keys) -> dict:
+        self.read.append(tuple(keys))
+        return {k: v for k, v in self._sample(i).items() if k in keys}
+
+
+def test_find_cases_reads_the_ground_truth_only() -> None:
+    for with_item in (False, True):
+        data = _Samples(with_item)
+        cases = figures.find_cases(data)
+        assert [(c.kind, c.index, c.actor, c.scene, c.frame) for c in cases] == [
+            ("U-turn", 1, 1, 7, 10)
+        ]
+        if with_item:  # a CachedDataset-like source: no LiDAR or map raster unpacked
+            assert data.read and all(r is not None and "lidar" not in r for r in data.read)

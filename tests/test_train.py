@@ -513,3 +513,4 @@ def test_second_stage_view_history_equals_the_lidar_path(make_cfg, synthetic_bat
     assert set(cached[1]) == set(data[1])  # the history memo stays out of the samples
     cached.history(1, model.t_history)
     assert set(cached[1]) == set(data[1])
+    assert set(cached.cache[1]) == set(data[1]) and (1, model.t_history) in cached.histories
