@@ -242,6 +242,9 @@ class TrafficConfig:
         signals: probability that a 4-way junction has traffic lights, in [0, 1].
         signal_cycle: ``[min, max]`` traffic-light cycle length [s], drawn per junction, in
             [20, 180].
+        warmup_s: seconds of traffic simulated before the first frame, in [0, 30]: the placed
+            traffic settles (the crossing conflicts and queues of the placement resolve) before
+            the log starts; the ego enters at the first frame. 0: the log starts at placement.
     """
 
     density: float = 2.0
@@ -265,6 +268,7 @@ class TrafficConfig:
     cyclist_spawn_rate: float = 0.0
     signals: float = 0.0
     signal_cycle: tuple[float, float] = (40.0, 70.0)
+    warmup_s: float = 3.0
 
     def __post_init__(self) -> None:
         _number("traffic.density", self.density, 0.0, 10.0)
@@ -296,6 +300,7 @@ class TrafficConfig:
         _number("traffic.cyclists", self.cyclists, 0.0, 5.0)
         _number("traffic.cyclist_spawn_rate", self.cyclist_spawn_rate, 0.0, 30.0)
         _number("traffic.signals", self.signals, 0.0, 1.0)
+        _number("traffic.warmup_s", self.warmup_s, 0.0, 30.0)
         object.__setattr__(
             self, "signal_cycle", _range("traffic.signal_cycle", self.signal_cycle, 20.0, 180.0)
         )

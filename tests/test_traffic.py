@@ -171,10 +171,13 @@ def test_vehicles_are_highway_env_idm_with_consistent_sizes(urban_sim):
 def test_simulation_is_deterministic():
     sc = load_scenario("intersection")
     m = build_scene_map(sc, 2, 3.0)
-    logs = [TrafficSimulation(m, sc.traffic, seed=7, n_frames=30).run() for _ in range(2)]
+    # repair: a collision (which the world redraws) is repaired the same way every time too
+    runs = [TrafficSimulation(m, sc.traffic, seed=7, n_frames=30, repair=True) for _ in range(2)]
+    logs = [sim.run() for sim in runs]
     np.testing.assert_array_equal(logs[0].boxes, logs[1].boxes)
     np.testing.assert_array_equal(logs[0].actor_ids, logs[1].actor_ids)
-    other = TrafficSimulation(m, sc.traffic, seed=8, n_frames=30).run()
+    assert runs[0].repairs == runs[1].repairs
+    other = TrafficSimulation(m, sc.traffic, seed=8, n_frames=30, repair=True).run()
     assert other.boxes.shape != logs[0].boxes.shape or not np.array_equal(
         np.nan_to_num(other.boxes), np.nan_to_num(logs[0].boxes)
     )
@@ -270,3 +273,79 @@ def test_traffic_modules_import_no_circle():
 
     for mod in deps:
         assert mod not in reach(mod, set()), mod
+
+
+def test_warmup_settles_the_traffic_before_the_first_frame():
+    """``traffic.warmup_s`` seconds run before frame 0: the log has ``n_frames`` frames, no
+    actor that left during the warm-up, the ego at its start (column 0, valid from frame 0)
+    with nothing in its placement margins; ``warmup_s = 0`` logs from the placement on."""
+    import dataclasses
+
+    sc = load_scenario("intersection")
+    m = build_scene_map(sc, 1, 4.0)
+    cold_cfg = dataclasses.replace(sc.traffic, warmup_s=0.0)
+    cold_sim = TrafficSimulation(m, cold_cfg, seed=3, n_frames=20, repair=True)
+    cold = cold_sim.run()
+    warm_sim = TrafficSimulation(m, sc.traffic, seed=3, n_frames=20, repair=True)
+    warm = warm_sim.run()
+    assert sc.traffic.warmup_s > 0
+    for log in (cold, warm):
+        assert log.boxes.shape[0] == 20 and log.valid[:, 0].all() and log.actor_ids[0] == 0
+        assert log.valid.any(0).all()  # every column has a logged frame
+    # The ego starts where it would without a warm-up; the others have moved on.
+    np.testing.assert_allclose(warm.boxes[0, 0, :2], cold.boxes[0, 0, :2], atol=0.6)
+    from scenegym.scene import VEHICLE_CLASSES
+
+    def vehicles(log):
+        v = np.isin(log.classes, [ACTOR_CLASSES.index(c) for c in VEHICLE_CLASSES])
+        out = v & ~log.parked & log.valid[0]
+        out[0] = False
+        return out
+
+    moving, cold_moving = vehicles(warm), vehicles(cold)
+    assert moving.any() and cold_moving.any()
+    # At placement every vehicle starts at 0.5-0.8 of the limit; after the warm-up the
+    # queues at the junction have formed (some vehicles stand).
+    assert (warm.speeds[0, moving] < 0.5).any()
+    assert not (cold.speeds[0, cold_moving] < 0.5).any()
+    ego = warm.boxes[0, 0].copy()
+    ego[2] += 2 * (2.0 + 0.6 * float(warm.speeds[0, 0]))
+    ego[3] += 0.4
+    others = warm.boxes[0, 1:][warm.valid[0, 1:]]
+    assert not boxes_overlap(np.repeat(ego[None], len(others), 0), others).any()
+    # Actors that left in the warm-up are not columns; ids stay unique and sorted.
+    assert (np.diff(warm.actor_ids) > 0).all()
+    assert set(warm.actor_ids.tolist()) < set(warm_sim.actors)
+
+
+def test_warmup_is_validated():
+    import dataclasses
+
+    sc = load_scenario("urban")
+    for bad in (-1.0, 31.0, "3"):
+        with pytest.raises(ValueError, match="traffic.warmup_s"):
+            dataclasses.replace(sc.traffic, warmup_s=bad)
+
+
+def test_warmup_overlaps_are_repaired_silently():
+    """An overlap in the warm-up (frame < 0, never logged) removes a vehicle without a
+    redraw or a counted repair; the same overlap in a logged frame is a ``CollisionError``."""
+    from scenegym.traffic.simulation import CollisionError
+
+    sc = load_scenario("urban")
+    m = build_scene_map(sc, 0, 4.0)
+    for frame in (-5, 0):
+        sim = TrafficSimulation(m, sc.traffic, seed=1, n_frames=10)
+        sim.populate()
+        a, b = [v for v in sim.road.vehicles if not v.is_ego][:2]
+        b.position = a.position.copy()
+        b.heading = a.heading
+        sim.frame = frame
+        sim._log()
+        if frame < 0:
+            n = len(sim.road.vehicles)
+            sim._check()
+            assert len(sim.road.vehicles) == n - 1 and sim.repairs == 0
+        else:
+            with pytest.raises(CollisionError, match="overlap at frame 0"):
+                sim._check()

@@ -102,6 +102,10 @@ class TrafficSimulation:
         dt: time step [s].
         n_frames: frames to log (the horizon of pull-out scheduling).
         repair: remove a vehicle instead of raising on a collision or an off-road box.
+
+    ``run`` first simulates ``config.warmup_s`` seconds without the ego (frames ``< 0``, not
+    logged, overlaps of the placed traffic repaired silently), so that the log starts on
+    settled traffic rather than on the placement; the ego enters at frame 0 at its start.
     """
 
     def __init__(
@@ -369,7 +373,10 @@ class TrafficSimulation:
         pairs = overlapping_pairs(boxes)
         if len(pairs) == 0:
             return
-        if not self.repair:
+        # In the warm-up (frames < 0, never logged) an overlap of the placed traffic is always
+        # repaired: the vehicle leaves before the log starts, so no redraw and no visible repair.
+        warmup = self.frame < 0
+        if not (self.repair or warmup):
             a, b = ids[pairs[0][0]], ids[pairs[0][1]]
             raise CollisionError(f"actors {a} and {b} overlap at frame {self.frame}")
         for p, q in pairs:
@@ -378,7 +385,7 @@ class TrafficSimulation:
             if peds:  # a pedestrian gives way (is removed) first
                 del self.actors[peds[0]].boxes[self.frame]
                 self.users.remove_pedestrian(peds[0])
-                self.repairs += 1
+                self.repairs += 0 if warmup else 1
                 continue
             cand = [x for x in (a, b) if x in self.vehicles and not self.vehicles[x].is_ego]
             if not cand:
@@ -388,14 +395,15 @@ class TrafficSimulation:
             if victim.actor_id in self.vehicles:
                 del self.actors[victim.actor_id].boxes[self.frame]
                 self._remove(victim)
-                self.repairs += 1
+                self.repairs += 0 if warmup else 1
 
     def tick(self) -> None:
         """Advance one time step and log the new frame."""
         self._spawn()
         self.users.spawn(self)
         self.pullouts.start(self.frame * self.dt)
-        self.parkins.update()
+        if self.frame >= 0:  # no park-in starts in the warm-up: it would end unseen
+            self.parkins.update()
         self.road.refresh()
         self.users.before_resolve(self.frame * self.dt)
         self.conflicts.resolve(self.road.vehicles)
@@ -412,41 +420,84 @@ class TrafficSimulation:
         self._check()
 
     def run(self) -> TrafficLog:
-        """Populate, simulate ``n_frames`` frames and return the log."""
+        """Populate, warm up (``config.warmup_s``), simulate ``n_frames`` frames and return
+        the log."""
         self.populate()
-        self.frame = 0
+        warmup = int(round(self.config.warmup_s / self.dt))
+        ego = None
+        if warmup > 0:
+            ego = self._lift_ego()
+        self.frame = -warmup
         self._log()
         self._check()
+        for _ in range(warmup):
+            self.tick()
+        if ego is not None:
+            self._place_ego(*ego)
+            self._log()
+            self._check()
         for _ in range(self.n_frames - 1):
             self.tick()
         self.users.finish()
         return self.to_log()
 
+    def _lift_ego(self) -> tuple[Actor, LaneIndex, float, float]:
+        """Take the ego off the road for the warm-up; returns what :meth:`_place_ego` needs."""
+        v = next(v for v in self.road.vehicles if v.is_ego)
+        actor = self.actors[v.actor_id]
+        lane = self.map.network.get_lane(v.lane_index)
+        s, _ = lane.local_coordinates(v.position)
+        self._remove(v)
+        return actor, v.lane_index, float(s), float(v.speed)
+
+    def _place_ego(self, actor: Actor, lane_index: LaneIndex, s: float, speed: float) -> None:
+        """Put the ego back at its start at the end of the warm-up (frame 0). Vehicles in its
+        way (their boxes within the placement margins of the ego's, or behind it on its start
+        lane) leave the scene: they have no frame from 0 on."""
+        lane = self.map.network.get_lane(lane_index)
+        p = lane.position(s, 0.0)
+        box = np.array([p[0], p[1], actor.length, actor.width, float(lane.heading_at(s))])
+        grown = box.copy()
+        grown[2] += 2 * (2.0 + 0.6 * speed)
+        grown[3] += 2 * 0.2
+        for v in list(self.road.vehicles):
+            behind = v.lane_index == lane_index and (
+                lane.local_coordinates(v.position)[0] < s + actor.length / 2
+            )
+            if behind or bool(boxes_overlap(grown[None], self._box_of(v)[None])[0]):
+                self.actors[v.actor_id].boxes.pop(self.frame, None)
+                self.actors[v.actor_id].speeds.pop(self.frame, None)
+                self._remove(v)
+        self._make_vehicle(actor, lane_index, s, speed)
+
     def to_log(self) -> TrafficLog:
         """The log of the ``n_frames`` frames simulated so far (columns in actor id order)."""
         f = self.n_frames
-        ids = sorted(self.actors)
+        # The warm-up's frames (< 0) are not logged, nor actors that left during it.
+        ids = sorted(i for i, act in self.actors.items() if any(fr >= 0 for fr in act.boxes))
         a = len(ids)
         boxes = np.full((f, a, 5), np.nan)
         speeds = np.full((f, a), np.nan)
         maneuver = np.zeros((f, a), dtype=bool)
         for col, aid in enumerate(ids):
             act = self.actors[aid]
-            for fr, box in act.boxes.items():
-                boxes[fr, col] = box
+            logged = [fr for fr in act.boxes if 0 <= fr < f]
+            for fr in logged:
+                boxes[fr, col] = act.boxes[fr]
                 speeds[fr, col] = act.speeds[fr]
             for fr in act.maneuver:
-                maneuver[fr, col] = True
+                if 0 <= fr < f:
+                    maneuver[fr, col] = True
             if act.kind == "pullout" and act.maneuver:
                 # Standing in its slot before leaving: still part of the parking manoeuvre.
                 last = max(act.maneuver)
-                for fr in act.boxes:
+                for fr in logged:
                     if fr <= last:
                         maneuver[fr, col] = True
             if act.kind == "parkin" and act.maneuver:
                 # Standing in its slot after parking: still part of the parking manoeuvre.
                 first = min(act.maneuver)
-                for fr in act.boxes:
+                for fr in logged:
                     if fr >= first:
                         maneuver[fr, col] = True
         valid = np.isfinite(boxes).all(-1)
