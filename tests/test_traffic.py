@@ -349,3 +349,33 @@ def test_warmup_overlaps_are_repaired_silently():
         else:
             with pytest.raises(CollisionError, match="overlap at frame 0"):
                 sim._check()
+
+
+def test_park_in_brakes_smoothly_to_its_slot():
+    """A vehicle entering its park-in path faster than the braking profile stops at the slot's
+    centre at a steady deceleration (the constant one that stops it there), not by a stop from
+    speed within one step at the end of the path."""
+    from scenegym.traffic.vehicles import ParkInVehicle
+
+    sc = load_scenario("urban")
+    m = build_scene_map(sc, 0, 4.0)
+    lane = next(iter(m.lanes))
+    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=10)
+    p0 = np.array(m.network.get_lane(lane).position(5.0, 0.0))
+    h0 = float(m.network.get_lane(lane).heading_at(5.0))
+    p3 = p0 + 7.0 * np.array([math.cos(h0), math.sin(h0)]) + 2.5 * np.array(
+        [-math.sin(h0), math.cos(h0)]
+    )
+    v = ParkInVehicle(sim.road, p0.copy(), h0, 5.0, target_lane_index=lane)
+    v.setup_path(p0, h0, p3, h0, 5.0)
+    speeds = [v.speed]
+    for _ in range(100):
+        v.act()
+        v.step(0.1)
+        speeds.append(v.speed)
+        if v.done:
+            break
+    assert v.done and v.path_len - v.path_pos < 0.3
+    dec = -np.diff(speeds) / 0.1
+    # 5 m/s over a ~7.5 m path needs about 5^2 / (2 * 7.5) = 1.7 m/s^2; allow the profile's lag
+    assert dec.max() < 3.0, dec.max()

@@ -817,6 +817,13 @@ class ParkInVehicle(PullOutVehicle):
         left = max(self.path_len - self.path_pos, 0.0)
         v_target = min(self.path_speed, math.sqrt(2 * self.BRAKE * left))
         acc = float(np.clip((v_target - self.speed) / 0.5, -2.5, 1.0))
+        if self.speed > v_target:
+            # Faster than the braking profile (it entered the path fast, or lags the profile):
+            # the constant deceleration that stops it at the slot's centre, never a stop from
+            # speed in one step at the end of the path.
+            # (Exact for the semi-implicit step: stopping at a takes v^2 / (2 a) - v dt / 2.)
+            dt = self.router.dt if self.router is not None else 0.1
+            acc = min(acc, -(self.speed**2) / (2 * max(left + self.speed * dt / 2, 1e-3)))
         if self.yield_acc is not None:
             acc = min(acc, self.yield_acc)
         self.action = {"steering": 0.0, "acceleration": acc}
@@ -824,6 +831,7 @@ class ParkInVehicle(PullOutVehicle):
     def step(self, dt: float) -> None:
         super().step(dt)
         left = self.path_len - self.path_pos
-        self.done = left < 0.05 or (left < 0.3 and self.speed < 0.05)
+        # In the slot once (nearly) still near its centre, or at the path's very end.
+        self.done = left <= 1e-9 or (left < 0.3 and self.speed < 0.05)
         if self.done:
             self.speed = 0.0
