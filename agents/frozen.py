@@ -147,10 +147,15 @@ class FirstStageStore:
     CPU, so later models read it back bit for bit (their evaluations equal their own
     ``evaluate_model`` runs when the batches are the same). Every model must carry the first
     stage the store was filled with: another one is a ``ValueError``.
+
+    ``store.decode(model, batch, logits, codes)`` likewise keeps the decoded detections
+    (``model.decode``: the NMS, about half of an evaluation's time) per sample and decoding
+    setting, so a comparison decodes each sample once per first stage, not once per model.
     """
 
     def __init__(self) -> None:
         self.outputs: dict[tuple[int, int], tuple[torch.Tensor, ...]] = {}
+        self.detections: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
         self.reference: dict[str, torch.Tensor] | None = None
         self._checked: set[int] = set()
 
@@ -176,13 +181,37 @@ class FirstStageStore:
             )
         self._checked.add(id(model))
 
+    @staticmethod
+    def _keys(batch: dict[str, torch.Tensor]) -> list[tuple[int, int]]:
+        return list(
+            zip(batch["scene_index"].reshape(-1).tolist(), batch["frame"].reshape(-1).tolist())
+        )
+
+    def decode(
+        self,
+        model: MultiXNet,
+        batch: dict[str, torch.Tensor],
+        logits: torch.Tensor,
+        codes: torch.Tensor,
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """``model.decode(logits, codes)`` of ``batch`` (the outputs this store gave for it),
+        decoded on the first call per sample and decoding setting and kept on the CPU."""
+        self._check(model)
+        c = model.config
+        setting = (c.score_threshold, c.pre_nms_top_k, c.nms_iou, c.max_detections)
+        keys = [(*k, *setting) for k in self._keys(batch)]
+        if not all(k in self.detections for k in keys):
+            dets = model.decode(logits, codes)
+            for k, det in zip(keys, dets):
+                self.detections[k] = tuple(t.detach().cpu().clone() for t in det)  # type: ignore[assignment]
+            return dets
+        return [tuple(t.to(logits.device) for t in self.detections[k]) for k in keys]  # type: ignore[misc]
+
     def __call__(
         self, model: MultiXNet, batch: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         self._check(model)
-        keys = list(
-            zip(batch["scene_index"].reshape(-1).tolist(), batch["frame"].reshape(-1).tolist())
-        )
+        keys = self._keys(batch)
         if not all(k in self.outputs for k in keys):
             out = model.first_stage(batch)
             for i, k in enumerate(keys):

@@ -228,8 +228,15 @@ def test_shared_first_stage_gives_each_models_own_evaluation(data_dir, tiny_mode
     a.det_head.cls.bias.data.fill_(2.0)
     b.det_head.load_state_dict(a.det_head.state_dict())
     store = FirstStageStore()
+    decodes = []
+    for m in (a, b):  # count the NMS runs: the store decodes each sample once for both
+        orig = m._decode
+        m._decode = lambda lo, co, orig=orig: decodes.append(lo.shape[0]) or orig(lo, co)
     shared = [evaluate_model(m, ds, progress=False, first_stage=store) for m in (a, b)]
-    assert len(store) == len(ds)
+    assert len(store) == len(ds) and len(store.detections) == len(ds)
+    assert sum(decodes) == len(ds)
+    for m in (a, b):
+        del m._decode
     own = [evaluate_model(m, ds, progress=False) for m in (a, b)]
     for s, o in zip(shared, own):
         s.pop("seconds"), o.pop("seconds")

@@ -221,12 +221,17 @@ class MultiXNet(nn.Module):
         boxes (``batch["gt_boxes"]`` where ``batch["gt_valid"]``): one ``[A_b, T_f, 5]`` per
         sample, in slot order. One backbone pass serves both. ``first_stage(model, batch)``
         replaces :meth:`first_stage` (``agents.frozen.FirstStageStore``: models sharing a
-        frozen first stage)."""
+        frozen first stage); when it also has ``decode(model, batch, logits, codes)``, that
+        replaces the detections' decoding (the store's kept NMS output)."""
+        decoded = None
         if first_stage is None:
             feats, logits, codes, motion = self.first_stage(batch)
         else:
             feats, logits, codes, motion = first_stage(self, batch)
-        dets = self._detect(feats, logits, codes, motion, batch["lidar"])
+            decode = getattr(first_stage, "decode", None)  # a store keeps the NMS's output too
+            if decode is not None:
+                decoded = decode(self, batch, logits, codes)
+        dets = self._detect(feats, logits, codes, motion, batch["lidar"], decoded)
         if not oracle:
             return dets, None
         valid = batch["gt_valid"].bool()
@@ -413,8 +418,11 @@ class MultiXNet(nn.Module):
         codes: torch.Tensor,
         motion: torch.Tensor | None,
         lidar: torch.Tensor | None = None,
+        decoded: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None,
     ) -> list[Detections]:
-        dets = self._decode(logits.float(), codes.float())
+        """Detections with their trajectories; ``decoded``: :meth:`decode`'s output of these
+        ``logits`` and ``codes`` when the caller has it (None: decoded here)."""
+        dets = self._decode(logits.float(), codes.float()) if decoded is None else decoded
         rois = torch.cat([b for _, b, _ in dets]) if dets else feats.new_zeros((0, 5))
         batch_index = torch.cat(
             [
