@@ -16,8 +16,15 @@ train split and evaluates the validation split every ``--recall-every`` steps un
 reaches 0.8 recall at IoU 0.5 (or ``--recall-steps``), printing steps, minutes and the l2@3s
 beside the constant-velocity baseline at each check.
 
+``--eval DATA --checkpoint CK`` also times one model's evaluation (``evaluate_model``) of the
+first ``--eval-samples`` samples of DATA three ways: on its own (the baseline of that table),
+through a ``FirstStageStore`` that another model of the comparison has filled with the first
+stage's outputs only, and through one that also kept the decoded detections (the NMS), as
+``agents compare`` now shares them.
+
     python benchmarks/bench_train.py [--batch-size 4] [--steps 5] [--device cpu] [--json]
     python benchmarks/bench_train.py --recall data/urban --recall-every 100 --recall-steps 1500
+    python benchmarks/bench_train.py --eval data/urban_test --checkpoint runs/x/checkpoint.pt
 """
 
 from __future__ import annotations
@@ -194,6 +201,40 @@ def time_to_recall(args: argparse.Namespace) -> dict:
     return {"reached_at_step": reached_at, "checks": checks}
 
 
+def time_evaluation(args: argparse.Namespace) -> dict:
+    """Seconds of one evaluation of ``args.eval_samples`` samples: own first stage, a shared
+    store keeping the first stage only, and one keeping the decoded detections too."""
+    from torch.utils.data import Subset
+
+    from agents.frozen import FirstStageStore
+
+    data = CachedDataset(open_dataset(args.eval, "all", 10))
+    subset = Subset(data, list(range(min(args.eval_samples, len(data)))))
+    for i in range(len(subset)):
+        subset[i]  # featurize once, outside the timings
+    device = torch.device(args.device)
+    model, _ = load_model(args.checkpoint, device)
+
+    def run(first_stage: object) -> float:
+        t0 = time.perf_counter()
+        evaluate_model(model, subset, device=args.device, progress=False, first_stage=first_stage)
+        return time.perf_counter() - t0
+
+    own = run(None)
+    store = FirstStageStore()
+    run(store)  # another model of the comparison fills it
+    features_only = run(lambda m, b: store(m, b))  # no ``decode``: the NMS runs again
+    shared = run(store)
+    return {
+        "samples": len(subset),
+        "seconds": {"own": own, "store_features_only": features_only, "store_with_nms": shared},
+        "ratio_vs_own": {
+            "store_features_only": features_only / own,
+            "store_with_nms": shared / own,
+        },
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--batch-size", type=int, default=TrainConfig().batch_size)
@@ -205,7 +246,21 @@ def main() -> None:
     ap.add_argument("--recall-every", type=int, default=100, help="steps between evaluations")
     ap.add_argument("--recall-steps", type=int, default=1500, help="give up after this many")
     ap.add_argument("--out", default="runs/bench_recall", help="training directory (--recall)")
+    ap.add_argument("--eval", default=None, help="dataset directory: time an evaluation")
+    ap.add_argument("--checkpoint", default=None, help="the model evaluated (--eval)")
+    ap.add_argument("--eval-samples", type=int, default=48, help="samples evaluated (--eval)")
+    ap.add_argument("--eval-only", action="store_true", help="skip the training-step table")
     args = ap.parse_args()
+    if args.eval and not args.checkpoint:
+        ap.error("--eval needs --checkpoint (the model evaluated)")
+    if args.eval_only:
+        if not args.eval:
+            ap.error("--eval-only needs --eval")
+        only = time_evaluation(args)
+        _print_evaluation(only)
+        if args.json:
+            print(json.dumps({"evaluation": only}))
+        return
     batch = make_batch(args.batch_size, args.actors)
     variants = [
         ("fp32 contiguous, ellipse t=1 (baseline)", "ellipse", "1", False, False),
@@ -240,11 +295,15 @@ def main() -> None:
     for name, sec in rows:
         print(f"{name:<44} {sec:8.3f} {sec / base:7.2f} {sec * default_steps / 60:10.2f}")
     recall = time_to_recall(args) if args.recall else None
+    ev = time_evaluation(args) if args.eval else None
+    if ev is not None:
+        _print_evaluation(ev)
     if args.json:
         print(
             json.dumps(
                 {
                     "time_to_recall": recall,
+                    "evaluation": ev,
                     "batch_size": args.batch_size,
                     "threads": torch.get_num_threads(),
                     "device": args.device,
@@ -255,6 +314,13 @@ def main() -> None:
                 }
             )
         )
+
+
+def _print_evaluation(ev: dict) -> None:
+    print(f"evaluation of {ev['samples']} samples        seconds   ratio")
+    own = ev["seconds"]["own"]
+    for name, sec in ev["seconds"].items():
+        print(f"  {name:<32} {sec:8.2f} {sec / own:7.2f}")
 
 
 if __name__ == "__main__":
