@@ -244,7 +244,8 @@ class TrafficConfig:
             [20, 180].
         warmup_s: seconds of traffic simulated before the first frame, in [0, 30]: the placed
             traffic settles (the crossing conflicts and queues of the placement resolve) before
-            the log starts; the ego enters at the first frame. 0: the log starts at placement.
+            the log starts; the ego enters at the first frame. 0 (the default of a file that
+            does not set it): the log starts at placement; the built-in scenarios set 3.
     """
 
     density: float = 2.0
@@ -268,7 +269,7 @@ class TrafficConfig:
     cyclist_spawn_rate: float = 0.0
     signals: float = 0.0
     signal_cycle: tuple[float, float] = (40.0, 70.0)
-    warmup_s: float = 3.0
+    warmup_s: float = 0.0
 
     def __post_init__(self) -> None:
         _number("traffic.density", self.density, 0.0, 10.0)
