@@ -363,8 +363,10 @@ def test_park_in_brakes_smoothly_to_its_slot():
     sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=10)
     p0 = np.array(m.network.get_lane(lane).position(5.0, 0.0))
     h0 = float(m.network.get_lane(lane).heading_at(5.0))
-    p3 = p0 + 7.0 * np.array([math.cos(h0), math.sin(h0)]) + 2.5 * np.array(
-        [-math.sin(h0), math.cos(h0)]
+    p3 = (
+        p0
+        + 7.0 * np.array([math.cos(h0), math.sin(h0)])
+        + 2.5 * np.array([-math.sin(h0), math.cos(h0)])
     )
     v = ParkInVehicle(sim.road, p0.copy(), h0, 5.0, target_lane_index=lane)
     v.setup_path(p0, h0, p3, h0, 5.0)
