@@ -371,10 +371,25 @@ def test_large_count_starts_at_once(
     toml.write_text(FAST_TOML)
     config = GenerateConfig(str(toml), 10**7, 0, "cpu", 8, 3.6)
     monkeypatch.setattr(writer, "write_shard", interrupt_at(0))
-    t0 = time.perf_counter()
+    # No look at 1.25 M shards' files: one listing per folder, no shard opened or stat'ed.
+    checked: list[object] = []
+    listed: list[object] = []
+    real_complete, real_listdir = writer._shard_complete, writer.os.listdir
+
+    def complete(*paths: Path) -> bool:
+        checked.append(paths)
+        return real_complete(*paths)
+
+    def listdir(path: object) -> list[str]:
+        listed.append(path)
+        return real_listdir(path)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(writer, "_shard_complete", complete)
+    monkeypatch.setattr(writer.os, "listdir", listdir)
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(tmp_path / "big", config, progress=True)
-    assert time.perf_counter() - t0 < 15.0  # about 1 s here: no scan of 1.25 M shards' files
+    assert checked == []
+    assert len(listed) <= 2
     assert "0/10000000" in capsys.readouterr().err  # the bar is up before the first scene
 
 

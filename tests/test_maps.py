@@ -14,7 +14,7 @@ from scenegym.geometry import box_corners
 from scenegym.maps import BLOCK_NAMES, build_map, sample_lane, sample_lane_reference
 from scenegym.maps.builder import l_connector, shift_connector, turn_connector
 from scenegym.maps.generate import block_sequence
-from scenegym.maps.lanes import lane_headings
+from scenegym.maps.lanes import accelerate_lanes, fast_coordinates, lane_headings
 from scenegym.maps.layers import SLIVER_AREA, fill_small_holes, lane_union
 from scenegym.maps.stats import enclosed_blocks, hole_areas, map_variety
 from scenegym.scenario import MapConfig, load_scenario, scenario_names
@@ -43,6 +43,38 @@ def test_vectorized_lane_sampling_matches_highway_env(lane):
     )
     ref_h = np.array([lane.heading_at(float(x)) for x in s])
     np.testing.assert_allclose(lane_headings(lane, s), ref_h, atol=1e-9)
+
+
+@pytest.mark.parametrize("lane", _lanes(), ids=lambda ln: type(ln).__name__)
+def test_fast_lane_coordinates_match_highway_env(lane):
+    rng = np.random.default_rng(1)
+    fast = fast_coordinates(lane)
+    assert fast is not None
+    # Points around the lane and far from it, on both sides and past both ends (the circle's
+    # wrap-around included).
+    pts = rng.uniform(-60, 60, (200, 2))
+    for p in pts:
+        np.testing.assert_allclose(fast(p), type(lane).local_coordinates(lane, p), atol=1e-9)
+
+
+def test_generated_maps_use_the_fast_coordinates_and_agree():
+    road_map = build_map(load_scenario("city").map, 0)
+    lanes = [ln for d in road_map.network.graph.values() for ls in d.values() for ln in ls]
+    kinds = {type(ln) for ln in lanes}
+    assert {StraightLane, CircularLane} <= kinds
+    rng = np.random.default_rng(2)
+    for lane in lanes:
+        assert "local_coordinates" in vars(lane)  # set on the object by accelerate_lanes
+        p = lane.position(float(rng.uniform(0, lane.length)), float(rng.uniform(-3, 3)))
+        np.testing.assert_allclose(
+            lane.local_coordinates(p), type(lane).local_coordinates(lane, p), atol=1e-9
+        )
+    # Idempotent (a second call gives the same answers); other lane types are left alone.
+    p = lanes[0].position(1.0, 0.5)
+    before = lanes[0].local_coordinates(p)
+    accelerate_lanes(road_map.network)
+    assert lanes[0].local_coordinates(p) == before
+    assert fast_coordinates(object()) is None  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("turn", [1, -1])

@@ -12,6 +12,7 @@ from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 
 from scenegym.geometry import box_corners
+from scenegym.maps import build_map
 from scenegym.scenario import load_scenario
 from scenegym.scene import ACTOR_CLASSES
 from scenegym.traffic import (
@@ -23,7 +24,9 @@ from scenegym.traffic import (
     sample_size,
 )
 from scenegym.traffic.conflicts import corners_overlap
+from scenegym.traffic.lane_table import LaneTable
 from scenegym.traffic.pullouts import PullOutPlan
+from scenegym.traffic.simulation import placement_margins
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle, lane_hits
 from scenegym.world import build_scene_map
 
@@ -137,6 +140,36 @@ def test_lane_hits_match_on_lane(urban_sim):
         assert idx.tolist() == ref
         for i, s in zip(idx, lon):
             assert s == pytest.approx(lane.local_coordinates(pos[i])[0], abs=1e-9)
+
+
+def test_lane_table_matches_lane_hits():
+    """Every lane of a city map (straight, sine, circular) against points on and around lanes,
+    at once, as lane_hits finds them one lane at a time."""
+    road_map = build_map(load_scenario("city").map, 0)
+    lanes = [ln for d in road_map.network.graph.values() for ls in d.values() for ln in ls]
+    rng = np.random.default_rng(0)
+    picks = rng.integers(len(lanes), size=300)
+    pos = np.array(
+        [
+            lanes[k].position(float(rng.uniform(-6, lanes[k].length + 6)), float(rng.normal(0, 3)))
+            for k in picks
+        ]
+    )
+    table = LaneTable(road_map.network)
+    assert len(table) == len(lanes)
+    with pytest.raises(RuntimeError, match="before update"):
+        table.hits(lanes[0])
+    table.update(pos)
+    found = 0
+    for lane in lanes:
+        hit = table.hits(lane)
+        assert hit is not None
+        idx, lon = lane_hits(lane, pos)
+        assert hit[0].tolist() == idx.tolist()
+        np.testing.assert_allclose(hit[1], lon, atol=1e-9)
+        found += len(idx)
+    assert found > 300  # most points lie on a lane (some on several)
+    assert table.hits(object()) is None  # type: ignore[arg-type]
 
 
 def test_local_lane_tracking_agrees_with_global_search(urban_sim):
@@ -308,9 +341,10 @@ def test_warmup_settles_the_traffic_before_the_first_frame():
     # queues at the junction have formed (some vehicles stand).
     assert (warm.speeds[0, moving] < 0.5).any()
     assert not (cold.speeds[0, cold_moving] < 0.5).any()
+    long, lat = placement_margins(float(warm.speeds[0, 0]))
     ego = warm.boxes[0, 0].copy()
-    ego[2] += 2 * (2.0 + 0.6 * float(warm.speeds[0, 0]))
-    ego[3] += 0.4
+    ego[2] += 2 * long
+    ego[3] += 2 * lat
     others = warm.boxes[0, 1:][warm.valid[0, 1:]]
     assert not boxes_overlap(np.repeat(ego[None], len(others), 0), others).any()
     # Actors that left in the warm-up are not columns; ids stay unique and sorted.

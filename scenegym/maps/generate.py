@@ -33,7 +33,7 @@ from scenegym.maps.crosswalks import (
     crosswalk_surface,
     place_crosswalks,
 )
-from scenegym.maps.lanes import LaneIndex, LaneInfo
+from scenegym.maps.lanes import LaneIndex, LaneInfo, accelerate_lanes
 from scenegym.maps.layers import build_layers, build_structures
 from scenegym.maps.network import build_grid
 from scenegym.scene import MapLayers
@@ -277,6 +277,7 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
                 break
             except _Overlap:
                 continue
+    accelerate_lanes(b.network)
     layers = build_layers(b)
     crosswalks, junctions = place_crosswalks(b, layers)
     layers["crosswalks"] = crosswalk_surface(crosswalks, layers["drivable"])

@@ -3,16 +3,26 @@
 highway-env's ``lane.position(s, r)`` works on one point at a time; map building samples every
 lane edge, so :func:`sample_lane` evaluates the same formulas on arrays. ``sample_lane_reference``
 is the plain loop it is tested against.
+
+The traffic asks for ``lane.local_coordinates(position)`` a few hundred thousand times per city
+scene, and highway-env computes it with numpy on 2-vectors (microseconds of overhead per call).
+:func:`accelerate_lanes` gives every straight, sine and circular lane of a network the same
+formulas on Python floats; the class's own method stays the reference.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
+from typing import Any
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 
 __all__ = [
+    "accelerate_lanes",
+    "fast_coordinates",
     "LaneIndex",
     "LaneInfo",
     "sample_lane",
@@ -63,6 +73,76 @@ class LaneInfo:
     @property
     def length(self) -> float:
         return float(self.lane.length)
+
+
+def _straight_coordinates(
+    sx: float, sy: float, ux: float, uy: float, vx: float, vy: float, position: np.ndarray
+) -> tuple[float, float]:
+    dx = float(position[0]) - sx
+    dy = float(position[1]) - sy
+    return dx * ux + dy * uy, dx * vx + dy * vy
+
+
+def _sine_coordinates(
+    sx: float, sy: float, ux: float, uy: float, vx: float, vy: float,
+    amplitude: float, pulsation: float, phase: float, position: np.ndarray,
+) -> tuple[float, float]:  # fmt: skip
+    dx = float(position[0]) - sx
+    dy = float(position[1]) - sy
+    lon = dx * ux + dy * uy
+    return lon, dx * vx + dy * vy - amplitude * math.sin(pulsation * lon + phase)
+
+
+def _circular_coordinates(
+    cx: float, cy: float, start_phase: float, direction: float, radius: float,
+    position: np.ndarray,
+) -> tuple[float, float]:  # fmt: skip
+    dx = float(position[0]) - cx
+    dy = float(position[1]) - cy
+    # highway-env's wrap_to_pi: ((x + pi) % (2 pi)) - pi.
+    phi = start_phase + ((math.atan2(dy, dx) - start_phase + math.pi) % (2 * math.pi) - math.pi)
+    r = math.sqrt(dx * dx + dy * dy)
+    return direction * (phi - start_phase) * radius, direction * (radius - r)
+
+
+def fast_coordinates(lane: AbstractLane) -> functools.partial | None:
+    """``lane.local_coordinates`` of a straight, sine or circular lane as a function of the
+    position on Python floats (the class's formulas), or None for other lane types."""
+    kind = type(lane)
+    if kind is StraightLane or kind is SineLane:
+        sx, sy = (float(v) for v in lane.start)
+        ux, uy = (float(v) for v in lane.direction)
+        vx, vy = (float(v) for v in lane.direction_lateral)
+        if kind is SineLane:
+            assert isinstance(lane, SineLane)
+            return functools.partial(
+                _sine_coordinates, sx, sy, ux, uy, vx, vy,
+                float(lane.amplitude), float(lane.pulsation), float(lane.phase),
+            )  # fmt: skip
+        return functools.partial(_straight_coordinates, sx, sy, ux, uy, vx, vy)
+    if kind is CircularLane:
+        return functools.partial(
+            _circular_coordinates,
+            float(lane.center[0]),
+            float(lane.center[1]),
+            float(lane.start_phase),
+            float(lane.direction),
+            float(lane.radius),
+        )
+    return None
+
+
+def accelerate_lanes(network: Any) -> None:
+    """Give each straight, sine and circular lane of a highway-env ``RoadNetwork`` a
+    ``local_coordinates`` on Python floats (:func:`fast_coordinates`: same formulas, same
+    results to rounding), set on the lane object; other lanes keep their own. The lanes must
+    not be moved afterwards."""
+    for to_dict in network.graph.values():
+        for lanes in to_dict.values():
+            for lane in lanes:
+                fast = fast_coordinates(lane)
+                if fast is not None:
+                    lane.local_coordinates = fast
 
 
 def lane_stations(lane: AbstractLane, step: float = 2.0) -> np.ndarray:

@@ -179,12 +179,7 @@ class ConflictResolver:
         lane = net.get_lane(idx)
         s0, lat0 = lane.local_coordinates(v.position)
         s0 = max(float(s0), 0.0)
-        chain = [idx]
-        if v.next_lane is not None:
-            chain.append(v.next_lane)
-            succ = self.map.lanes[v.next_lane].successors
-            if succ:
-                chain.append(succ[0])
+        chain = self._lanes_ahead(v)
         k_n = len(d)
         pos = np.empty((k_n, 2))
         hdg = np.empty(k_n)
@@ -215,17 +210,33 @@ class ConflictResolver:
         hdg[0] = v.heading
         return pos, hdg
 
+    def _lanes_ahead(self, v: SceneVehicle) -> list[LaneIndex]:
+        """``v``'s target lane, the lane it takes next, and the one after that: the successor
+        with the movement ``v`` plans at the next junction when it has one (the router's
+        choice), else the straight one, else the first (a roundabout's exit-or-ring draw is
+        not known ahead)."""
+        chain = [v.target_lane_index]
+        if v.next_lane is None:
+            return chain
+        chain.append(v.next_lane)
+        succ = self.map.lanes[v.next_lane].successors
+        if not succ:
+            return chain
+        moves = [self.map.lanes[k].movement for k in succ]
+        if v.movement is not None and v.movement in moves:
+            chain.append(succ[moves.index(v.movement)])
+        elif "straight" in moves:
+            chain.append(succ[moves.index("straight")])
+        else:
+            chain.append(succ[0])
+        return chain
+
     def _chain_key(self, v: SceneVehicle) -> frozenset | None:
         """The ordinary lanes v will drive on in the horizon, or None when v changes lanes,
         crosses a junction, merges or pulls out (then its path is checked against all)."""
         if isinstance(v, PullOutVehicle) or v.lane_index != v.target_lane_index:
             return None
-        out = [v.target_lane_index]
-        if v.next_lane is not None:
-            out.append(v.next_lane)
-            succ = self.map.lanes[v.next_lane].successors
-            if succ:
-                out.append(succ[0])
+        out = self._lanes_ahead(v)
         for idx in out:
             info = self.map.lanes[idx]
             if info.junction or info.ending or info.priority == 0:

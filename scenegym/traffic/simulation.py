@@ -40,7 +40,22 @@ __all__ = [
     "CollisionError",
     "OffroadError",
     "offroad_frames",
+    "placement_margins",
 ]
+
+
+def placement_margins(speed: float) -> tuple[float, float]:
+    """``(longitudinal, lateral)`` margins [m] a vehicle placed at ``speed`` [m/s] keeps from
+    every other box (a gap growing with the speed ahead and behind, a little room beside)."""
+    return 2.0 + 0.6 * speed, 0.2
+
+
+def _grown(box: np.ndarray, margin_long: float, margin_lat: float) -> np.ndarray:
+    """``box`` ``(x, y, l, w, theta)`` grown by the margins on each side."""
+    grown = np.array(box, dtype=np.float64)
+    grown[2] += 2 * margin_long
+    grown[3] += 2 * margin_lat
+    return grown
 
 
 class CollisionError(RuntimeError):
@@ -206,9 +221,7 @@ class TrafficSimulation:
 
     def _clear(self, box: np.ndarray, margin_long: float, margin_lat: float) -> bool:
         """No actor box (moving or parked) overlaps ``box`` grown by the margins."""
-        grown = box.copy()
-        grown[2] += 2 * margin_long
-        grown[3] += 2 * margin_lat
+        grown = _grown(box, margin_long, margin_lat)
         others = [self._box_of(v) for v in self.road.vehicles]
         others += [self._parked_box(i) for i in self.parked_ids]
         if not others:
@@ -290,7 +303,7 @@ class TrafficSimulation:
         speed = lane.speed_limit * float(rng.uniform(0.5, 0.8))
         p = lane.position(s, 0.0)
         box = np.array([p[0], p[1], size[0], size[1], float(wrap_angle(lane.heading_at(s)))])
-        if self._clear(box, 2.0 + 0.6 * speed, 0.2):
+        if self._clear(box, *placement_margins(speed)):
             actor = self._new_actor(cls, "vehicle", size)
             self._make_vehicle(actor, idx, s, speed)
 
@@ -457,9 +470,7 @@ class TrafficSimulation:
         lane = self.map.network.get_lane(lane_index)
         p = lane.position(s, 0.0)
         box = np.array([p[0], p[1], actor.length, actor.width, float(lane.heading_at(s))])
-        grown = box.copy()
-        grown[2] += 2 * (2.0 + 0.6 * speed)
-        grown[3] += 2 * 0.2
+        grown = _grown(box, *placement_margins(speed))
         for v in list(self.road.vehicles):
             behind = v.lane_index == lane_index and (
                 lane.local_coordinates(v.position)[0] < s + actor.length / 2

@@ -31,6 +31,7 @@ from highway_env.vehicle.objects import Landmark
 
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.idm import MIN_GAP, acc_blend, idm_stop_acceleration
+from scenegym.traffic.lane_table import LaneTable
 from scenegym.traffic.routing import RouteProvider
 
 #: Rear axle behind the box centre, as a fraction of the length, by class (car: wheelbase about
@@ -119,6 +120,9 @@ class SceneRoad(Road):
         self._offsets: dict[LaneIndex, tuple[AbstractLane, list[tuple[AbstractLane, float]]]] = {}
         self._hits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._cands: dict[LaneIndex, list[tuple[int, float]]] = {}
+        #: every straight and circular lane's on-lane tests at once (updated lazily per tick)
+        self._table = LaneTable(network)
+        self._table_fresh = False
         #: ``SceneVehicle.candidate_lanes`` by (target lane, lane, next lane)
         self.candidate_cache: dict[tuple, list[LaneIndex]] = {}
 
@@ -129,12 +133,19 @@ class SceneRoad(Road):
         )
         self._hits = {}
         self._cands = {}
+        self._table_fresh = False
 
     def _lane_hits(self, lane: AbstractLane) -> tuple[np.ndarray, np.ndarray]:
         key = id(lane)
         hit = self._hits.get(key)
         if hit is None:
-            hit = self._hits[key] = lane_hits(lane, self._positions)
+            if not self._table_fresh:
+                self._table.update(self._positions)
+                self._table_fresh = True
+            hit = self._table.hits(lane)
+            if hit is None:
+                hit = lane_hits(lane, self._positions)
+            self._hits[key] = hit
         return hit
 
     def _lanes_offsets(
