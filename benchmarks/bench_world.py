@@ -2,7 +2,10 @@
 
 The traffic is compared with highway-env's own ``Road.act`` + ``Road.step`` driving the same
 vehicles (same network, positions, speeds, lanes and per-instance sizes) as plain highway-env
-``IDMVehicle``s, measured in the same run.
+``IDMVehicle``s, measured in the same run, on a copy of the network with highway-env's own lane
+methods (``scenegym.maps.lanes.accelerate_lanes`` undone). ``plain ticks/s`` is our traffic on
+that copy too and without the per-tick ``LaneTable`` (every lane tested on its own): the same
+simulation (same bytes) as it ran before those two; ``lane speedup`` = ours / plain.
 
 Usage::
 
@@ -15,6 +18,7 @@ Targets: map build < 50 ms; traffic ticks/s >= 0.8x highway-env's.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import sys
@@ -24,17 +28,30 @@ import numpy as np
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 
+from scenegym.maps.generate import RoadMap
 from scenegym.progress import progress as progress_bar
 from scenegym.scenario import load_scenario
+from scenegym.traffic.lane_table import LaneTable
 from scenegym.traffic.simulation import TrafficSimulation
 from scenegym.traffic.vehicles import PullOutVehicle
 from scenegym.world import DT, build_scene_map, generate_scene
 
 
-def bare_highway_env_road(sim: TrafficSimulation) -> Road:
-    """A plain highway-env road with IDM/MOBIL copies of ``sim``'s current vehicles."""
+def plain_lanes(road_map: RoadMap) -> RoadMap:
+    """A copy of ``road_map`` whose lanes use highway-env's own ``local_coordinates``."""
+    out = copy.deepcopy(road_map)
+    for to_dict in out.network.graph.values():
+        for lanes in to_dict.values():
+            for lane in lanes:
+                vars(lane).pop("local_coordinates", None)
+    return out
+
+
+def bare_highway_env_road(sim: TrafficSimulation, road_map: RoadMap) -> Road:
+    """A plain highway-env road on ``road_map`` with IDM/MOBIL copies of ``sim``'s current
+    vehicles."""
     road = Road(
-        network=sim.map.network,
+        network=road_map.network,
         vehicles=[],
         np_random=np.random.default_rng(0),
         neighbour_vehicles_connected_lanes=True,
@@ -58,30 +75,49 @@ def bare_highway_env_road(sim: TrafficSimulation) -> Road:
 
 def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
     sc = load_scenario(name)
-    build_ms, ours_tps, bare_tps, scene_s, n_vehicles = [], [], [], [], []
+    build_ms, ours_tps, bare_tps, plain_tps, scene_s, n_vehicles = [], [], [], [], [], []
     for seed in range(seeds):
         t0 = time.perf_counter()
         road_map = build_scene_map(sc, seed, duration)
         build_ms.append((time.perf_counter() - t0) * 1e3)
-        sim = TrafficSimulation(road_map, sc.traffic, seed=seed * 1000, dt=DT, n_frames=ticks + 1)
-        sim.populate()
-        sim.frame = 0
-        sim._log()
-        bare = bare_highway_env_road(sim)  # same vehicles, same starting state
+        plain_map = plain_lanes(road_map)
+
+        def new_sim(m: RoadMap, seed: int) -> TrafficSimulation:
+            sim = TrafficSimulation(m, sc.traffic, seed=seed * 1000, dt=DT, n_frames=ticks + 1)
+            sim.populate()
+            sim.frame = 0
+            sim._log()
+            return sim
+
+        sim = new_sim(road_map, seed)
+        plain = new_sim(plain_map, seed)
+        plain.road._table = LaneTable(type(plain_map.network)())  # holds no lane
+        bare = bare_highway_env_road(sim, plain_map)  # same vehicles, same starting state
         n_vehicles.append(len(bare.vehicles))
         t0 = time.perf_counter()
         for _ in range(ticks):
             bare.act()
             bare.step(DT)
         bare_tps.append(ticks / (time.perf_counter() - t0))
-        t0 = time.perf_counter()
+        # Tick by tick in turn, so that a change of the machine's speed hits both alike.
+        spent = [0.0, 0.0]
         for _ in range(ticks):
-            sim.tick()
-        ours_tps.append(ticks / (time.perf_counter() - t0))
+            for k, s in enumerate((plain, sim)):
+                t0 = time.perf_counter()
+                s.tick()
+                spent[k] += time.perf_counter() - t0
+        plain_tps.append(ticks / spent[0])
+        ours_tps.append(ticks / spent[1])
+        # The same traffic either way.
+        last = sim.frame - 1
+        for aid, act in sim.actors.items():
+            if last in act.boxes:
+                assert np.array_equal(act.boxes[last], plain.actors[aid].boxes[last])
         t0 = time.perf_counter()
         generate_scene(name, seed=seed, duration_s=duration)
         scene_s.append(time.perf_counter() - t0)
     ours, bare_ = statistics.median(ours_tps), statistics.median(bare_tps)
+    plain_ = statistics.median(plain_tps)
     return {
         "scenario": name,
         "map_build_ms": statistics.median(build_ms),
@@ -89,6 +125,8 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
         "ticks_per_s": ours,
         "highway_env_ticks_per_s": bare_,
         "ratio": ours / bare_,
+        "plain_ticks_per_s": plain_,
+        "lane_speedup": ours / plain_,
         "traffic_s_per_scene": (duration / DT) / ours,
         "scene_s": statistics.median(scene_s),
     }
@@ -110,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     header = (
         f"{'scenario':<14}{'map ms':>9}{'vehicles':>10}{'ticks/s':>10}{'hw-env t/s':>12}"
-        f"{'ratio':>8}{'traffic s':>11}{'scene s':>9}"
+        f"{'ratio':>8}{'plain t/s':>11}{'lane speedup':>14}{'traffic s':>11}{'scene s':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -118,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{r['scenario']:<14}{r['map_build_ms']:>9.1f}{r['vehicles']:>10.0f}"
             f"{r['ticks_per_s']:>10.1f}{r['highway_env_ticks_per_s']:>12.1f}{r['ratio']:>8.2f}"
+            f"{r['plain_ticks_per_s']:>11.1f}{r['lane_speedup']:>14.2f}"
             f"{r['traffic_s_per_scene']:>11.2f}{r['scene_s']:>9.2f}"
         )
     summary = {

@@ -162,6 +162,9 @@ class ConflictResolver:
         self.map = road_map
         self.dt = float(dt)
         self.priority = priority
+        # The last prediction per vehicle and what it depends on: a vehicle standing still
+        # (same pose, lanes and plan) gets it again without recomputing.
+        self._last: dict[int, tuple[tuple, np.ndarray, np.ndarray]] = {}
 
     def _priority(self, idx: LaneIndex, info: LaneInfo) -> int:
         base = int(info.priority)
@@ -174,6 +177,24 @@ class ConflictResolver:
         if isinstance(v, PullOutVehicle):
             pos, h = v.pose_at(v.path_pos + d)
             return pos, h
+        key = None
+        if v.lane_change is None:
+            x, y = v.position.tolist()
+            key = (x, y, float(v.heading), speed, v.target_lane_index, v.next_lane, v.movement)
+            last = self._last.get(v.actor_id)
+            if last is not None and last[0] == key:
+                return last[1], last[2]
+        pos, hdg = self._predict_lanes(v, d)
+        if key is not None:
+            self._last[v.actor_id] = (key, pos, hdg)
+        return pos, hdg
+
+    def forget(self, actor_id: int) -> None:
+        """Drop what is kept of a vehicle that left."""
+        self._last.pop(actor_id, None)
+
+    def _predict_lanes(self, v: SceneVehicle, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_predict` along the lanes for travel distances ``d`` ``[K]`` [m]."""
         net = self.map.network
         idx = v.target_lane_index
         lane = net.get_lane(idx)

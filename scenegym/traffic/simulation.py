@@ -349,6 +349,7 @@ class TrafficSimulation:
     def _remove(self, v: SceneVehicle) -> None:
         self.road.vehicles.remove(v)
         del self.vehicles[v.actor_id]
+        self.conflicts.forget(v.actor_id)
 
     def _removals(self) -> None:
         for v in list(self.road.vehicles):

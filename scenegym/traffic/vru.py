@@ -214,9 +214,15 @@ class RoadUsers:
             return
         lane_vs = [v for v in vehicles if not isinstance(v, PullOutVehicle)]
         chains = {id(v): zones.chain(v) for v in lane_vs}
+        # Which vehicles' ways pass each lane: a stop line is measured only for those.
+        on_lane: dict[LaneIndex, list[int]] = {}
+        for n, v in enumerate(lane_vs):
+            for idx, _ in chains[id(v)]:
+                on_lane.setdefault(idx, []).append(n)
         for j, k in self.signals.stopping_arms():
             line = self.stop_lines[(j, k)]
-            for v in lane_vs:
+            near = sorted({n for idx in line for n in on_lane.get(idx, ())})
+            for v in (lane_vs[n] for n in near):
                 d = zones.distance(chains[id(v)], line)
                 if d is None or d < 0:
                     continue
@@ -233,7 +239,8 @@ class RoadUsers:
         if crowd is None or not crowd.peds:
             return
         for c in crowd.occupied():
-            for v in lane_vs:
+            near = sorted({n for idx in c.entries for n in on_lane.get(idx, ())})
+            for v in (lane_vs[n] for n in near):
                 d = zones.distance(chains[id(v)], c.entries)
                 if d is None or d < -0.3:
                     continue
