@@ -415,3 +415,47 @@ def test_park_in_brakes_smoothly_to_its_slot():
     dec = -np.diff(speeds) / 0.1
     # 5 m/s over a ~7.5 m path needs about 5^2 / (2 * 7.5) = 1.7 m/s^2; allow the profile's lag
     assert dec.max() < 3.0, dec.max()
+
+
+def test_conflict_prediction_follows_the_planned_movement():
+    """The lane after next is the one the router will take: the planned movement's at a
+    junction (not the first successor), the straight one without a plan, the far exit's for
+    the ego."""
+    from types import SimpleNamespace
+
+    from scenegym.traffic.conflicts import ConflictResolver
+
+    road_map = build_map(load_scenario("intersection").map, 0)
+    resolver = ConflictResolver(road_map, 0.1)
+    lanes = road_map.lanes
+    # A road lane whose successor is an approach lane with several movements after it.
+    cases = [
+        (idx, info.successors[0])
+        for idx, info in lanes.items()
+        if not info.junction
+        and len(info.successors) == 1
+        and len({lanes[k].movement for k in lanes[info.successors[0]].successors}) >= 2
+    ]
+    assert cases
+    checked = 0
+    for idx, nxt in cases:
+        succ = lanes[nxt].successors
+        moves = [lanes[k].movement for k in succ]
+        for movement in set(moves):
+            v = SimpleNamespace(target_lane_index=idx, next_lane=nxt, movement=movement)
+            v.is_ego = False
+            chain = resolver._lanes_ahead(v)  # type: ignore[arg-type]
+            assert chain[:2] == [idx, nxt]
+            assert lanes[chain[2]].movement == movement
+            checked += movement != moves[0]  # where the first successor would be wrong
+        v = SimpleNamespace(target_lane_index=idx, next_lane=nxt, movement=None, is_ego=False)
+        if "straight" in moves:
+            assert lanes[resolver._lanes_ahead(v)[2]].movement == "straight"  # type: ignore[arg-type]
+        v.is_ego = True
+        best = max(succ, key=lambda k: road_map.exit_distance[k])
+        ego_next = resolver._lanes_ahead(v)[2]  # type: ignore[arg-type]
+        assert road_map.exit_distance[ego_next] == road_map.exit_distance[best]
+    assert checked > 0
+    # No next lane: the target lane alone.
+    v = SimpleNamespace(target_lane_index=cases[0][0], next_lane=None, movement=None, is_ego=False)
+    assert resolver._lanes_ahead(v) == [cases[0][0]]  # type: ignore[arg-type]

@@ -232,10 +232,10 @@ class ConflictResolver:
         return pos, hdg
 
     def _lanes_ahead(self, v: SceneVehicle) -> list[LaneIndex]:
-        """``v``'s target lane, the lane it takes next, and the one after that: the successor
-        with the movement ``v`` plans at the next junction when it has one (the router's
-        choice), else the straight one, else the first (a roundabout's exit-or-ring draw is
-        not known ahead)."""
+        """``v``'s target lane, the lane it takes next, and the one after that as the router
+        will choose it where that is decided: the ego's toward the far exit, else the successor
+        with the movement ``v`` plans at the next junction, else the straight one, else the
+        first (a roundabout's exit-or-ring draw is not known ahead)."""
         chain = [v.target_lane_index]
         if v.next_lane is None:
             return chain
@@ -244,7 +244,10 @@ class ConflictResolver:
         if not succ:
             return chain
         moves = [self.map.lanes[k].movement for k in succ]
-        if v.movement is not None and v.movement in moves:
+        if v.is_ego:  # the router's rule for the ego: toward the far exit
+            dist = self.map.exit_distance
+            chain.append(max(succ, key=lambda k: (dist[k], k in self.map.main_lanes)))
+        elif v.movement is not None and v.movement in moves:
             chain.append(succ[moves.index(v.movement)])
         elif "straight" in moves:
             chain.append(succ[moves.index("straight")])
@@ -402,10 +405,12 @@ class ConflictResolver:
                 # The other's current box is in the way: stop before its swept path or, when
                 # that is too late for a comfortable stop, short of the box itself.
                 yielders = []
+                # Where each would stand on the other's way from 0.5 s on ([K]: i's box at
+                # time a meets j's boxes of later times, and j's likewise).
                 if hj:
-                    yielders.append((i, fi, int(khit_i[p_]), j))
+                    yielders.append((i, fi, int(khit_i[p_]), j, np.asarray(m[p_, :, 1:].any(1))))
                 if hi_:
-                    yielders.append((j, fj, int(khit_j[p_]), i))
+                    yielders.append((j, fj, int(khit_j[p_]), i, np.asarray(m[p_, 1:, :].any(0))))
             else:
                 y, o, fy, fo = (i, j, fi, fj)
                 if self.right_of_way(vs[i]) >= self.right_of_way(vs[j]):
@@ -415,11 +420,13 @@ class ConflictResolver:
                 acc_y = self._stop_acc(vs[y], fy)
                 if acc_y < -COMMIT_BRAKE and self._stop_acc(vs[o], fo) > acc_y:
                     y, fy = o, fo
-                yielders = [(y, fy, fy, -1)]
-            for y, k0, k1, other in yielders:
+                yielders = [(y, fy, fy, -1, np.zeros(k_n, dtype=bool))]
+            for y, k0, k1, other, on_path in yielders:
                 # Stop before entering the other's swept path.
                 acc = self._stop_acc(vs[y], k0)
-                if acc < -COMMIT_BRAKE and k1 > k0:
+                # ... or, when that is harsh, short of the other's box, unless waiting there
+                # would stand on the way the other is about to take (it turns across).
+                if acc < -COMMIT_BRAKE and k1 > k0 and not on_path[k1 - 1]:
                     acc = max(acc, self._stop_acc(vs[y], k1 - 1, HIT_MARGIN))
                     if acc < -COMMIT_BRAKE:
                         # Where between the last clear sample and the first blocked one.
