@@ -123,6 +123,23 @@ def test_shift_connector_keeps_heading_at_both_ends():
     assert abs(lane.heading_at(0)) < 1e-9 and abs(lane.heading_at(lane.length)) < 1e-9
 
 
+def test_turn_connector_between_nearly_parallel_offset_ends_is_a_shift():
+    """A junction's through movement between two arms 0.8 degrees apart and offset sideways
+    (the case a city map once raised on: the tangent lines meet behind the end): one S-shaped
+    lane from p to q; a large turn with that layout is still refused."""
+    p, q = np.array([165.82853228, 113.54380539]), np.array([168.37571504, 82.7713837])
+    h_in, h_out = 11.078664039873464, 11.092624832526445
+    lanes = turn_connector(p, h_in, q, h_out, 3.55, 13.9)
+    assert len(lanes) == 1
+    lane = lanes[0]
+    np.testing.assert_allclose(lane.position(0, 0), p, atol=1e-9)
+    np.testing.assert_allclose(lane.position(lane.length, 0), q, atol=1e-9)
+    kink = abs(math.remainder(lane.heading_at(lane.length) - h_out, 2 * math.pi))
+    assert kink < math.radians(1.0)
+    with pytest.raises(ValueError, match="corner not between"):
+        turn_connector(p, h_in, q, h_in + math.radians(30), 3.55, 13.9)
+
+
 def _check_layers_valid(map_layers):
     """Every layer valid and of its kind; the lane surfaces overlay the drivable region."""
     layers = map_layers.layers

@@ -411,6 +411,13 @@ def _stop_pool(pool: concurrent.futures.ProcessPoolExecutor) -> None:
             if p.is_alive():
                 p.kill()
                 p.join(timeout=5)
+    # Let the pool's manager thread see its workers gone and close its wake-up pipe before the
+    # interpreter exits: concurrent.futures' exit hook would otherwise write to that pipe while
+    # the thread closes it (Python 3.11: "OSError: Bad file descriptor" and a traceback).
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        with contextlib.suppress(Exception):
+            manager.join(timeout=5)
 
 
 def _ray_task(root: str, config: dict[str, Any], shard: int, scenario: Scenario) -> int:

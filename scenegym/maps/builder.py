@@ -249,6 +249,11 @@ def l_connector(
     return lanes
 
 
+#: Largest turn [deg] of a connector between nearly parallel, sideways offset ends that is
+#: drawn as an S-shaped shift (``turn_connector``) when no fillet fits.
+SHIFT_TURN_DEG = 5.0
+
+
 def shift_connector(
     p: np.ndarray, heading: float, q: np.ndarray, width: float, speed: float
 ) -> AbstractLane:
@@ -280,7 +285,8 @@ def turn_connector(
     The two tangent lines (forward from ``p``, backward from ``q``) meet at a corner; the turn is
     the largest circular fillet of that corner, with a straight piece before or after it for the
     difference of the two tangent lengths (``l_connector`` is the 90-degree case). Nearly equal
-    headings (under 0.5 degree apart) give a ``shift_connector``.
+    headings (under 0.5 degree apart), or headings under ``SHIFT_TURN_DEG`` apart whose tangent
+    lines do not meet between the ends with ``q`` ahead of ``p``, give a ``shift_connector``.
 
     Returns:
         1 to 3 highway-env lanes, in driving order.
@@ -298,6 +304,12 @@ def turn_connector(
     # p + a * u1 = q - b * u2
     mat = np.stack([u1, u2], axis=1)
     a, b = np.linalg.solve(mat, q - p)
+    ahead = float((q - p) @ u1)
+    if (a <= 0.3 or b <= 0.3) and abs(turn) < math.radians(SHIFT_TURN_DEG) and ahead > 1.0:
+        # Nearly parallel ends offset sideways (a junction's through movement between two
+        # arms a degree or two apart): no fillet fits; an S-shaped shift does, with a kink of
+        # the small turn where it meets the departure lane.
+        return [shift_connector(p, h_in, q, width, speed)]
     if a <= 0.3 or b <= 0.3:
         raise ValueError(f"turn_connector: corner not between the ends (a={a:.2f}, b={b:.2f})")
     t = min(a, b)
