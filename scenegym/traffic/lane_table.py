@@ -5,7 +5,8 @@
 (:func:`scenegym.traffic.vehicles.lane_hits`, one lane against every vehicle). A
 :class:`LaneTable` holds the straight, sine and circular lanes of a network as arrays and
 answers for all of them with one set of array operations per tick (``[L, N]``: lanes by
-vehicles), the same formulas as ``lane_hits``; other lane types are left to it.
+vehicles), highway-env's ``local_coordinates`` formulas vectorized (``lane_hits``, which loops
+over the lanes' own methods, is the reference); other lane types are left to ``lane_hits``.
 """
 
 from __future__ import annotations

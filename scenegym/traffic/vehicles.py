@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 from highway_env import utils
-from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -55,40 +55,16 @@ def lane_hits(lane: AbstractLane, pos: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """Which positions ``pos [N, 2]`` ``lane.on_lane(p, margin=1)`` accepts, and their
     longitudinal coordinates: ``(indices [M], lon [M])``.
 
-    The same formulas as highway-env's ``local_coordinates``/``on_lane``, vectorized, for
-    straight, sine and circular lanes; a loop over the lane's own methods otherwise.
+    A plain loop over the lane's own ``local_coordinates`` and ``width_at``: the reference of
+    :class:`~scenegym.traffic.lane_table.LaneTable` (all straight, sine and circular lanes at
+    once) and the path of the lane types that table does not hold.
     """
-    n = len(pos)
-    if n == 0:
+    if len(pos) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
+    coords = np.array([lane.local_coordinates(p) for p in pos], dtype=np.float64)
+    lon, lat = coords[:, 0], coords[:, 1]
+    width = np.array([lane.width_at(x) for x in lon])
     ext = lane.VEHICLE_LENGTH
-    kind = type(lane)
-    if kind is StraightLane or kind is SineLane:
-        delta = pos - lane.start
-        lon = delta @ lane.direction
-        lat = delta @ lane.direction_lateral
-        if kind is SineLane:
-            lat = lat - lane.amplitude * np.sin(lane.pulsation * lon + lane.phase)
-    elif kind is CircularLane:
-        delta = pos - lane.center
-        phi = np.arctan2(delta[:, 1], delta[:, 0])
-        phi = lane.start_phase + (np.remainder(phi - lane.start_phase + np.pi, 2 * np.pi) - np.pi)
-        r = np.linalg.norm(delta, axis=1)
-        lon = lane.direction * (phi - lane.start_phase) * lane.radius
-        lat = lane.direction * (lane.radius - r)
-    else:
-        coords = np.array([lane.local_coordinates(p) for p in pos], dtype=np.float64)
-        lon, lat = coords[:, 0], coords[:, 1]
-    width = (
-        np.array([lane.width_at(x) for x in lon])
-        if kind
-        not in (
-            StraightLane,
-            SineLane,
-            CircularLane,
-        )
-        else lane.width
-    )
     ok = (np.abs(lat) <= width / 2 + 1.0) & (lon >= -ext) & (lon < lane.length + ext)
     idx = np.flatnonzero(ok)
     return idx, lon[idx]
