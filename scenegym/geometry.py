@@ -188,71 +188,12 @@ def boxes_world_to_frame(boxes: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return b
 
 
-_IOU_EPS = 1e-9  # [m] tolerance of the point-in-box and edge-intersection tests of the IoU
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
-def _inside_convex(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """``points [P, K, 2]`` inside (or on) the CCW quadrilateral ``poly [P, 4, 2]`` -> ``[P, K]``."""
-    edges = np.roll(poly, -1, axis=1) - poly  # [P, 4, 2]
-    rel = points[:, :, None, :] - poly[:, None, :, :]  # [P, K, 4, 2]
-    scale = np.linalg.norm(edges, axis=-1)[:, None, :]
-    return (_cross(edges[:, None, :, :], rel) >= -_IOU_EPS * np.maximum(scale, 1.0)).all(axis=-1)
-
-
-def _intersection_area(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
-    """Exact area of the intersection of convex CCW quadrilaterals ``[P, 4, 2]`` each -> ``[P]``.
-
-    The intersection polygon's vertices are the corners of each box inside the other and the
-    crossings of their edges; sorted by angle around their mean, the shoelace formula gives the
-    area. Fixed 24 candidates per pair keep it vectorised.
-    """
-    p = ca.shape[0]
-    in_a = _inside_convex(cb, ca)  # corners of b inside a
-    in_b = _inside_convex(ca, cb)
-    ea = np.roll(ca, -1, axis=1) - ca  # [P, 4, 2]
-    eb = np.roll(cb, -1, axis=1) - cb
-    r = ea[:, :, None, :]
-    s = eb[:, None, :, :]
-    qp = cb[:, None, :, :] - ca[:, :, None, :]  # [P, 4, 4, 2]
-    denom = _cross(r, s)
-    parallel = np.abs(denom) <= 1e-12 * np.linalg.norm(r, axis=-1) * np.linalg.norm(s, axis=-1)
-    safe = np.where(parallel, 1.0, denom)
-    t = _cross(qp, s) / safe
-    u = _cross(qp, r) / safe
-    eps = _IOU_EPS
-    ok = ~parallel & (t >= -eps) & (t <= 1 + eps) & (u >= -eps) & (u <= 1 + eps)
-    crossings = ca[:, :, None, :] + t[..., None] * r  # [P, 4, 4, 2]
-    pts = np.concatenate([ca, cb, crossings.reshape(p, 16, 2)], axis=1)  # [P, 24, 2]
-    keep = np.concatenate([in_b, in_a, ok.reshape(p, 16)], axis=1)
-    count = keep.sum(axis=1)
-    centre = (pts * keep[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
-    rel = pts - centre[:, None, :]
-    angle = np.where(keep, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
-    order = np.argsort(angle, axis=1, kind="stable")
-    rel = np.take_along_axis(rel, order[..., None], axis=1)
-    kept = np.take_along_axis(keep, order, axis=1)
-    rel = np.where(kept[..., None], rel, rel[:, :1, :])  # pad the tail with the first vertex
-    area = 0.5 * _cross(rel, np.roll(rel, -1, axis=1)).sum(axis=1)
-    return np.where(count >= 3, np.abs(area), 0.0)
-
-
-def _pair_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU ``[P]`` of aligned float64 box pairs ``a, b [P, 5]``."""
-    ca, cb = box_corners(a), box_corners(b)
-    # box_corners is CCW for positive l and w; flip otherwise.
-    ca = np.where((a[:, 2] * a[:, 3] < 0)[:, None, None], ca[:, ::-1], ca)
-    cb = np.where((b[:, 2] * b[:, 3] < 0)[:, None, None], cb[:, ::-1], cb)
-    inter = _intersection_area(ca, cb)
-    union = np.abs(a[:, 2] * a[:, 3]) + np.abs(b[:, 2] * b[:, 3]) - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+_IOU_EPS = 1e-9  # [m] slack of the circumscribed-circle pre-filter of the IoU
 
 
 def box_iou_rotated(a: Any, b: Any, *, pairwise: bool = True) -> Any:
-    """Exact IoU of rotated BEV boxes (computed in float64).
+    """Exact IoU of rotated BEV boxes, in float64 (the compiled polygon clipping of
+    :mod:`scenegym.iou_kernels`; its reference is shapely's intersection, in the tests).
 
     Args:
         a: ``[N, 5]`` boxes ``(x, y, l, w, theta)``, numpy array or torch tensor.
@@ -275,19 +216,14 @@ def box_iou_rotated(a: Any, b: Any, *, pairwise: bool = True) -> Any:
     db = np.asarray(b, dtype=np.float64)
     if da.ndim != 2 or da.shape[1] != 5 or db.ndim != 2 or db.shape[1] != 5:
         raise ValueError(f"a and b must be [N, 5] and [M, 5], got {da.shape} and {db.shape}")
+    from scenegym.iou_kernels import iou_matrix, iou_pairs
+
     n, m = da.shape[0], db.shape[0]
     if not pairwise:
         if n != m:
             raise ValueError(f"pairwise=False needs N == M, got {n} and {m}")
-        return np.clip(_pair_iou(da, db), 0.0, 1.0) if n else np.zeros(0)
-    out = np.zeros((n, m))
+        return iou_pairs(np.ascontiguousarray(da), np.ascontiguousarray(db))
     if n == 0 or m == 0:
-        return out
+        return np.zeros((n, m))
     # Only pairs whose circumscribed circles overlap can intersect.
-    rad_a = 0.5 * np.hypot(da[:, 2], da[:, 3])
-    rad_b = 0.5 * np.hypot(db[:, 2], db[:, 3])
-    dist = np.hypot(da[:, None, 0] - db[None, :, 0], da[:, None, 1] - db[None, :, 1])
-    ia, ib = np.nonzero(dist <= rad_a[:, None] + rad_b[None, :] + _IOU_EPS)
-    if ia.size:
-        out[ia, ib] = _pair_iou(da[ia], db[ib])
-    return np.clip(out, 0.0, 1.0)
+    return iou_matrix(np.ascontiguousarray(da), np.ascontiguousarray(db), _IOU_EPS)

@@ -102,3 +102,43 @@ def test_box_iou_rotated_numpy_and_torch_agree():
         box_iou_rotated(a, b, pairwise=False)
     with pytest.raises(ValueError, match=r"\[N, 5\]"):
         box_iou_rotated(a[:, :4], b)
+
+
+def _shapely_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from shapely.geometry import Polygon
+
+    pa = [Polygon(c) for c in box_corners(a)]
+    pb = [Polygon(c) for c in box_corners(b)]
+    out = np.zeros((len(pa), len(pb)))
+    for i, p in enumerate(pa):
+        for j, q in enumerate(pb):
+            inter = p.intersection(q).area
+            union = p.area + q.area - inter
+            out[i, j] = inter / union if union > 0 else 0.0
+    return out
+
+
+def test_box_iou_rotated_matches_shapely_in_float64_on_edge_cases():
+    rng = np.random.default_rng(11)
+    a = np.c_[rng.uniform(-3, 3, (40, 2)), rng.uniform(0.3, 5, (40, 2)), rng.uniform(-4, 4, 40)]
+    b = np.c_[rng.uniform(-3, 3, (40, 2)), rng.uniform(0.3, 5, (40, 2)), rng.uniform(-4, 4, 40)]
+    cases = np.array(
+        [
+            [0.0, 0.0, 4.0, 2.0, 0.0],  # itself
+            [0.0, 0.0, 2.0, 1.0, 0.3],  # inside, rotated
+            [4.0, 0.0, 4.0, 2.0, 0.0],  # shares an edge: touching, IoU 0
+            [2.0, 1.0, 4.0, 2.0, 0.0],  # shares a quarter
+            [0.0, 0.0, 4.0, 2.0, math.pi],  # same rectangle, opposite heading
+            [0.0, 0.0, 2.0, 2.0, math.pi / 4],  # a diamond across the long sides
+            [0.0, 0.0, 0.0, 2.0, 0.0],  # zero area
+        ]
+    )
+    a = np.r_[np.tile([[0.0, 0.0, 4.0, 2.0, 0.0]], (len(cases), 1)), a]
+    b = np.r_[cases, b]
+    got = box_iou_rotated(a, b)
+    np.testing.assert_allclose(got, _shapely_iou(a, b), atol=1e-9)
+    assert got[0, 0] == pytest.approx(1.0) and got[0, 1] == pytest.approx(2.0 / 8.0)
+    assert got[0, 2] == pytest.approx(0.0, abs=1e-12) and got[0, 3] == pytest.approx(2 / 14)
+    assert got[0, 4] == pytest.approx(1.0) and got[0, 6] == 0.0
+    pairs = box_iou_rotated(a, b[: len(a)], pairwise=False)
+    np.testing.assert_allclose(pairs, np.diag(got), atol=1e-12)

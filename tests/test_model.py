@@ -85,6 +85,10 @@ def test_nms_rotated_matches_reference(threshold):
     assert keep.tolist() == ref.tolist()
     assert len(keep) < 80  # something was suppressed
     assert nms_rotated(boxes[:0], scores[:0], threshold).numel() == 0
+    # Stopping after max_keep kept boxes gives the head of the full result.
+    assert nms_rotated(boxes, scores, threshold, max_keep=5).tolist() == ref.tolist()[:5]
+    with pytest.raises(ValueError, match="max_keep"):
+        nms_rotated(boxes, scores, threshold, max_keep=0)
 
 
 def test_encode_decode_roundtrip():

@@ -234,7 +234,7 @@ def detect(
             boxes = decode_boxes(
                 codes[i, :, :, k].float().reshape(-1, BOX_CODE)[top_i], cx[top_i], cy[top_i], size
             )
-            kept = nms_rotated(boxes, top_s, nms_iou)[:max_detections]
+            kept = nms_rotated(boxes, top_s, nms_iou, max_keep=max_detections)
             all_s.append(top_s[kept])
             all_b.append(boxes[kept])
             all_l.append(torch.full((kept.numel(),), k, dtype=torch.long, device=logits.device))

@@ -6,9 +6,11 @@ A box is ``(x, y, l, w, theta)``. The exact rotated IoU is ``scenegym.geometry.b
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from scenegym.geometry import box_corners, box_iou_rotated
+from scenegym.iou_kernels import nms_kernel
 
 __all__ = ["box_iou_rotated", "nms_rotated", "nms_rotated_reference", "box_area"]
 
@@ -18,40 +20,33 @@ def box_area(boxes: torch.Tensor) -> torch.Tensor:
     return boxes[..., 2] * boxes[..., 3]
 
 
-def _centre_distance_possible(boxes: torch.Tensor) -> torch.Tensor:
-    """``[K, K]`` True where two boxes' circumscribed circles overlap (a cheap pre-filter)."""
-    radius = 0.5 * torch.hypot(boxes[:, 2], boxes[:, 3])
-    dist = torch.cdist(boxes[:, :2], boxes[:, :2])
-    return dist < radius[:, None] + radius[None, :]
-
-
-def nms_rotated(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:
-    """Greedy rotated non-maximum suppression.
+def nms_rotated(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    iou_threshold: float,
+    max_keep: int | None = None,
+) -> torch.Tensor:
+    """Greedy rotated non-maximum suppression (compiled: :func:`scenegym.iou_kernels.nms_kernel`).
 
     Args:
         boxes: ``[K, 5]`` boxes.
         scores: ``[K]`` scores.
         iou_threshold: a box is suppressed by a higher-scoring kept box with IoU above this.
+        max_keep: stop after this many kept boxes (the first ``max_keep`` of the full result);
+            None: no limit.
 
     Returns:
-        int64 indices ``[K']`` of the kept boxes, by decreasing score.
+        int64 indices ``[K']`` of the kept boxes, by decreasing score (ties: lower index first).
     """
+    if max_keep is not None and max_keep < 1:
+        raise ValueError(f"max_keep must be >= 1 or None, got {max_keep}")
     if boxes.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     order = scores.argsort(descending=True, stable=True)
-    b = boxes[order].detach()
-    near = _centre_distance_possible(b)
-    iou = torch.zeros(b.shape[0], b.shape[0], dtype=torch.float64, device=b.device)
-    ii, jj = torch.nonzero(torch.triu(near, diagonal=1), as_tuple=True)
-    if ii.numel():
-        iou[ii, jj] = box_iou_rotated(b[ii], b[jj], pairwise=False).double()
-    over = (iou > iou_threshold).cpu()
-    keep = torch.ones(b.shape[0], dtype=torch.bool)
-    # Greedy pass in score order: a box survives unless a kept, better box overlaps it.
-    for i in range(b.shape[0]):
-        if keep[i]:
-            keep[i + 1 :] &= ~over[i, i + 1 :]
-    return order[keep.to(order.device)]
+    b = boxes[order].detach().double().cpu().numpy()
+    limit = b.shape[0] if max_keep is None else int(max_keep)
+    kept = nms_kernel(np.ascontiguousarray(b), float(iou_threshold), limit)
+    return order[torch.from_numpy(kept).to(order.device)]
 
 
 def nms_rotated_reference(
