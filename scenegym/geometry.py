@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from scenegym.iou_kernels import iou_matrix, iou_pairs
+
 __all__ = [
     "Grid",
     "box_corners",
@@ -216,8 +218,6 @@ def box_iou_rotated(a: Any, b: Any, *, pairwise: bool = True) -> Any:
     db = np.asarray(b, dtype=np.float64)
     if da.ndim != 2 or da.shape[1] != 5 or db.ndim != 2 or db.shape[1] != 5:
         raise ValueError(f"a and b must be [N, 5] and [M, 5], got {da.shape} and {db.shape}")
-    from scenegym.iou_kernels import iou_matrix, iou_pairs
-
     n, m = da.shape[0], db.shape[0]
     if not pairwise:
         if n != m:

@@ -22,6 +22,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
         "base",
         (
             "scenegym.geometry",
+            "scenegym.iou_kernels",
             "scenegym.presets",
             "scenegym.scene",
             "scenegym.records",
