@@ -68,6 +68,7 @@ from agents.figures import write_figures
 from agents.frozen import FirstStageCache, FirstStageStore
 from agents.pooling import (
     Records,
+    event_counts,
     load_records,
     mean_std,
     pooled_baselines,
@@ -621,7 +622,7 @@ def _results(
                 )
                 for key in RATIO_KEYS
             }
-            for subset in ("all", "moving", "both_matched")
+            for subset in ("all", "moving", "static", "both_matched")
         }
     subsets: dict[str, dict[str, Any]] = {"moving": {}, "both_matched": {}}
     for name in models:
@@ -697,6 +698,11 @@ def _results(
         "oracle": oracle,
         "per_class": per_class,
         "by_horizon": horizon_curves,
+        "events": {
+            name: event_counts([r if h else None for r, h in zip(records[name], reached[name])])
+            for name in models
+            if name != "ellipse_t1"
+        },
     }
 
 

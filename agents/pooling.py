@@ -22,7 +22,9 @@ from scenegym.bootstrap import ratio_interval, scene_totals
 from scenegym.evaluation import METRICS
 
 __all__ = [
+    "EVENT_KEYS",
     "Records",
+    "event_counts",
     "mean_std",
     "pooled_baselines",
     "pooled_ratio",
@@ -59,19 +61,22 @@ def _check_same_test_set(a: Records, b: Records) -> None:
 
 
 def _rows(rec: Records, subset: str, other: Records | None) -> np.ndarray:
-    """bool mask over ``rec``'s true positives in ``subset`` (``all``, ``moving``,
-    ``both_matched`` with ``other``)."""
+    """bool mask over ``rec``'s true positives in ``subset`` (``all``, ``moving``, ``static``
+    (the others), ``both_matched`` with ``other``)."""
     tp_gt = rec["tp_gt"]
     if subset == "all":
         return np.ones(tp_gt.shape, bool)
-    if subset == "moving":
-        return rec["gt_moving"][tp_gt].astype(bool)
+    if subset in ("moving", "static"):
+        moving = rec["gt_moving"][tp_gt].astype(bool)
+        return moving if subset == "moving" else ~moving
     if subset == "both_matched":
         if other is None:
             raise ValueError("subset 'both_matched' needs the other model's records")
         _check_same_test_set(rec, other)
         return np.isin(tp_gt, other["tp_gt"])
-    raise ValueError(f"subset must be one of ['all', 'moving', 'both_matched'], got {subset!r}")
+    raise ValueError(
+        f"subset must be one of ['all', 'moving', 'static', 'both_matched'], got {subset!r}"
+    )
 
 
 def _value(rec: Records, group: str, key: str, index: np.ndarray) -> float | None:
@@ -91,7 +96,7 @@ def seed_table(
 
     Args:
         runs: the model's records per seed (None: a seed without records, left out).
-        subset: ``all``, ``moving`` or ``both_matched`` (with ``others``, the paired model's
+        subset: ``all``, ``moving``, ``static`` or ``both_matched`` (with ``others``, the paired model's
             records per seed).
         group: ``tp`` (the model on its true positives) or ``oracle`` (its second stage on
             every ground-truth row; ``subset`` must be ``all``).
@@ -176,4 +181,33 @@ def pooled_baselines(
                 den += float(rec[f"{name}/{key}/den"][gt].sum())
             values[key] = num / den if den > 0 else None
         out[name] = values
+    return out
+
+
+#: The metrics :func:`event_counts` counts (one event per actor-frame at 3 s).
+EVENT_KEYS = ("box_orfp_3s", "ctr_orfp_3s")
+
+
+def event_counts(runs: Sequence[Records | None]) -> dict[str, dict[str, int]]:
+    """Where a model's off-road events at 3 s are, summed over seeds (None: left out).
+
+    Returns:
+        ``{metric: {"static", "moving", "scenes"}}`` for ``EVENT_KEYS``: the true positives
+        (actor-frames) with the event among the static and the moving actors, and how many
+        distinct test scenes hold one (a ratio over a handful of scenes is one or two actors).
+    """
+    out: dict[str, dict[str, int]] = {}
+    for key in EVENT_KEYS:
+        static = moving = 0
+        scenes: set[int] = set()
+        for rec in runs:
+            if rec is None:
+                continue
+            tp_gt = rec["tp_gt"]
+            hit = rec[f"tp/{key}/num"] > 0
+            is_moving = rec["gt_moving"][tp_gt].astype(bool)
+            moving += int((hit & is_moving).sum())
+            static += int((hit & ~is_moving).sum())
+            scenes.update(int(s) for s in rec["gt_scene"][tp_gt[hit]])
+        out[key] = {"static": static, "moving": moving, "scenes": len(scenes)}
     return out

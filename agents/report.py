@@ -270,6 +270,26 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
                 }
             )
         lines += ["", f"## {title}", ""] + _table("model", table, pred_keys)
+    if results.get("events"):
+        lines += [
+            "",
+            "## Off-road events at 3 s: which actors",
+            "",
+            "True positives (actor-frames, seeds summed) whose 3 s waypoint is an off-road false "
+            "positive, among the static and the moving actors, and the test scenes that hold one: "
+            "a ratio over few events or few scenes rests on a handful of actors.",
+            "",
+            "| model | BoxORFP@3s static | BoxORFP@3s moving | scenes | CtrORFP@3s static | "
+            "CtrORFP@3s moving | scenes |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, ev in results["events"].items():
+            cells = [
+                str(ev[k][part])
+                for k in ("box_orfp_3s", "ctr_orfp_3s")
+                for part in ("static", "moving", "scenes")
+            ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if results.get("oracle"):
         lines += [
             "",

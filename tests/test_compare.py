@@ -95,6 +95,14 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert set(results["recall_reached"]) >= {"vanilla", "offroad", "ellipse", "point_dtr"}
     assert all(isinstance(v, list) and len(v) == 1 for v in results["recall_reached"].values())
     assert set(results["subsets"]) == {"moving", "both_matched"}
+    for by_subset in results["ratios_by_model"].values():
+        assert set(by_subset) == {"all", "moving", "static", "both_matched"}
+    assert set(results["events"]) == {"vanilla", "offroad", "ellipse", "point_dtr"} | {
+        f"ellipse_t{t}" for t in ("0.5", "2", "none")
+    }
+    for ev in results["events"].values():
+        assert set(ev) == {"box_orfp_3s", "ctr_orfp_3s"}
+        assert all(set(v) == {"static", "moving", "scenes"} for v in ev.values())
     for subset in results["subsets"].values():
         assert set(subset) >= {"vanilla", "ellipse"}
         assert all(set(row) == METRICS - {"ap"} for row in subset.values())
@@ -124,7 +132,7 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert results["table2"]["1"] == results["table1"]["ellipse"]
     md = (out / "results.md").read_text()
     assert "## Table 1" in md and "## Table 2" in md and results["command"] in md
-    assert "## Per class" in md
+    assert "## Per class" in md and "## Off-road events at 3 s" in md
     assert "Machine:" in md and "wall time" in md
     assert [t["met"] for t in results["targets"]] == [t["met"] for t in targets(results)]
     assert len(results["targets"]) == 6 and "## Targets" in (out / "results.md").read_text()
