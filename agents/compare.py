@@ -18,8 +18,9 @@ Evaluation: the test set is ``--test-data`` (every ``--test-stride``-th frame of
 scene seeds must not overlap the training data's). Beside the paper's protocol (true positives at
 0.8 recall) it reports the constant-velocity and constant-turn-rate baselines from the true track
 on the same actors, the ``moving`` and ``both_matched`` subsets, the oracle-RoI table (the second
-stage on the ground-truth boxes) and, for every ratio over vanilla, a paired bootstrap 95%
-interval over test scenes with the seeds pooled (``--resamples``).
+stage on the ground-truth boxes), for every ratio over vanilla a paired bootstrap 95% interval
+over test scenes with the seeds pooled (``--resamples``; also on the ``static`` actors), and
+where each model's off-road events at 3 s are (static or moving actors, how many scenes).
 
 Runs are kept under ``--work`` and reused when complete, so an interrupted comparison continues.
 Writes ``OUT/results.md`` and ``OUT/results.json``.
