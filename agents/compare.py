@@ -699,11 +699,7 @@ def _results(
         "oracle": oracle,
         "per_class": per_class,
         "by_horizon": horizon_curves,
-        "events": {
-            name: event_counts([r if h else None for r, h in zip(records[name], reached[name])])
-            for name in models
-            if name != "ellipse_t1"
-        },
+        "events": {name: event_counts(ok(name)) for name in models if name != "ellipse_t1"},
     }
 
 

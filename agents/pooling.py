@@ -203,11 +203,10 @@ def event_counts(runs: Sequence[Records | None]) -> dict[str, dict[str, int]]:
         for rec in runs:
             if rec is None:
                 continue
-            tp_gt = rec["tp_gt"]
             hit = rec[f"tp/{key}/num"] > 0
-            is_moving = rec["gt_moving"][tp_gt].astype(bool)
+            is_moving = _rows(rec, "moving", None)
             moving += int((hit & is_moving).sum())
             static += int((hit & ~is_moving).sum())
-            scenes.update(int(s) for s in rec["gt_scene"][tp_gt[hit]])
+            scenes.update(np.unique(rec["gt_scene"][rec["tp_gt"][hit]]).tolist())
         out[key] = {"static": static, "moving": moving, "scenes": len(scenes)}
     return out
