@@ -183,6 +183,10 @@ class ModelConfig:
     """History window extent behind the actor centre [m] (where its past sweeps are)."""
     history_half_width: float = 2.4
     """History window half width [m]."""
+    history_skip_bins: int = 0
+    """Height bins left out at the bottom of each sweep before its occupancy is taken for the
+    history window (0: any height; 1: not the lowest bin, z below z_min + z_cell = 0.2 m on
+    both presets, where the ground's returns are: the actor's own points stay)."""
     roi_detections: float = 0.5
     """Share of second-stage training RoIs taken from the model's own matched detections (the
     paper trains on detections); the rest are jittered ground-truth boxes."""
@@ -212,6 +216,10 @@ class ModelConfig:
             )
         for name in ("history_front", "history_back", "history_half_width"):
             _positive("ModelConfig", name, getattr(self, name))
+        if self.history_skip_bins < 0:
+            raise ValueError(
+                f"ModelConfig.history_skip_bins must be >= 0, got {self.history_skip_bins}"
+            )
         if len(self.widths) != 3 or min(self.widths) < 1:
             raise ValueError(f"ModelConfig.widths must be 3 positive ints, got {self.widths}")
         if len(self.blocks) != 3 or min(self.blocks) < 0:
@@ -258,6 +266,12 @@ class ModelConfig:
                 "ModelConfig.lidar_channels must be >= 1 and map_channels >= 0, got "
                 f"{self.lidar_channels}, {self.map_channels}"
             )
+        bins = self.lidar_channels // p.t_history
+        if self.history_roi and self.history_skip_bins >= bins:
+            raise ValueError(
+                f"ModelConfig.history_skip_bins must be below the {bins} height bins of a "
+                f"sweep, got {self.history_skip_bins}"
+            )
 
     @property
     def in_channels(self) -> int:
@@ -279,14 +293,16 @@ FIRST_STAGE_FIELDS: tuple[str, ...] = (
     "first_stage_motion",
 )
 
-#: ``ModelConfig`` fields that shape the network's weights: a checkpoint initialises a model
-#: (``TrainConfig.init``) only when they agree; the others only change how it is trained or decoded.
+#: ``ModelConfig`` fields that shape the network's weights or what its inputs mean (the history's
+#: height bins): a checkpoint initialises a model (``TrainConfig.init``) only when they agree; the
+#: others only change how it is trained or decoded.
 ARCHITECTURE_FIELDS: tuple[str, ...] = (
     *FIRST_STAGE_FIELDS,
     "roi_samples",
     "traj_hidden",
     "history_roi",
     "history_samples",
+    "history_skip_bins",
 )
 
 

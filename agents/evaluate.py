@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from agents.model import MultiXNet
+from agents.model import FirstStageSource, MultiXNet
 from agents.train import build_model, config_from_dict, load_checkpoint, open_dataset
 from scenegym import cli_support
 from scenegym.compliance import VectorMap
@@ -154,7 +154,7 @@ def evaluate_model(
     progress: bool = True,
     oracle: bool = True,
     records: str | os.PathLike[str] | None = None,
-    first_stage: Any = None,
+    first_stage: FirstStageSource | None = None,
 ) -> dict[str, Any]:
     """Run the model over a dataset and compute the metrics (:class:`scenegym.evaluation.Evaluator`).
 
@@ -169,8 +169,9 @@ def evaluate_model(
             inputs and its predictions against the ground truth (:class:`PredictionReplay`).
         oracle: also run the second stage from the ground-truth boxes (the ``oracle`` metrics).
         records: write the per-actor metric terms (``Evaluator.records``) to this ``.npz``.
-        first_stage: an ``agents.frozen.FirstStageStore`` shared by models with the same frozen
-            first stage (it is computed once per sample for all of them).
+        first_stage: where the first stage's outputs come from (``agents.model.FirstStageSource``;
+            ``agents.frozen.FirstStageStore``: shared by models with the same frozen first
+            stage, computed and decoded once per sample for all of them).
 
     Returns:
         ``EvaluationResult.as_dict()`` plus ``samples`` and ``seconds``.
@@ -200,10 +201,7 @@ def evaluate_model(
     for batch in progress_bar(loader, desc="evaluate", disable=not progress):
         inputs = {k: v.to(device) for k, v in batch.items()}
         if hasattr(model, "infer"):
-            if first_stage is not None:
-                dets, oracle_traj = model.infer(inputs, oracle=oracle, first_stage=first_stage)
-            else:
-                dets, oracle_traj = model.infer(inputs, oracle=oracle)
+            dets, oracle_traj = model.infer(inputs, oracle=oracle, first_stage=first_stage)
         else:  # any module that returns Detections per sample
             dets, oracle_traj = model(inputs), None
         for i, det in enumerate(dets):

@@ -103,14 +103,15 @@ class SecondStageView(Dataset):
     index (``"index"``, int64 scalar): what a frozen-first-stage step loads.
 
     With ``t_history`` (a ``history_roi`` model) each sample also carries ``history``
-    ``(T_h, n_x, n_y)``, the per-sweep occupancy of its ``lidar``
+    ``(T_h, n_x, n_y)``, the per-sweep occupancy of its ``lidar`` above ``skip_bins`` height bins
     (:func:`~agents.model.history.history_occupancy`; a ``CachedDataset`` keeps it as packed
     bits after the first read): a step never unpacks the full ``(V * T_h, n_x, n_y)`` raster.
     """
 
-    def __init__(self, base: Any, t_history: int | None = None) -> None:
+    def __init__(self, base: Any, t_history: int | None = None, skip_bins: int = 0) -> None:
         self.base = base
         self.t_history = t_history
+        self.skip_bins = skip_bins
 
     def __len__(self) -> int:
         return len(self.base)
@@ -122,8 +123,9 @@ class SecondStageView(Dataset):
 
     def _occupancy(self, i: int, t_history: int) -> torch.Tensor:
         if hasattr(self.base, "history"):  # CachedDataset: kept as packed bits, shared by runs
-            return self.base.history(i, t_history)
-        return history_occupancy(self.base[i]["lidar"][None].float(), t_history)[0]
+            return self.base.history(i, t_history, self.skip_bins)
+        lidar = self.base[i]["lidar"][None].float()
+        return history_occupancy(lidar, t_history, self.skip_bins)[0]
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         out = self._read(i, FIRST_STAGE_KEYS)
@@ -140,7 +142,8 @@ def _collate(
 
 
 class FirstStageStore:
-    """Shares one frozen first stage between the evaluations of several models.
+    """Shares one frozen first stage between the evaluations of several models (an
+    ``agents.model.FirstStageSource``).
 
     ``store(model, batch)`` returns ``model.first_stage(batch)``: computed on the first call
     for a batch's samples (keyed by ``scene_index`` and ``frame``) and kept, in float32 on the

@@ -144,7 +144,7 @@ class CachedDataset(Dataset):
         self.base = base
         self.cache: dict[int, dict[str, Any]] = {}
         #: ``(index, t_history) -> `` per-sweep occupancy (packed bits), beside the samples.
-        self.histories: dict[tuple[int, int], Any] = {}
+        self.histories: dict[tuple[int, int, int], Any] = {}
 
     def __len__(self) -> int:
         return len(self.base)  # type: ignore[arg-type]
@@ -172,14 +172,15 @@ class CachedDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return self.item(index)
 
-    def history(self, index: int, t_history: int) -> torch.Tensor:
-        """``(T_h, n_x, n_y)`` per-sweep occupancy of sample ``index``'s ``lidar``
-        (``history_occupancy``), computed on the first call and kept as packed bits."""
-        key = (index, t_history)
+    def history(self, index: int, t_history: int, skip_bins: int = 0) -> torch.Tensor:
+        """``(T_h, n_x, n_y)`` per-sweep occupancy of sample ``index``'s ``lidar`` above
+        ``skip_bins`` height bins (``history_occupancy``), computed on the first call and kept
+        as packed bits."""
+        key = (index, t_history, skip_bins)
         if key not in self.histories:
             lidar = self._load(index)["lidar"]
             lidar = lidar.float() if isinstance(lidar, _Bits) else lidar
-            occ = history_occupancy(lidar[None].float(), t_history)[0]
+            occ = history_occupancy(lidar[None].float(), t_history, skip_bins)[0]
             self.histories[key] = _Bits(occ) if _is_binary(occ) else occ
         return self.histories[key].float()
 
@@ -595,7 +596,9 @@ def train(
         if cache is None or len(cache) != len(dataset):
             cache = FirstStageCache(model, dataset, device, progress and rank == 0)
         t_history = model.t_history if model_cfg.history_roi else None
-        dataset = SecondStageView(dataset, t_history=t_history)
+        dataset = SecondStageView(
+            dataset, t_history=t_history, skip_bins=model_cfg.history_skip_bins
+        )
     train_model: torch.nn.Module = model
     if distributed:
         train_model = torch.nn.parallel.DistributedDataParallel(

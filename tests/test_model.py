@@ -337,6 +337,33 @@ def test_multiclass_model_labels_and_background(tiny_model, synthetic_batch):
         ModelConfig(classes=("vehicle", "truck"))
 
 
+def test_history_occupancy_can_leave_the_ground_bin_out():
+    """``skip_bins=1``: a sweep's occupancy ignores its lowest height bin (the ground's returns)
+    and keeps the bins above; out-of-range values and a model config asking for more bins than
+    a sweep has are errors naming the field."""
+    from agents.model.history import history_occupancy
+    from scenegym.presets import get_preset
+
+    pr = get_preset("cpu")
+    v, th = pr.n_z, pr.t_history
+    lidar = torch.zeros(1, v * th, 6, 6)
+    lidar[0, 2 * v + 0, 1, 1] = 1.0  # sweep 2, ground bin
+    lidar[0, 2 * v + 3, 4, 4] = 1.0  # sweep 2, bin 3 (1.0-1.4 m)
+    lidar[0, 0 * v + 0, 2, 2] = 1.0  # sweep 0, ground bin only
+    every = history_occupancy(lidar, th)
+    above = history_occupancy(lidar, th, skip_bins=1)
+    assert every[0, 2, 1, 1] == 1 and every[0, 0, 2, 2] == 1 and every.sum() == 3
+    assert above[0, 2, 4, 4] == 1 and above.sum() == 1
+    assert torch.equal(history_occupancy(lidar, th, skip_bins=3), above)
+    assert history_occupancy(lidar, th, skip_bins=4).sum() == 0
+    with pytest.raises(ValueError, match="skip_bins"):
+        history_occupancy(lidar, th, skip_bins=v)
+    with pytest.raises(ValueError, match="history_skip_bins"):
+        ModelConfig(history_roi=True, history_skip_bins=v)
+    with pytest.raises(ValueError, match="history_skip_bins"):
+        ModelConfig(history_skip_bins=-1)
+
+
 def test_history_roi_reads_the_actors_own_past_sweeps(tiny_model, synthetic_batch):
     """``history_roi``: the window of sweep t sees a point where it lies in the actor frame
     (a point 4 m behind a car heading +y, in sweep 2 only); the model trains (every parameter

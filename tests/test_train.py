@@ -490,27 +490,35 @@ def test_second_stage_view_history_equals_the_lidar_path(make_cfg, synthetic_bat
     from agents.train import CachedDataset, build_model
 
     data = SyntheticSamples(synthetic_batch, 3)
-    cfg = make_cfg(Path("unused")).model
-    cfg = dataclasses.replace(
-        cfg, history_roi=True, history_samples=(8, 4), roi_jitter_xy=0.0, roi_jitter_theta=0.0
-    )
-    model = build_model(cfg, LossConfig(kind="vanilla"), torch.device("cpu"), False).eval()
+    cached = CachedDataset(data)
     full = torch.utils.data.default_collate([data[0], data[2]])
-    with torch.no_grad():
-        f, _, _, m = model.first_stage(full)
-        direct = model.second_stage_losses(full, f, m, None)
-        for base in (data, CachedDataset(data)):
-            view = SecondStageView(base, t_history=model.t_history)
-            items = [view[0], view[2]]
-            assert not {"lidar", "map"} & set(items[0])
-            assert items[0]["history"].shape[0] == model.t_history
-            batch = torch.utils.data.default_collate(items)
-            got = model.second_stage_losses(batch, f, m, None)
-            assert set(got) == set(direct)
-            for k in got:
-                torch.testing.assert_close(got[k], direct[k])
+    for skip in (0, 1):  # the history at any height, and above the ground's bin
+        cfg = make_cfg(Path("unused")).model
+        cfg = dataclasses.replace(
+            cfg,
+            history_roi=True,
+            history_samples=(8, 4),
+            history_skip_bins=skip,
+            roi_jitter_xy=0.0,
+            roi_jitter_theta=0.0,
+        )
+        model = build_model(cfg, LossConfig(kind="vanilla"), torch.device("cpu"), False).eval()
+        with torch.no_grad():
+            f, _, _, m = model.first_stage(full)
+            direct = model.second_stage_losses(full, f, m, None)
+            for base in (data, cached):
+                view = SecondStageView(base, t_history=model.t_history, skip_bins=skip)
+                items = [view[0], view[2]]
+                assert not {"lidar", "map"} & set(items[0])
+                assert items[0]["history"].shape[0] == model.t_history
+                batch = torch.utils.data.default_collate(items)
+                got = model.second_stage_losses(batch, f, m, None)
+                assert set(got) == set(direct)
+                for k in got:
+                    torch.testing.assert_close(got[k], direct[k])
+    assert {(0, model.t_history, 0), (0, model.t_history, 1)} <= set(cached.histories)
     cached = CachedDataset(data)
     assert set(cached[1]) == set(data[1])  # the history memo stays out of the samples
     cached.history(1, model.t_history)
     assert set(cached[1]) == set(data[1])
-    assert set(cached.cache[1]) == set(data[1]) and (1, model.t_history) in cached.histories
+    assert set(cached.cache[1]) == set(data[1]) and (1, model.t_history, 0) in cached.histories

@@ -2,7 +2,8 @@
 
 The FPN features the RoI head reads are at the output stride (1.6 m cells on the cpu preset),
 which blurs how far an actor's points moved between sweeps: at 0.4 s of history that is the
-whole velocity signal. :func:`history_occupancy` collapses each sweep's height bins,
+whole velocity signal. :func:`history_occupancy` collapses each sweep's height bins (all, or
+those above the ground's: ``ModelConfig.history_skip_bins``),
 :func:`history_roi` samples a rotated window of them around each RoI (behind the actor, where its
 past sweeps lie) and :class:`HistoryEncoder` turns that into a feature vector per RoI.
 """
@@ -18,13 +19,19 @@ from scenegym.geometry import Grid
 __all__ = ["HistoryEncoder", "history_occupancy", "history_roi"]
 
 
-def history_occupancy(lidar: torch.Tensor, t_history: int) -> torch.Tensor:
+def history_occupancy(lidar: torch.Tensor, t_history: int, skip_bins: int = 0) -> torch.Tensor:
     """``(B, V * T_h, n_x, n_y)`` occupancy (channel ``t * V + v``) -> ``(B, T_h, n_x, n_y)``,
-    1 where sweep ``t`` has a point at any height."""
+    1 where sweep ``t`` has a point in a height bin ``v >= skip_bins`` (0: at any height; 1:
+    not in the lowest bin, the ground's)."""
     b, c, nx, ny = lidar.shape
     if c % t_history:
         raise ValueError(f"lidar channels {c} are not a multiple of T_h = {t_history}")
-    return lidar.reshape(b, t_history, c // t_history, nx, ny).amax(dim=2)
+    bins = c // t_history
+    if not 0 <= skip_bins < bins:
+        raise ValueError(
+            f"skip_bins must be in [0, {bins - 1}] ({bins} height bins), got {skip_bins}"
+        )
+    return lidar.reshape(b, t_history, bins, nx, ny)[:, :, skip_bins:].amax(dim=2)
 
 
 def history_roi(

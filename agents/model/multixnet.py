@@ -8,7 +8,7 @@ loss terms whose sum is the training loss. Eval mode: ``model(batch)`` returns o
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -28,7 +28,31 @@ from scenegym.presets import get_preset
 from scenegym.records import Detections
 from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, class_group
 
-__all__ = ["MultiXNet"]
+__all__ = ["FirstStageSource", "MultiXNet"]
+
+#: Per-sample decoded detections: ``(scores [D], boxes [D, 5], labels [D])``.
+Decoded = list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+
+
+class FirstStageSource(Protocol):
+    """Where :meth:`MultiXNet.infer` takes a frozen first stage from instead of computing it
+    (``agents.frozen.FirstStageStore``: the models of a comparison sharing one first stage).
+
+    ``source(model, batch)`` returns what ``model.first_stage(batch)`` would, and
+    ``source.decode(model, batch, logits, codes)`` what ``model.decode(logits, codes)`` would.
+    """
+
+    def __call__(
+        self, model: MultiXNet, batch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]: ...
+
+    def decode(
+        self,
+        model: MultiXNet,
+        batch: dict[str, torch.Tensor],
+        logits: torch.Tensor,
+        codes: torch.Tensor,
+    ) -> Decoded: ...
 
 
 class MultiXNet(nn.Module):
@@ -163,7 +187,7 @@ class MultiXNet(nn.Module):
                     raise ValueError(
                         "this model reads the LiDAR history (history_roi): pass lidar or history"
                     )
-                history = history_occupancy(lidar, self.t_history)
+                history = history_occupancy(lidar, self.t_history, self.config.history_skip_bins)
             c = self.config
             windows = history_roi(
                 history.to(roi_feats.dtype),
@@ -202,9 +226,7 @@ class MultiXNet(nn.Module):
         logits, codes, motion = self.det_head(feats)
         return feats, logits, codes, motion
 
-    def decode(
-        self, logits: torch.Tensor, codes: torch.Tensor
-    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    def decode(self, logits: torch.Tensor, codes: torch.Tensor) -> Decoded:
         """First-stage outputs -> per-sample ``(scores [D], boxes [D, 5], labels [D])`` after
         class-aware NMS (``labels`` index ``config.classes``)."""
         return self._decode(logits.float(), codes.float())
@@ -215,22 +237,20 @@ class MultiXNet(nn.Module):
         batch: dict[str, torch.Tensor],
         *,
         oracle: bool = False,
-        first_stage: Callable[..., tuple[torch.Tensor, ...]] | None = None,
+        first_stage: FirstStageSource | None = None,
     ) -> tuple[list[Detections], list[torch.Tensor] | None]:
         """Eval-mode detections, and with ``oracle`` the second stage run on the ground-truth
         boxes (``batch["gt_boxes"]`` where ``batch["gt_valid"]``): one ``[A_b, T_f, 5]`` per
-        sample, in slot order. One backbone pass serves both. ``first_stage(model, batch)``
-        replaces :meth:`first_stage` (``agents.frozen.FirstStageStore``: models sharing a
-        frozen first stage); when it also has ``decode(model, batch, logits, codes)``, that
-        replaces the detections' decoding (the store's kept NMS output)."""
+        sample, in slot order. One backbone pass serves both. A ``first_stage`` source
+        (:class:`FirstStageSource`) replaces :meth:`first_stage` and the detections' decoding
+        (``agents.frozen.FirstStageStore``: models sharing a frozen first stage and its NMS
+        output)."""
         decoded = None
         if first_stage is None:
             feats, logits, codes, motion = self.first_stage(batch)
         else:
             feats, logits, codes, motion = first_stage(self, batch)
-            decode = getattr(first_stage, "decode", None)  # a store keeps the NMS's output too
-            if decode is not None:
-                decoded = decode(self, batch, logits, codes)
+            decoded = first_stage.decode(self, batch, logits, codes)
         dets = self._detect(feats, logits, codes, motion, batch["lidar"], decoded)
         if not oracle:
             return dets, None
@@ -286,7 +306,7 @@ class MultiXNet(nn.Module):
         batch: dict[str, torch.Tensor],
         feats: torch.Tensor,
         motion: torch.Tensor | None,
-        dets: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None,
+        dets: Decoded | None,
     ) -> dict[str, torch.Tensor]:
         """The trajectory terms of a batch, from first-stage outputs (:meth:`first_stage`) and
         their decoded detections (:meth:`decode`; None: ground-truth RoIs only).
@@ -364,9 +384,7 @@ class MultiXNet(nn.Module):
             per = vanilla(pred.float(), gt_future[b_idx, a_idx], valid)
         return per.sum() / valid.sum().clamp(min=1)
 
-    def _decode(
-        self, logits: torch.Tensor, codes: torch.Tensor
-    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    def _decode(self, logits: torch.Tensor, codes: torch.Tensor) -> Decoded:
         """First-stage outputs -> per-sample ``(scores, boxes, labels)`` after class-aware NMS,
         with the config's decoding settings (inference and the detection RoIs of training
         alike); ``labels`` index ``config.classes``."""
@@ -385,7 +403,7 @@ class MultiXNet(nn.Module):
     @torch.no_grad()
     def _detection_rois(
         self,
-        dets: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+        dets: Decoded,
         gt_boxes: torch.Tensor,
         use: torch.Tensor,
         batch_index: torch.Tensor,
@@ -418,7 +436,7 @@ class MultiXNet(nn.Module):
         codes: torch.Tensor,
         motion: torch.Tensor | None,
         lidar: torch.Tensor | None = None,
-        decoded: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None,
+        decoded: Decoded | None = None,
     ) -> list[Detections]:
         """Detections with their trajectories; ``decoded``: :meth:`decode`'s output of these
         ``logits`` and ``codes`` when the caller has it (None: decoded here)."""
