@@ -20,6 +20,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from agents.evaluate import METRIC_KEYS, load_model  # noqa: E402
 from agents.train import open_dataset  # noqa: E402
 from scenegym import cli_support  # noqa: E402
 from scenegym.geometry import box_corners  # noqa: E402
+from scenegym.scene import CLASS_GROUPS, class_group  # noqa: E402
 
 __all__ = [
     "PAPER_TABLE1",
@@ -189,8 +191,11 @@ class Case:
     frame: int
 
 
-#: The cases of the paper's Figure 4, each a rule on the ground-truth future alone.
+#: The cases of the paper's Figure 4, each a rule on a vehicle's ground-truth future alone.
 CASE_KINDS = ("merge from parking", "U-turn", "turn")
+#: Heading change within the horizon [rad] of a "turn" (the maps' junctions meet at 60-120
+#: degrees: a turn there changes the heading by 52-149 degrees) and of a "U-turn" (above).
+TURN_BAND = (0.9, 2.6)
 
 
 def _case_kind(box: np.ndarray, future: np.ndarray, valid: np.ndarray, speed: float) -> str | None:
@@ -203,16 +208,17 @@ def _case_kind(box: np.ndarray, future: np.ndarray, valid: np.ndarray, speed: fl
     turn = abs(math.remainder(float(future[-1, 4] - box[4]), 2 * math.pi))
     if speed < 1.0 and math.hypot(along, across) > 4.0 and 1.2 < abs(across) < 4.0 and turn < 0.6:
         return "merge from parking"  # starts (nearly) still and moves sideways into the road
-    if turn > 2.6 and speed > 1.0:
+    if turn > TURN_BAND[1] and speed > 1.0:
         return "U-turn"
-    if 1.2 < turn < 1.9 and speed > 2.0:
+    if TURN_BAND[0] < turn <= TURN_BAND[1] and speed > 2.0:
         return "turn"
     return None
 
 
-def find_cases(dataset: Any) -> list[Case]:
+def find_cases(dataset: Any, accept: Callable[[Case], bool] | None = None) -> list[Case]:
     """The first test sample (in dataset order) of each of :data:`CASE_KINDS`, by the rule of
-    :func:`_case_kind` on the ground truth alone (never on the models' outputs)."""
+    :func:`_case_kind` on a vehicle's ground truth (never on the models' predictions); with
+    ``accept``, the first one it accepts (:func:`write_figures`: one the models detected)."""
     found: dict[str, Case] = {}
     keys = (
         "gt_valid",
@@ -220,6 +226,7 @@ def find_cases(dataset: Any) -> list[Case]:
         "gt_future",
         "gt_future_valid",
         "gt_velocity",
+        "gt_classes",
         "scene_index",
         "frame",
     )
@@ -231,13 +238,18 @@ def find_cases(dataset: Any) -> list[Case]:
         future = np.nan_to_num(item["gt_future"].numpy())
         fvalid = item["gt_future_valid"].bool().numpy()
         vel = item["gt_velocity"].numpy()
-        for a in np.flatnonzero(valid):
+        vehicle = np.ones(len(valid), bool)
+        if "gt_classes" in item:
+            vehicle = class_group(item["gt_classes"].numpy()) == CLASS_GROUPS.index("vehicle")
+        for a in np.flatnonzero(valid & vehicle):
             if abs(boxes[a, 0]) > 30 or abs(boxes[a, 1]) > 30:
                 continue  # well inside the grid: the whole future is seen
             kind = _case_kind(boxes[a], future[a], fvalid[a], float(np.hypot(*vel[a])))
             if kind and kind not in found:
                 scene, frame = int(item["scene_index"]), int(item["frame"])
-                found[kind] = Case(kind, i, int(a), scene, frame)
+                case = Case(kind, i, int(a), scene, frame)
+                if accept is None or accept(case):
+                    found[kind] = case
         if len(found) == len(CASE_KINDS):
             break
     return [found[k] for k in CASE_KINDS if k in found]
@@ -259,7 +271,7 @@ def plot_cases(
     models: dict[str, Any], dataset: Any, cases: list[Case], path: str | os.PathLike[str]
 ) -> None:
     """One panel per case: the drivable raster around the actor, its true future and each
-    model's predicted boxes (every 5th waypoint)."""
+    model's predicted boxes (every 5th waypoint); the title names the kinds not found."""
     if not cases:
         return
     fig, axes = plt.subplots(1, len(cases), figsize=(5 * len(cases), 5), squeeze=False)
@@ -286,7 +298,11 @@ def plot_cases(
         ax.set_aspect("equal")
         ax.set_title(f"{case.kind} (scene {case.scene}, frame {case.frame})", fontsize=10)
         ax.legend(fontsize=8, loc="upper right")
-    fig.suptitle("Predicted boxes every 0.5 s over the drivable surface (white)", fontsize=10)
+    title = "Predicted boxes every 0.5 s over the drivable surface (white)"
+    missing = [k for k in CASE_KINDS if k not in {c.kind for c in cases}]
+    if missing:
+        title += f"; no detected vehicle {' or '.join(missing)} in the test set"
+    fig.suptitle(title, fontsize=10)
     _save(fig, path)
 
 
@@ -326,7 +342,14 @@ def write_figures(
         plot(results, out / name)
         written.append(out / name)
     if models and dataset is not None:
-        cases = find_cases(dataset)
+
+        def detected(case: Case) -> bool:  # by every model (a frozen first stage: the same)
+            item = dataset[case.index]
+            batch = {k: v[None] for k, v in item.items()}
+            box = item["gt_boxes"][case.actor].numpy()
+            return all(_prediction(m, batch, box) is not None for m in models.values())
+
+        cases = find_cases(dataset, detected)
         if cases:
             plot_cases(models, dataset, cases, out / "cases.png")
             written.append(out / "cases.png")

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from agents import figures
+from scenegym.scene import ACTOR_CLASSES
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -53,6 +54,8 @@ def test_case_rules_on_hand_tracks() -> None:
     assert figures._case_kind(*_track(0.2, 0.2, 2.5, 8.0)) == "merge from parking"
     assert figures._case_kind(*_track(5.0, math.pi, 6.0, 2.0)) == "U-turn"
     assert figures._case_kind(*_track(6.0, math.pi / 2, 8.0, 12.0)) == "turn"
+    assert figures._case_kind(*_track(6.0, math.radians(60), 6.0, 14.0)) == "turn"  # 60 deg arms
+    assert figures._case_kind(*_track(10.0, math.radians(40), 3.0, 25.0)) is None  # a bend
     assert figures._case_kind(*_track(10.0, 0.0, 0.0, 30.0)) is None  # straight on
     assert figures._case_kind(*_track(0.0, 0.0, 0.0, 0.0)) is None  # parked
     box, future, valid, speed = _track(6.0, math.pi / 2, 8.0, 12.0)
@@ -61,10 +64,12 @@ def test_case_rules_on_hand_tracks() -> None:
 
 
 class _Samples:
-    """Two hand samples: a parked car, then a U-turn (actor 1); records the keys read."""
+    """Two hand samples: a parked car, then a U-turn (actor 1, a car or ``turner``); records
+    the keys read."""
 
-    def __init__(self, with_item: bool) -> None:
+    def __init__(self, with_item: bool, turner: str = "car") -> None:
         self.read: list[tuple[str, ...] | None] = []
+        self.turner = ACTOR_CLASSES.index(turner)
         if with_item:
             self.item = self._item
 
@@ -85,6 +90,7 @@ class _Samples:
             "gt_future": torch.tensor(futures),
             "gt_future_valid": torch.ones(2, 30),
             "gt_velocity": torch.tensor(vel),
+            "gt_classes": torch.tensor([ACTOR_CLASSES.index("car"), self.turner]),
             "scene_index": torch.tensor(7),
             "frame": torch.tensor(10 * i),
             "lidar": torch.zeros(3, 4, 4),
@@ -108,3 +114,17 @@ def test_find_cases_reads_the_ground_truth_only() -> None:
         ]
         if with_item:  # a CachedDataset-like source: no LiDAR or map raster unpacked
             assert data.read and all(r is not None and "lidar" not in r for r in data.read)
+
+
+def test_find_cases_takes_vehicles_the_models_detected() -> None:
+    """A pedestrian turning round is no U-turn case (the paper's cases are vehicles), and a
+    case the ``accept`` check (the models detected the actor) refuses is not drawn."""
+    assert figures.find_cases(_Samples(True, turner="pedestrian")) == []
+    seen: list[tuple[int, int]] = []
+
+    def refuse(case: figures.Case) -> bool:
+        seen.append((case.index, case.actor))
+        return False
+
+    assert figures.find_cases(_Samples(True), refuse) == [] and seen == [(1, 1)]
+    assert [c.kind for c in figures.find_cases(_Samples(True), lambda c: True)] == ["U-turn"]
