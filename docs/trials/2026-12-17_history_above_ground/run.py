@@ -2,16 +2,27 @@
 under /work/data5 as in the 2026-12-17 tables): the second stage's history window above the ground's height bin (history_skip_bins=1)
 against today's (any height), everything else as the default comparison, seed 0: its own
 pretraining, vanilla and ellipse (lambda 10, the selected one) heads, test split."""
-import dataclasses, json, sys, time
+
+import dataclasses
+import json
+import sys
+import time
 from pathlib import Path
+
 import numpy as np
+
 import agents.compare as C
 
 skip = int(sys.argv[1])
 work = sys.argv[2]
 C.COMPARE_MODEL = dataclasses.replace(C.COMPARE_MODEL, history_skip_bins=skip)
-cfg = C.CompareConfig(data="/work/data5/urban", test_data="/work/data5/urban_test", seeds=1,
-                      out=work, work=work + "/runs")
+cfg = C.CompareConfig(
+    data="/work/data5/urban",
+    test_data="/work/data5/urban_test",
+    seeds=1,
+    out=work,
+    work=work + "/runs",
+)
 runner = C._Runner(cfg)
 t0 = time.time()
 out = {}
@@ -26,8 +37,9 @@ def split(path):
         row[f"tp_l2_3s_{nm}"] = r["tp/l2_3s/num"][mask].sum() / r["tp/l2_3s/den"][mask].sum()
     for pref in ("oracle", "constant_velocity"):
         for nm, mask in (("all", np.ones_like(mv)), ("moving", mv)):
-            row[f"{pref}_l2_3s_{nm}"] = (r[f"{pref}/l2_3s/num"][mask].sum()
-                                         / r[f"{pref}/l2_3s/den"][mask].sum())
+            row[f"{pref}_l2_3s_{nm}"] = (
+                r[f"{pref}/l2_3s/num"][mask].sum() / r[f"{pref}/l2_3s/den"][mask].sum()
+            )
     return {k: float(v) for k, v in row.items()}
 
 
