@@ -154,6 +154,10 @@ class CompareConfig:
     """Evaluate on at most this many samples per split; 0 = all (quick: 4)."""
     resamples: int = 1000
     """Bootstrap resamples of the test scenes for the ratio intervals."""
+    history_skip_bins: int = 0
+    """The comparison's network reads each past sweep's occupancy above this many height bins in
+    its history window (``ModelConfig.history_skip_bins``; 1 leaves the ground's returns out).
+    Runs with another value than 0 are kept apart under --work (``_g<n>`` in their names)."""
     freeze_first_stage: bool = True
     """Every model trains its second stage alone on its seed's pretrained backbone and detector
     (frozen; their outputs computed once per seed and shared): the models of a seed see the
@@ -197,6 +201,10 @@ class CompareConfig:
             raise ValueError(f"--rrd must end in .rrd, got {self.rrd!r}")
         if self.l2_tolerance < 0 or self.eval_samples < 0 or self.rrd_frames < 0:
             raise ValueError("CompareConfig.l2_tolerance, eval_samples, rrd_frames must be >= 0")
+        if self.history_skip_bins < 0:
+            raise ValueError(
+                f"CompareConfig.history_skip_bins must be >= 0, got {self.history_skip_bins}"
+            )
         for name in ("stride", "test_stride", "val_scenes", "resamples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"CompareConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -262,6 +270,7 @@ class _Runner:
         self.head_batch_size = cfg.head_batch_size or (2 if cfg.quick else HEAD_BATCH_SIZE)
         self.model = dataclasses.replace(
             QUICK_MODEL if cfg.quick else COMPARE_MODEL,
+            history_skip_bins=cfg.history_skip_bins,
             preset=cfg.preset,
             lidar_channels=0,
             map_channels=0,
@@ -302,8 +311,11 @@ class _Runner:
         )
 
     def _tag(self) -> str:
-        return f"b{self.batch_size}_r{self.cfg.stride}_v{self.n_val}" + (
-            "_quick" if self.cfg.quick else ""
+        skip = self.cfg.history_skip_bins
+        return (
+            f"b{self.batch_size}_r{self.cfg.stride}_v{self.n_val}"
+            + (f"_g{skip}" if skip else "")
+            + ("_quick" if self.cfg.quick else "")
         )
 
     def first_stage_store(self, tcfg: TrainConfig, split: str) -> FirstStageStore | None:

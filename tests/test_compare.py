@@ -159,3 +159,26 @@ def test_targets_say_met_missed_or_unknown():
     # box: met; ctr: interval crosses 1; l2 1.05 > 1.03; 0.3/0.5 = 0.6x; a seed missed; order
     assert met == [True, False, False, True, False, True]
     assert [t["met"] for t in targets({})] == [None, None, None, None, False, None]
+
+
+def test_history_skip_bins_reaches_the_network_and_the_run_names(data_dir, tmp_path):
+    """``--history-skip-bins``: the comparison's network gets it and its runs get their own
+    names (``_g1``), so a --work folder never mixes them with the default's; bad values are
+    errors naming the field."""
+    from agents.compare import CompareConfig, _Runner
+
+    def runner(skip: int) -> _Runner:
+        cfg = CompareConfig(
+            data=str(data_dir), work=str(tmp_path), seeds=1, val_scenes=1, history_skip_bins=skip
+        )
+        return _Runner(cfg)
+
+    plain, above = runner(0), runner(1)
+    assert plain.model.history_skip_bins == 0 and above.model.history_skip_bins == 1
+    assert above.model.history_roi
+    names = [r.train_config("ellipse", "1", 1.17, 0).out for r in (plain, above)]
+    pre = [r.pretrain_config(0).out for r in (plain, above)]  # type: ignore[union-attr]
+    assert "_g1" in names[1] and "_g1" not in names[0] and names[0] != names[1]
+    assert "_g1" in pre[1] and pre[0] != pre[1]
+    with pytest.raises(ValueError, match="history_skip_bins"):
+        CompareConfig(history_skip_bins=-1)
