@@ -154,10 +154,11 @@ class CompareConfig:
     """Evaluate on at most this many samples per split; 0 = all (quick: 4)."""
     resamples: int = 1000
     """Bootstrap resamples of the test scenes for the ratio intervals."""
-    history_skip_bins: int = 0
+    history_skip_bins: int = 1
     """The comparison's network reads each past sweep's occupancy above this many height bins in
-    its history window (``ModelConfig.history_skip_bins``; 1 leaves the ground's returns out).
-    Runs with another value than 0 are kept apart under --work (``_g<n>`` in their names)."""
+    its history window (``ModelConfig.history_skip_bins``; 1, the default, leaves the ground's
+    returns out: l2@3s -9% against 0 on two seeds, docs/trials; 0 reads every height). Runs with
+    another value than 0 are kept apart under --work (``_g<n>`` in their names)."""
     freeze_first_stage: bool = True
     """Every model trains its second stage alone on its seed's pretrained backbone and detector
     (frozen; their outputs computed once per seed and shared): the models of a seed see the
