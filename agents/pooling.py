@@ -19,7 +19,7 @@ import numpy as np
 
 from scenegym.baselines import BASELINES
 from scenegym.bootstrap import ratio_interval, scene_totals
-from scenegym.evaluation import METRICS
+from scenegym.evaluation import FROM_DETECTION, METRICS
 
 __all__ = [
     "EVENT_KEYS",
@@ -166,7 +166,13 @@ def pooled_baselines(
 ) -> dict[str, dict[str, float | None]]:
     """The kinematic baselines on the ground-truth actors the model matched (seeds pooled):
     ``{baseline: {metric: value}}`` (``subset`` ``all`` or ``moving``; ``every_actor``: on every
-    ground-truth actor, matched or not)."""
+    ground-truth actor, matched or not).
+
+    Beside the baselines from the true track (``scenegym.baselines.BASELINES``), on the model's
+    true positives: ``constant_velocity_from_detection``, the true velocity rolled out from each
+    one's detected box (records with ``tp_from_detection/...``; left out for older records and
+    for ``every_actor``), which pays the detector's localisation as the model does.
+    """
     out: dict[str, dict[str, float | None]] = {}
     for name in BASELINES:
         values: dict[str, float | None] = {}
@@ -181,6 +187,17 @@ def pooled_baselines(
                 den += float(rec[f"{name}/{key}/den"][gt].sum())
             values[key] = num / den if den > 0 else None
         out[name] = values
+    group = "tp_from_detection"
+    if subset != "every_actor" and runs and all(f"{group}/{METRICS[0]}/num" in r for r in runs):
+        values = {}
+        for key in METRICS:
+            num = den = 0.0
+            for rec in runs:
+                index = _rows(rec, subset, None)
+                num += float(rec[f"{group}/{key}/num"][index].sum())
+                den += float(rec[f"{group}/{key}/den"][index].sum())
+            values[key] = num / den if den > 0 else None
+        out[FROM_DETECTION] = values
     return out
 
 

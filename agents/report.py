@@ -26,6 +26,7 @@ _NAMES = {
     "point_dtr": "Point DTR",
     "constant_velocity": "constant velocity (true track)",
     "constant_turn_rate": "constant turn rate (true track)",
+    "constant_velocity_from_detection": "constant velocity (true velocity, detected box)",
 }
 
 
@@ -59,8 +60,12 @@ def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     van = _mean(results.get("table1", {}).get("vanilla"), "l2_3s")
     cv = (results.get("baselines", {}).get("constant_velocity") or {}).get("l2_3s")
     rel = None if van is None or not cv else van / cv
+    measured = "n/a" if rel is None else f"{van:.3f} / {cv:.3f} m = {rel:.2f}x"
+    fd = (results.get("baselines", {}).get("constant_velocity_from_detection") or {}).get("l2_3s")
+    if rel is not None and fd:
+        measured += f" (the true velocity from vanilla's detected boxes: {fd:.3f} m)"
     out.append({"target": "vanilla l2@3s <= 0.7x constant velocity (true track, same actors)",
-                "measured": "n/a" if rel is None else f"{van:.3f} / {cv:.3f} m = {rel:.2f}x",
+                "measured": measured,
                 "met": None if rel is None else bool(rel <= 0.7)})  # fmt: skip
     reached = results.get("recall_reached", {})
     misses = [f"{m} seed {i}" for m, hits in reached.items() for i, h in enumerate(hits) if not h]

@@ -527,7 +527,9 @@ class Evaluator:
 
         Keys (numpy arrays, ``np.savez``-ready): ``gt_scene [G]`` and ``gt_moving [G]`` per
         ground-truth row; ``tp_gt [n]`` the row of each selected true positive (empty when the
-        recall is not reached); ``tp/<metric>/num|den [n]``; ``<baseline>/<metric>/num|den [G]``
+        recall is not reached); ``tp/<metric>/num|den [n]``; ``tp_from_detection/<metric>/num|den
+        [n]``, constant velocity rolled out with the true velocity from each of those true
+        positives' detected box (:data:`FROM_DETECTION`); ``<baseline>/<metric>/num|den [G]``
         and ``oracle/<metric>/num|den [G]`` (when run) per ground-truth row.
         """
         _, sel = self._selection()
@@ -539,7 +541,8 @@ class Evaluator:
             "gt_moving": np.concatenate(self._gt_moving) if self._gt_moving else np.zeros(0, bool),
             "tp_gt": tp_gt[sel],
         }
-        groups = {"tp": tp_rows.take(sel), **base}
+        from_det = ActorRows.concat(self._tp_cv_rows, self._t or self.horizon)
+        groups = {"tp": tp_rows.take(sel), "tp_from_detection": from_det.take(sel), **base}
         if self._oracle_rows:
             groups["oracle"] = ActorRows.concat(self._oracle_rows, self._t or 1)
         for name, rows in groups.items():

@@ -91,7 +91,11 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert set(results["ratios"]) >= {"box_orfp_3s", "ctr_orfp_3s", "l2_3s"}
     for ratio in results["ratios"].values():
         assert set(ratio) >= {"mean", "ci95"} and len(ratio["ci95"]) == 2
-    assert set(results["baselines"]) == {"constant_velocity", "constant_turn_rate"}
+    kinematic = {"constant_velocity", "constant_turn_rate"}
+    if any(results["recall_reached"]["vanilla"]):  # and from vanilla's detected boxes
+        assert set(results["baselines"]) == kinematic | {"constant_velocity_from_detection"}
+    else:
+        assert set(results["baselines"]) == kinematic
     assert set(results["recall_reached"]) >= {"vanilla", "offroad", "ellipse", "point_dtr"}
     assert all(isinstance(v, list) and len(v) == 1 for v in results["recall_reached"].values())
     assert set(results["subsets"]) == {"moving", "both_matched"}

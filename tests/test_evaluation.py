@@ -247,6 +247,21 @@ def test_constant_velocity_from_detection_starts_at_the_detected_box() -> None:
     from_det = res.baselines[evaluation.FROM_DETECTION]
     assert from_det["l2_3s"] == pytest.approx(0.5) and from_det["l2_avg"] == pytest.approx(0.5)
     assert res.subsets["moving"][evaluation.FROM_DETECTION]["l2_3s"] == pytest.approx(0.5)
+    # The records carry it per true positive, and the comparison pools it from them (two
+    # "seeds" of these records: still 0.5 m; on the moving actor alone too).
+    from agents.pooling import pooled_baselines
+
+    rec = ev.records()
+    num, den = rec["tp_from_detection/l2_3s/num"], rec["tp_from_detection/l2_3s/den"]
+    assert num.shape == rec["tp_gt"].shape and num.sum() / den.sum() == pytest.approx(0.5)
+    pooled = pooled_baselines([rec, rec])
+    assert pooled[evaluation.FROM_DETECTION]["l2_3s"] == pytest.approx(0.5)
+    assert pooled["constant_velocity"]["l2_3s"] == pytest.approx(0.0, abs=1e-9)
+    moving = pooled_baselines([rec], subset="moving")[evaluation.FROM_DETECTION]
+    assert moving["l2_3s"] == pytest.approx(0.5)
+    assert evaluation.FROM_DETECTION not in pooled_baselines([rec], subset="every_actor")
+    old = {k: v for k, v in rec.items() if not k.startswith("tp_from_detection/")}
+    assert evaluation.FROM_DETECTION not in pooled_baselines([old])  # records before it
 
 
 def test_frame_scoring_in_one_call_equals_one_call_per_prediction_set() -> None:
