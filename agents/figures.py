@@ -215,10 +215,54 @@ def _case_kind(box: np.ndarray, future: np.ndarray, valid: np.ndarray, speed: fl
     return None
 
 
+#: A U-turn takes longer than the 3 s horizon (a turnaround of radius 9-13 m at 4-8 m/s: 5-8 s),
+#: so a "turn" whose true track turns round (more than ``TURN_BAND[1]``) within this many seconds
+#: of the sample, within ``U_TURN_REACH`` metres of where it was, is the start of a U-turn
+#: (two turns round a city block reach farther).
+U_TURN_WINDOW = 8.0
+U_TURN_REACH = 40.0
+
+
+def turns_round(boxes: np.ndarray, valid: np.ndarray, frame: int, dt: float) -> bool:
+    """Whether the track ``boxes [F, 5]`` (``valid [F]``) turns round within
+    :data:`U_TURN_WINDOW` seconds of ``frame`` (its heading more than ``TURN_BAND[1]`` from the
+    one at ``frame``, unwrapped over the valid frames) while within :data:`U_TURN_REACH` metres
+    of its position at ``frame``."""
+    end = min(len(valid), frame + int(round(U_TURN_WINDOW / dt)) + 1)
+    if not 0 <= frame < end or not valid[frame]:
+        return False
+    run = valid[frame:end]
+    n = int(np.argmin(run)) if not run.all() else run.size  # the track's valid stretch
+    seg = boxes[frame : frame + n]
+    if n < 2:
+        return False
+    heading = np.unwrap(seg[:, 4])
+    turned = np.abs(heading - heading[0]) > TURN_BAND[1]
+    if not turned.any():
+        return False
+    k = int(np.argmax(turned))
+    return bool(np.hypot(*(seg[k, :2] - seg[0, :2])) < U_TURN_REACH)
+
+
+def _track_turns_round(dataset: Any, item: dict[str, Any], actor: int) -> bool:
+    """:func:`turns_round` on the scene track of sample ``item``'s actor slot ``actor`` (False
+    where the dataset holds no scenes or the sample no actor ids)."""
+    if not hasattr(dataset, "scene") or "gt_ids" not in item:
+        return False
+    scene = dataset.scene(int(item["scene_index"]))
+    column = np.flatnonzero(scene.actor_ids == int(item["gt_ids"][actor]))
+    if column.size != 1:
+        return False
+    a = int(column[0])
+    return turns_round(scene.boxes[:, a], scene.valid[:, a], int(item["frame"]), scene.dt)
+
+
 def find_cases(dataset: Any, accept: Callable[[Case], bool] | None = None) -> list[Case]:
     """The first test sample (in dataset order) of each of :data:`CASE_KINDS`, by the rule of
-    :func:`_case_kind` on a vehicle's ground truth (never on the models' predictions); with
-    ``accept``, the first one it accepts (:func:`write_figures`: one the models detected)."""
+    :func:`_case_kind` on a vehicle's ground truth (never on the models' predictions), a "turn"
+    whose scene track turns round (:func:`turns_round`, where the dataset holds its scenes)
+    being a "U-turn"; with ``accept``, the first one it accepts (:func:`write_figures`: one the
+    models detected)."""
     found: dict[str, Case] = {}
     keys = (
         "gt_valid",
@@ -227,6 +271,7 @@ def find_cases(dataset: Any, accept: Callable[[Case], bool] | None = None) -> li
         "gt_future_valid",
         "gt_velocity",
         "gt_classes",
+        "gt_ids",
         "scene_index",
         "frame",
     )
@@ -245,6 +290,8 @@ def find_cases(dataset: Any, accept: Callable[[Case], bool] | None = None) -> li
             if abs(boxes[a, 0]) > 30 or abs(boxes[a, 1]) > 30:
                 continue  # well inside the grid: the whole future is seen
             kind = _case_kind(boxes[a], future[a], fvalid[a], float(np.hypot(*vel[a])))
+            if kind == "turn" and "U-turn" not in found and _track_turns_round(dataset, item, a):
+                kind = "U-turn"
             if kind and kind not in found:
                 scene, frame = int(item["scene_index"]), int(item["frame"])
                 case = Case(kind, i, int(a), scene, frame)

@@ -128,3 +128,78 @@ def test_find_cases_takes_vehicles_the_models_detected() -> None:
 
     assert figures.find_cases(_Samples(True), refuse) == [] and seen == [(1, 1)]
     assert [c.kind for c in figures.find_cases(_Samples(True), lambda c: True)] == ["U-turn"]
+
+
+def _arc_track(radius: float, speed: float, sweep: float, straight: float = 0.0) -> tuple:
+    """A track at 10 Hz: ``straight`` metres along +x, then a left arc of ``radius`` through
+    ``sweep`` radians, then straight on; ``(boxes [F, 5], valid [F])``."""
+    s = np.arange(0.0, 200.0, speed * 0.1)
+    arc = radius * sweep
+    boxes = np.zeros((s.size, 5))
+    boxes[:, 2:4] = [4.5, 1.9]
+    for i, d in enumerate(s):
+        if d <= straight:
+            boxes[i, [0, 1, 4]] = [d, 0.0, 0.0]
+        elif d <= straight + arc:
+            phi = (d - straight) / radius
+            boxes[i, [0, 1, 4]] = [
+                straight + radius * math.sin(phi),
+                radius * (1 - math.cos(phi)),
+                phi,
+            ]
+        else:
+            x, y = straight + radius * math.sin(sweep), radius * (1 - math.cos(sweep))
+            e = d - straight - arc
+            boxes[i, [0, 1, 4]] = [x + e * math.cos(sweep), y + e * math.sin(sweep), sweep]
+    return boxes, np.ones(s.size, bool)
+
+
+def test_turns_round_finds_u_turns_beyond_the_horizon() -> None:
+    """A turnaround (radius 10 m at 5 m/s: 180 degrees in 6.3 s) turns round within the window;
+    a junction turn does not, nor two left turns round a 60 m block, nor a track that ends."""
+    boxes, valid = _arc_track(10.0, 5.0, math.pi, straight=5.0)
+    assert figures.turns_round(boxes, valid, 0, 0.1)
+    assert not figures.turns_round(boxes, valid, 80, 0.1)  # already round: straight on
+    turn, tv = _arc_track(8.0, 5.0, math.pi / 2, straight=5.0)
+    assert not figures.turns_round(turn, tv, 0, 0.1)
+    # Two 90-degree left turns 60 m apart (at 12 m/s both within 8 s): too far for a U-turn.
+    first, fv = _arc_track(6.0, 12.0, math.pi / 2)
+    block = first.copy()
+    k = int(np.argmax(first[:, 1] > 60.0))
+    block[k:, 4] = np.pi / 2 + np.minimum(np.arange(first.shape[0] - k) * 0.2, np.pi / 2)
+    assert not figures.turns_round(block, fv, 0, 0.1)
+    cut = valid.copy()
+    cut[20:] = False  # the track ends before it turns round
+    assert not figures.turns_round(boxes, cut, 0, 0.1)
+
+
+class _Scene:
+    def __init__(self) -> None:
+        boxes, valid = _arc_track(10.0, 5.0, math.pi, straight=5.0)
+        self.boxes = np.stack([np.zeros_like(boxes), boxes], axis=1)  # actor 3 parked, 9 turns
+        self.valid = np.stack([valid, valid], axis=1)
+        self.actor_ids = np.array([3, 9])
+        self.dt = 0.1
+
+
+def test_find_cases_calls_a_turn_that_turns_round_a_u_turn() -> None:
+    """The 3 s future of a turnaround's start is only a "turn" (90 degrees); the scene's track
+    makes it the U-turn case. Without scenes it stays a turn."""
+    import torch
+
+    class Turnaround(_Samples):
+        def _sample(self, i: int) -> dict:
+            item = super()._sample(i)
+            item["gt_future"][1] = torch.tensor(_track(5.0, math.pi / 2, 8.0, 10.0)[1])
+            item["gt_ids"] = torch.tensor([3, 9])
+            item["frame"] = torch.tensor(0)
+            return item
+
+    class WithScenes(Turnaround):
+        def scene(self, index: int) -> _Scene:
+            assert index == 7
+            return _Scene()
+
+    assert [c.kind for c in figures.find_cases(Turnaround(True))] == ["turn"]
+    cases = figures.find_cases(WithScenes(True))
+    assert [(c.kind, c.index, c.actor) for c in cases] == [("U-turn", 1, 1)]
