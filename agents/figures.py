@@ -290,7 +290,11 @@ def find_cases(dataset: Any, accept: Callable[[Case], bool] | None = None) -> li
             if abs(boxes[a, 0]) > 30 or abs(boxes[a, 1]) > 30:
                 continue  # well inside the grid: the whole future is seen
             kind = _case_kind(boxes[a], future[a], fvalid[a], float(np.hypot(*vel[a])))
-            if kind == "turn" and "U-turn" not in found and _track_turns_round(dataset, item, a):
+            if (
+                kind == "turn"
+                and "U-turn" not in found
+                and _track_turns_round(dataset, item, int(a))
+            ):
                 kind = "U-turn"
             if kind and kind not in found:
                 scene, frame = int(item["scene_index"]), int(item["frame"])
