@@ -45,7 +45,7 @@ __all__ = [
     "scenario_from_dict",
 ]
 
-MOVEMENT_KEYS: tuple[str, ...] = ("straight", "left", "right")
+MOVEMENT_KEYS: tuple[str, ...] = ("straight", "left", "right", "uturn")
 
 #: Map network kinds (``MapConfig.network``).
 NETWORKS: tuple[str, ...] = ("chain", "grid")
@@ -224,7 +224,8 @@ class TrafficConfig:
         class_mix: relative frequency of each vehicle class (keys from ``VEHICLE_CLASSES``;
             pedestrians and cyclists have their own densities).
         turns: relative frequency of the movements at junctions (``straight``, ``left``,
-            ``right``).
+            ``right``, ``uturn``: back into the arm it came from, where the junction is wide
+            enough; absent: 0).
         speed_factor: ``[min, max]`` desired speed as a fraction of the speed limit, in [0.3, 1.5].
         ego_speed_factor: the SDV's desired speed as a fraction of the speed limit, in [0.3, 1.5].
         parked_fraction: fraction of parking slots that hold a parked vehicle, in [0, 1].

@@ -452,9 +452,11 @@ def test_conflict_prediction_follows_the_planned_movement():
         if "straight" in moves:
             assert lanes[resolver._lanes_ahead(v)[2]].movement == "straight"  # type: ignore[arg-type]
         v.is_ego = True
-        best = max(succ, key=lambda k: road_map.exit_distance[k])
+        ahead = [k for k in succ if lanes[k].movement != "uturn"]  # the SDV never turns back
+        best = max(ahead, key=lambda k: road_map.exit_distance[k])
         ego_next = resolver._lanes_ahead(v)[2]  # type: ignore[arg-type]
         assert road_map.exit_distance[ego_next] == road_map.exit_distance[best]
+        assert lanes[ego_next].movement != "uturn"
     assert checked > 0
     # No next lane: the target lane alone.
     v = SimpleNamespace(target_lane_index=cases[0][0], next_lane=None, movement=None, is_ego=False)

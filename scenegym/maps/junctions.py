@@ -16,11 +16,20 @@ import math
 
 import numpy as np
 import shapely
+from highway_env.road.lane import CircularLane
 
 from scenegym.maps.builder import SHOULDER, MapBuilder, turn_connector
 from scenegym.maps.lanes import LaneIndex
 
-__all__ = ["APRON", "Arm", "mouth_distances", "connect_junction", "arm_gaps"]
+__all__ = [
+    "APRON",
+    "UTURN_MIN_RADIUS",
+    "Arm",
+    "arm_gaps",
+    "connect_junction",
+    "mouth_distances",
+    "uturn_connector",
+]
 
 #: Paved apron beside tight turns (junction turns, roundabout entries and exits, turnarounds)
 #: where the corners of long vehicles sweep beyond the lane [m].
@@ -29,6 +38,16 @@ APRON = 1.6
 #: Arms whose headings relative to the approach are within this of straight on [rad] are the
 #: straight movement of a 3-way junction.
 STRAIGHT_TOLERANCE = math.radians(35.0)
+
+#: U-turns at junctions (the paper's "U-turn in an intersection"): a half circle from the
+#: approach's left lane into the same arm's curb depart lane (swinging wide, as drivers do), where
+#: its radius is at least ``UTURN_MIN_RADIUS`` [m] (a car's centre on full lock at walking pace:
+#: from a left-turn pocket over two 3.4 m lanes; narrower roads have none; long vehicles keep
+#: straight) and it lies on the junction's paved surface as built without it, so it never paves
+#: more.
+UTURN_MIN_RADIUS = 3.4
+#: Area of the half circle's surface that may lie off the junction's paving [m^2] (its joins).
+UTURN_OFF_PAVED = 0.1
 
 
 @dataclasses.dataclass
@@ -120,6 +139,29 @@ def _movements(arms: list[Arm], a: int) -> dict[int, str]:
     return kinds
 
 
+def uturn_connector(
+    pa: np.ndarray, h_in: float, pd: np.ndarray, width: float, speed: float
+) -> list[CircularLane] | None:
+    """The U-turn from ``pa`` (heading ``h_in``) to ``pd`` (heading ``h_in + pi``): a half
+    circle of radius half their distance, centred between them; None unless ``pd`` lies level
+    with ``pa`` (within 5 cm along ``h_in``) to its left, at least ``2 UTURN_MIN_RADIUS`` away.
+    """
+    u = np.array([math.cos(h_in), math.sin(h_in)])
+    nrm = np.array([-u[1], u[0]])
+    pa = np.asarray(pa, dtype=np.float64)
+    rel = np.asarray(pd, dtype=np.float64) - pa
+    lat, lon = float(rel @ nrm), float(rel @ u)
+    radius = lat / 2
+    if radius < UTURN_MIN_RADIUS or abs(lon) > 0.05:
+        return None
+    centre = pa + radius * nrm + 0.5 * lon * u
+    half = CircularLane(
+        centre, radius, h_in - math.pi / 2, h_in + math.pi / 2,
+        clockwise=True, width=width, speed_limit=speed,
+    )  # fmt: skip
+    return [half]
+
+
 def connect_junction(b: MapBuilder, arms: list[Arm], speed: float) -> None:
     """Add the connector lanes between the arms of a junction and its paved surface.
 
@@ -188,3 +230,33 @@ def connect_junction(b: MapBuilder, arms: list[Arm], speed: float) -> None:
                 points.append(b.lane_ring(lane, extra))
     hull = shapely.MultiPoint(np.concatenate([np.atleast_2d(p) for p in points])).convex_hull
     b.junction_polygons.append(hull)
+    _connect_uturns(b, arms, speed, hull)
+
+
+def _connect_uturns(b: MapBuilder, arms: list[Arm], speed: float, paved: shapely.Geometry) -> None:
+    """A U-turn (:func:`uturn_connector`) from each arm's left approach lane into its curb
+    depart lane where it fits and lies, with its shoulder, on ``paved``; it yields like a left
+    turn."""
+    for arm in arms:
+        app = arm.approach
+        n_app = len(app) - (1 if arm.pocket else 0)
+        if n_app <= 0 or not arm.depart:
+            continue
+        src = app[-1] if arm.pocket else app[n_app - 1]
+        dst = arm.depart[0]
+        la, ld = b.lanes[src].lane, b.lanes[dst].lane
+        lanes = uturn_connector(
+            la.position(la.length, 0.0), arm.heading + math.pi, ld.position(0.0, 0.0),
+            b.lanes[src].width, speed * 0.6,
+        )  # fmt: skip
+        if lanes is None:
+            continue
+        # (the ring overlaps the lanes it joins by a few centimetres, beyond the mouth)
+        ring = shapely.union_all([shapely.Polygon(b.lane_ring(lane, SHOULDER)) for lane in lanes])
+        if ring.difference(paved).area > UTURN_OFF_PAVED:
+            continue
+        first, last = b.add_chain(
+            src[1], dst[0], lanes, movement="uturn", priority=2 if arm.major else 0
+        )
+        b.link(src, first)
+        b.link(last, dst)

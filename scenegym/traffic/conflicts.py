@@ -14,6 +14,7 @@ from highway_env.road.lane import StraightLane
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_headings, sample_lane
+from scenegym.traffic.routing import default_next, sdv_next
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle
 
 __all__ = [
@@ -233,9 +234,11 @@ class ConflictResolver:
 
     def _lanes_ahead(self, v: SceneVehicle) -> list[LaneIndex]:
         """``v``'s target lane, the lane it takes next, and the one after that as the router
-        will choose it where that is decided: the ego's toward the far exit, else the successor
-        with the movement ``v`` plans at the next junction, else the straight one, else the
-        first (a roundabout's exit-or-ring draw is not known ahead)."""
+        will choose it where that is decided: the ego's toward the far exit
+        (:func:`~scenegym.traffic.routing.sdv_next`), else the successor with the movement ``v``
+        plans at the next junction, else the straight one, else the first but a U-turn
+        (:func:`~scenegym.traffic.routing.default_next`; a roundabout's exit-or-ring draw is not
+        known ahead)."""
         chain = [v.target_lane_index]
         if v.next_lane is None:
             return chain
@@ -245,14 +248,11 @@ class ConflictResolver:
             return chain
         moves = [self.map.lanes[k].movement for k in succ]
         if v.is_ego:  # the router's rule for the ego: toward the far exit
-            dist = self.map.exit_distance
-            chain.append(max(succ, key=lambda k: (dist[k], k in self.map.main_lanes)))
+            chain.append(sdv_next(self.map, succ))
         elif v.movement is not None and v.movement in moves:
             chain.append(succ[moves.index(v.movement)])
-        elif "straight" in moves:
-            chain.append(succ[moves.index("straight")])
         else:
-            chain.append(succ[0])
+            chain.append(default_next(self.map, succ))
         return chain
 
     def _chain_key(self, v: SceneVehicle) -> frozenset | None:

@@ -17,7 +17,7 @@ from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.scenario import TrafficConfig
 from scenegym.traffic.idm import IDMParameters, idm_stop_acceleration
 
-__all__ = ["LONG_VEHICLE", "RoutedVehicle", "RouteProvider", "Router"]
+__all__ = ["LONG_VEHICLE", "RoutedVehicle", "RouteProvider", "Router", "default_next", "sdv_next"]
 
 LONG_VEHICLE = 7.0  # [m] longer vehicles avoid tight turns where they can
 
@@ -76,6 +76,25 @@ class RouteProvider(Protocol):
         ...
 
 
+def sdv_next(road_map: RoadMap, succ: list[LaneIndex]) -> LaneIndex:
+    """The SDV's way on among the successors ``succ`` of a lane: toward the far exit (main
+    lanes first on a tie), never a U-turn where there is another way."""
+    lanes = road_map.lanes
+    ahead = [k for k in succ if lanes[k].movement != "uturn"] or succ
+    dist = road_map.exit_distance
+    return max(ahead, key=lambda k: (dist[k], k in road_map.main_lanes))
+
+
+def default_next(road_map: RoadMap, succ: list[LaneIndex]) -> LaneIndex:
+    """The way on of a vehicle whose planned movement a lane does not offer: straight on, else
+    the first that is not a U-turn (a U-turn is only taken when chosen)."""
+    lanes = road_map.lanes
+    moves = [lanes[k].movement for k in succ]
+    if "straight" in moves:
+        return succ[moves.index("straight")]
+    return next((k for k in succ if lanes[k].movement != "uturn"), succ[0])
+
+
 class Router:
     """Routing on one ``RoadMap``.
 
@@ -116,8 +135,7 @@ class Router:
             return succ[0]
         lanes = self.map.lanes
         if v.is_ego:
-            dist = self.map.exit_distance
-            best = max(succ, key=lambda k: (dist[k], k in self.map.main_lanes))
+            best = sdv_next(self.map, succ)
             v.movement = lanes[best].movement
             return best
         moves = [lanes[k].movement for k in succ]
@@ -135,7 +153,7 @@ class Router:
             v.movement = available[int(self.rng.choice(len(available), p=w / w.sum()))]
         if v.movement in moves:
             return succ[moves.index(v.movement)]
-        return succ[moves.index("straight")] if "straight" in moves else succ[0]
+        return default_next(self.map, succ)
 
     def _road_movements(self, idx: LaneIndex) -> list[str]:
         """Movements offered by any lane of the road of ``idx`` (sorted for determinism)."""
