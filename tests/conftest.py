@@ -370,7 +370,13 @@ def _synthetic_batch(b: int = 2, n_actors: int = 6, seed: int = 0, m: int | None
     }
 
 
-def _generate_tiny(out: Path, scenes: int = 2, seed: int = 0, duration: float = 4.0) -> Path:
+#: The tiny dataset: ``(scenes, seed, duration [s])``.
+TINY_DATA = (2, 0, 4.0)
+
+
+def _generate_tiny(
+    out: Path, scenes: int = TINY_DATA[0], seed: int = TINY_DATA[1], duration: float = TINY_DATA[2]
+) -> Path:
     """``scenegym generate`` a tiny urban dataset in a subprocess (as a user would)."""
     cmd = [sys.executable, "-m", "scenegym.cli", "generate", "--scenario", "urban"]
     cmd += ["--scenes", str(scenes), "--seed", str(seed), "--out", str(out)]
@@ -400,19 +406,32 @@ def tiny_model_args() -> list[str]:
     return list(TINY_MODEL_ARGS)
 
 
+def _generator_digest() -> str:
+    """A digest of the source that decides what ``scenegym generate`` writes (the package and
+    the scenarios): the tiny dataset's cache key, so that a change of the world is never tested
+    on data generated before it."""
+    import hashlib
+
+    h = hashlib.sha256(repr(TINY_DATA).encode())
+    for path in sorted([*(REPO / "scenegym").rglob("*.py"), *(REPO / "scenarios").glob("*.toml")]):
+        h.update(path.relative_to(REPO).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @pytest.fixture(scope="session")
 def tiny_data(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny generated urban dataset (2 scenes of 4 s), shared by the learner's tests.
 
-    It is kept in pytest's cache between runs when the cache is enabled (a cached copy that no
-    longer opens, say after a schema change, is regenerated), else in a temporary directory.
-    The xdist workers share the cached copy: a file lock makes one of them generate it while the
-    others wait.
+    It is kept in pytest's cache between runs when the cache is enabled, under a digest of the
+    generator's source (:func:`_generator_digest`; a cached copy that no longer opens is
+    regenerated too), else in a temporary directory. The xdist workers share the cached copy: a
+    file lock makes one of them generate it while the others wait.
     """
     cache = getattr(request.config, "cache", None)
     if cache is None:
         return _generate_tiny(tmp_path_factory.mktemp("tiny") / "urban")
-    folder = Path(cache.mkdir("agents-tiny-urban"))
+    folder = Path(cache.mkdir(f"agents-tiny-urban-{_generator_digest()}"))
     root = folder / "urban"
     with open(folder / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

@@ -97,12 +97,15 @@ def test_oracle_gets_perfect_scores(data_dir):
     # on the same actors (from the true track: close to, but not, the truth), the moving subset.
     assert r["dac_3s"] is not None and 0.0 <= r["dac_3s"] <= 1.0
     cv = r["baselines"]["constant_velocity"]
-    assert 0.0 < cv["l2_3s"] < 20.0 and cv["l2_avg"] < cv["l2_3s"]
+    assert 0.0 <= cv["l2_avg"] <= cv["l2_3s"] < 20.0
+    # The oracle's boxes are the truth: constant velocity from them is the true track's.
+    from_det = r["baselines"]["constant_velocity_from_detection"]
+    assert from_det["l2_3s"] == pytest.approx(cv["l2_3s"], abs=1e-5)
     moving = r["subsets"]["moving"]
-    assert 0 < moving["num_tp"] <= r["num_tp"] and moving["model"]["l2_3s"] == pytest.approx(
-        0.0, abs=1e-4
-    )
-    assert moving["constant_velocity"]["l2_3s"] >= cv["l2_3s"] * 0.5
+    assert 0 <= moving["num_tp"] <= r["num_tp"]
+    if moving["num_tp"]:  # the tiny scenes' 4 s may hold no moving vehicle near the SDV
+        assert moving["model"]["l2_3s"] == pytest.approx(0.0, abs=1e-4)
+        assert 0.0 < cv["l2_3s"] and moving["constant_velocity"]["l2_3s"] >= cv["l2_3s"] * 0.5
     shifted = evaluate_model(Oracle(shift=2.0), ds, progress=False)
     assert shifted["l2_avg"] == pytest.approx(2.0, abs=1e-4)
 
