@@ -8,16 +8,21 @@
     sensor's per-column poses, culling windows, casting; the default, one thread, and
     ``parallel=True`` on numba's threads) against Open3D's ``RaycastingScene.cast_rays`` (Embree,
     all threads) casting the same rays (the moving sensor's origin and heading per column) at
-    the same primitives as triangles (12 per box, a large ground quad), measured in the same run.
-    Open3D's Embree has no motion blur, so it casts at the geometry of the frame time (its cost
-    does not depend on where the boxes are), and its ground is one flat quad while ours marches
-    the ground's relief (curbs, camber: ``scenegym.sensors.ground``); its scene build and ray set-up are not timed (in
-    its favour). ``lidar_vs_embree`` = our rays/s (default caster) / Embree's rays/s (target 10);
+    the same primitives as triangles (12 per box) and the same ground: the relief our caster
+    marches (curbs, camber: ``scenegym.sensors.ground``) as the triangles of its stair surface
+    within the sensor's range (``relief_triangles``), measured in the same run. Open3D's Embree
+    has no motion blur, so it casts at the geometry of the frame time (its cost does not depend
+    on where the boxes are); its scene build and ray set-up are not timed (in its favour).
+    ``lidar_vs_embree`` = our rays/s (default caster) / Embree's rays/s (target 10);
     ``full_sweep_vs_embree`` = Embree's cast time / our full sweep's (noise, detection,
     reflectivity, intensity, shutter; target 5). ``hit_agreement`` = fraction of rays where both
     report no hit or ranges within 1 cm, for the same boxes all solid and the shutter off;
     ``reference_agreement`` the same against the brute-force reference for the real sweep
-    (within 1 mm). ``breakdown_ms`` says where the time goes.
+    (within 1 mm); ``relief_hit_agreement`` the same with the relief, within 1 mm, 10 and
+    50 cm (ours samples the relief at cell-sized steps, Embree meets the stairs exactly).
+    ``*_flat_ground`` are the ratios against Embree casting at a flat ground quad instead
+    (the figure reported before the relief was meshed for it). ``breakdown_ms`` says where the
+    time goes.
 (b), (c) ``run_raster_bench()`` and ``run_featurize_bench()`` from ``benchmarks/bench_bev.py``,
     merged under ``raster`` and ``featurize`` when that file is there.
 
@@ -174,6 +179,104 @@ def _triangles(prims: Boxes3D, centre: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return verts.astype(np.float32), tris.astype(np.uint32)
 
 
+def _runs(key: np.ndarray, skip: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of equal values along the rows of ``key`` ``[R, C]``: ``(row, start, end)`` of
+    each (end exclusive), leaving out runs whose value is ``skip``."""
+    starts = np.ones(key.shape, dtype=bool)
+    starts[:, 1:] = key[:, 1:] != key[:, :-1]
+    rows, cols = np.nonzero(starts)
+    ends = np.empty_like(cols)
+    ends[:-1] = np.where(rows[1:] == rows[:-1], cols[1:], key.shape[1])
+    ends[-1:] = key.shape[1]
+    if skip is not None:
+        keep = key[rows, cols] != skip
+        rows, cols, ends = rows[keep], cols[keep], ends[keep]
+    return rows, cols, ends
+
+
+def _quads(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``[4Q, 3]`` and triangles ``[2Q, 3]`` of quads given by corners ``[Q, 4, 3]``."""
+    q = corners.shape[0]
+    tris = np.array([[0, 1, 2], [0, 2, 3]])[None] + 4 * np.arange(q)[:, None, None]
+    return corners.reshape(-1, 3), tris.reshape(-1, 3)
+
+
+def relief_triangles(
+    ground: Any, centre: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ground relief within ``radius`` [m] of ``centre`` (``[3]``, world frame) as the
+    triangles of its stair geometry, coordinates relative to ``centre``: every cell is a flat
+    top at its height (runs of equal height along a row merged into one quad) with vertical
+    walls where neighbouring cells differ (walls along a row merged where the pair of heights
+    stays the same). ``ground`` is a ``scenegym.sensors.ground.GroundRaster``; the caster
+    samples exactly these cells' heights, so Embree casts against the surface ours marches."""
+    from scenegym.sensors.ground import STEP
+
+    cell = ground.cell
+    n_y, n_x = ground.heights.shape
+    i0 = max(int((centre[0] - radius - ground.x0) / cell), 0)
+    j0 = max(int((centre[1] - radius - ground.y0) / cell), 0)
+    i1 = min(int((centre[0] + radius - ground.x0) / cell) + 1, n_x)
+    j1 = min(int((centre[1] + radius - ground.y0) / cell) + 1, n_y)
+    if i1 <= i0 or j1 <= j0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
+    h = ground.heights[j0:j1, i0:i1].astype(np.int32)
+    x = lambda i: ground.x0 + (i0 + i) * cell - centre[0]  # noqa: E731
+    y = lambda j: ground.y0 + (j0 + j) * cell - centre[1]  # noqa: E731
+    parts = []
+    # Tops: runs along rows.
+    r, a, b = _runs(h)
+    z = h[r, a] * STEP - centre[2]
+    tops = np.stack(
+        [
+            np.stack([x(a), y(r), z], -1),
+            np.stack([x(b), y(r), z], -1),
+            np.stack([x(b), y(r + 1), z], -1),
+            np.stack([x(a), y(r + 1), z], -1),
+        ],
+        axis=1,
+    )
+    parts.append(tops)
+    # Walls between columns i and i + 1 (unit length along y; runs along columns merged).
+    step_x = h[:, 1:] != h[:, :-1]
+    key_x = np.where(step_x, h[:, :-1] * 256 + h[:, 1:], -1).T  # [C - 1, R]: runs along y
+    c, ya, yb = _runs(key_x, skip=-1)
+    lo = np.minimum(h[ya, c], h[ya, c + 1]) * STEP - centre[2]
+    hi = np.maximum(h[ya, c], h[ya, c + 1]) * STEP - centre[2]
+    xs = x(c + 1)
+    parts.append(
+        np.stack(
+            [
+                np.stack([xs, y(ya), lo], -1),
+                np.stack([xs, y(yb), lo], -1),
+                np.stack([xs, y(yb), hi], -1),
+                np.stack([xs, y(ya), hi], -1),
+            ],
+            axis=1,
+        )
+    )
+    # Walls between rows j and j + 1 (runs along x).
+    step_y = h[1:] != h[:-1]
+    key_y = np.where(step_y, h[:-1] * 256 + h[1:], -1)
+    rr, xa, xb = _runs(key_y, skip=-1)
+    lo = np.minimum(h[rr, xa], h[rr + 1, xa]) * STEP - centre[2]
+    hi = np.maximum(h[rr, xa], h[rr + 1, xa]) * STEP - centre[2]
+    ys = y(rr + 1)
+    parts.append(
+        np.stack(
+            [
+                np.stack([x(xa), ys, lo], -1),
+                np.stack([x(xb), ys, lo], -1),
+                np.stack([x(xb), ys, hi], -1),
+                np.stack([x(xa), ys, hi], -1),
+            ],
+            axis=1,
+        )
+    )
+    verts, tris = _quads(np.concatenate(parts))
+    return verts.astype(np.float32), tris.astype(np.uint32)
+
+
 def _embree_rays(src: LidarSource, frame: int) -> np.ndarray:
     """float32 ``[B * Az, 6]`` rays of the sweep (per-column origins and headings of the rolling
     shutter), origins relative to the sensor at the frame time."""
@@ -250,6 +353,15 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     rc1.add_triangles(o3c.Tensor(verts), o3c.Tensor(tris))
     rays = o3c.Tensor(_embree_rays(src, frame))
     n_rays = int(rays.shape[0])
+    # The same geometry as ours: the boxes and the ground's relief (curbs, camber) as the
+    # triangles of the stair surface our caster marches, within the range of the sensor.
+    relief_v, relief_t = relief_triangles(src.ground, origin, float(lidar.max_range) + 5.0)
+    verts_r = np.concatenate([verts, relief_v])
+    tris_r = np.concatenate([tris, relief_t + np.uint32(len(verts))])
+    rc_relief = o3d.t.geometry.RaycastingScene()
+    rc_relief.add_triangles(o3c.Tensor(verts_r), o3c.Tensor(tris_r))
+    rc_relief1 = o3d.t.geometry.RaycastingScene(nthreads=1)
+    rc_relief1.add_triangles(o3c.Tensor(verts_r), o3c.Tensor(tris_r))
 
     # Geometry check against Embree: the same boxes, all solid, every column at the frame time.
     static = dataclasses.replace(lidar, rolling_shutter=False)
@@ -270,6 +382,24 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     diff = np.abs(np.where(both_hit, ours, 0.0) - np.where(both_hit, t_embree, 0.0))
     close = both_hit & (diff < 0.01)
     agreement = float((both_none | close).mean())
+    # ... and with the relief: ours marches it at cell-sized steps (a ray that clips a cell's
+    # corner between two samples passes it), Embree meets the stair surface exactly.
+    hits_relief = cast_rays(
+        solid, origin, heading, src.beam_angles, src.azimuths, float(lidar.max_range),
+        ground=src.ground,
+    )  # fmt: skip
+    t_relief = rc_relief.cast_rays(static_rays)["t_hit"].numpy().reshape(hits_static.t.shape)
+    t_relief = t_relief.astype(np.float64)
+    t_relief[t_relief > lidar.max_range] = np.inf
+    fin_r = np.isfinite(hits_relief.t) & np.isfinite(t_relief)
+    none_r = ~np.isfinite(hits_relief.t) & ~np.isfinite(t_relief)
+    d_relief = np.abs(np.where(fin_r, hits_relief.t - t_relief, 0.0))
+    relief_agreement = {
+        f"{int(100 * tol)}cm" if tol >= 0.1 else f"{int(1000 * tol)}mm": float(
+            (none_r | (fin_r & (d_relief < tol))).mean()
+        )
+        for tol in (0.01, 0.1, 0.5)
+    }
 
     # The real sweep (rolling shutter, moving actors and ego, cylinders, foliage) against the
     # brute-force reference.
@@ -309,6 +439,8 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     calls = {
         "ours": lambda: src.cast(frame),
         "embree": lambda: rc.cast_rays(rays),
+        "embree_relief": lambda: rc_relief.cast_rays(rays),
+        "embree_relief_1t": lambda: rc_relief1.cast_rays(rays),
         "full": lambda: src.sweep(frame),
         "ours_parallel": lambda: par.cast(frame),
         "embree_1t": lambda: rc1.cast_rays(rays),
@@ -322,7 +454,7 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     cpu = {k: statistics.median(v) for k, v in cpu_times.items()}
     best = {k: min(v) for k, v in timings.items()}
     ours_rps = n_rays / (ms["ours"] * 1e-3)
-    embree_rps = n_rays / (ms["embree"] * 1e-3)
+    embree_rps = n_rays / (ms["embree_relief"] * 1e-3)
     n_actor_parts = int((prims.owner >= 0).sum())
     return {
         "scene": source,
@@ -343,34 +475,43 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         "foliage": int((prims.kind == FOLIAGE).sum()),
         "triangles": int(tris.shape[0]),
         "rays": n_rays,
+        "relief_triangles": int(relief_t.shape[0]),
         "ours_ms": ms["ours"],
-        "embree_ms": ms["embree"],
+        "embree_ms": ms["embree_relief"],
+        "embree_flat_ground_ms": ms["embree"],
+        "embree_relief_1thread_ms": ms["embree_relief_1t"],
         "full_sweep_ms": ms["full"],
         "ours_parallel_ms": ms["ours_parallel"],
-        "embree_1thread_ms": ms["embree_1t"],
+        "embree_1thread_ms": ms["embree_relief_1t"],
+        "embree_flat_ground_1thread_ms": ms["embree_1t"],
         "breakdown_ms": {
             "primitives": ms["primitives"],
             "sensor_poses": ms["sensor_poses"],
             "cast_kernel_with_windows": ms["kernel"],
             "finish": ms["finish"],
         },
-        "lidar_vs_embree_1thread": ms["embree_1t"] / ms["ours"],
-        "cpu_ms": {k: cpu[k] for k in ("ours", "full", "embree_1t", "kernel", "finish")},
-        "lidar_vs_embree_1thread_cpu": cpu["embree_1t"] / cpu["ours"],
-        "full_sweep_vs_embree_1thread_cpu": cpu["embree_1t"] / cpu["full"],
+        "lidar_vs_embree_1thread": ms["embree_relief_1t"] / ms["ours"],
+        "cpu_ms": {
+            k: cpu[k] for k in ("ours", "full", "embree_relief_1t", "embree_1t", "kernel", "finish")
+        },
+        "lidar_vs_embree_1thread_cpu": cpu["embree_relief_1t"] / cpu["ours"],
+        "full_sweep_vs_embree_1thread_cpu": cpu["embree_relief_1t"] / cpu["full"],
         "full_sweep_best_ms": best["full"],
         "lidar_parallel_vs_embree": ms["embree"] / ms["ours_parallel"],
-        "lidar_vs_embree_best": best["embree"] / best["ours"],
-        "full_sweep_vs_embree_best": best["embree"] / best["full"],
+        "lidar_vs_embree_best": best["embree_relief"] / best["ours"],
+        "full_sweep_vs_embree_best": best["embree_relief"] / best["full"],
         "numba_threads": threads,
         "load_average_1min": os.getloadavg()[0],
         "ours_best_ms": best["ours"],
-        "embree_best_ms": best["embree"],
+        "embree_best_ms": best["embree_relief"],
         "ours_rays_per_s": ours_rps,
         "embree_rays_per_s": embree_rps,
         "lidar_vs_embree": ours_rps / embree_rps,
-        "full_sweep_vs_embree": ms["embree"] / ms["full"],
+        "full_sweep_vs_embree": ms["embree_relief"] / ms["full"],
+        "lidar_vs_embree_flat_ground": ms["embree"] / ms["ours"],
+        "full_sweep_vs_embree_flat_ground": ms["embree"] / ms["full"],
         "hit_agreement": agreement,
+        "relief_hit_agreement": relief_agreement,
         "max_range_diff_m": float(diff[both_hit].max()) if both_hit.any() else 0.0,
         "reference_agreement": ref_agreement,
         "reference_max_range_diff_m": ref_max_diff,
@@ -378,7 +519,7 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         "target": 10.0,
         "meets_target": bool(ours_rps / embree_rps >= 10.0),
         "full_sweep_target": 5.0,
-        "meets_full_sweep_target": bool(ms["embree"] / ms["full"] >= 5.0),
+        "meets_full_sweep_target": bool(ms["embree_relief"] / ms["full"] >= 5.0),
     }
 
 
@@ -410,12 +551,13 @@ def _table(r: dict[str, Any]) -> str:
         f"cyclists, {r['cyclists_added']} added; rays hitting them {r['vru_returns']}), "
         f"{r['actor_parts']} actor boxes + {r['structures']} structure primitives "
         f"({r['cylinders']} cylinders, {r['foliage']} crowns) = {r['boxes']}, "
-        f"{r['triangles']} triangles",
+        f"{r['triangles']} triangles + {r['relief_triangles']} of the ground relief",
         f"{'caster':<28}{'ms (median)':>12}{'ms (best)':>11}{'Mrays/s':>10}",
         f"{'ours (numba, 1 thread)':<28}{r['ours_ms']:>12.2f}{r['ours_best_ms']:>11.2f}"
         f"{r['ours_rays_per_s'] / 1e6:>10.1f}",
         f"{'Open3D RaycastingScene':<28}{r['embree_ms']:>12.2f}{r['embree_best_ms']:>11.2f}"
         f"{r['embree_rays_per_s'] / 1e6:>10.1f}",
+        f"{'Open3D, flat ground':<28}{r['embree_flat_ground_ms']:>12.2f}",
         f"{'ours, {} numba threads'.format(r['numba_threads']):<28}{r['ours_parallel_ms']:>12.2f}",
         f"{'Open3D, 1 thread':<28}{r['embree_1thread_ms']:>12.2f}",
         f"{'ours, full sweep (noise..)':<28}{r['full_sweep_ms']:>12.2f}{r['full_sweep_best_ms']:>11.2f}",
@@ -424,15 +566,18 @@ def _table(r: dict[str, Any]) -> str:
         f"{br['finish']:.2f}",
         f"lidar_vs_embree = {r['lidar_vs_embree']:.2f}x (target 10x), full sweep vs Embree cast = "
         f"{r['full_sweep_vs_embree']:.2f}x (target 5x), hits agree with Embree (1 cm) on "
-        f"{100 * r['hit_agreement']:.3f}% of rays"
+        f"{100 * r['hit_agreement']:.3f}% of rays on a flat ground, with the relief on "
+        + ", ".join(f"{100 * v:.2f}% ({k})" for k, v in r["relief_hit_agreement"].items())
         + (
             f", with the reference (1 mm) on {100 * r['reference_agreement']:.3f}%"
             if r["reference_agreement"] is not None
             else ""
         ),
         f"CPU time (ms): ours {r['cpu_ms']['ours']:.2f}, full sweep {r['cpu_ms']['full']:.2f}, "
-        f"Embree 1 thread {r['cpu_ms']['embree_1t']:.2f}: ratios "
+        f"Embree 1 thread {r['cpu_ms']['embree_relief_1t']:.2f}: ratios "
         f"{r['lidar_vs_embree_1thread_cpu']:.1f}x, {r['full_sweep_vs_embree_1thread_cpu']:.1f}x",
+        f"flat-ground Embree: lidar {r['lidar_vs_embree_flat_ground']:.2f}x, full sweep "
+        f"{r['full_sweep_vs_embree_flat_ground']:.2f}x",
         f"(best-of-run ratios {r['lidar_vs_embree_best']:.1f}x, {r['full_sweep_vs_embree_best']:.1f}x; "
         f"1-min load average {r['load_average_1min']:.1f} on {os.cpu_count()} CPUs: other "
         "processes disturb timings)",

@@ -14,7 +14,7 @@ from highway_env.road.lane import StraightLane
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_headings, sample_lane
-from scenegym.traffic.routing import default_next, sdv_next
+from scenegym.traffic.routing import default_next, ring_next, sdv_next
 from scenegym.traffic.vehicles import PullOutVehicle, SceneVehicle
 
 __all__ = [
@@ -30,6 +30,7 @@ HORIZON = np.arange(0.0, 4.01, 0.5)  # [s] prediction times of the conflict chec
 CROSS_MIN_SPEED = 3.0  # [m/s] speed floor of predicted paths (a stopped car looks ahead too)
 SYNC_LAG = 2  # predicted boxes within this many samples (1 s) of each other count as meeting
 STOP_MARGIN = 1.0  # [m] a yielding vehicle stops this far before the other's swept path
+SAME_LANE_OFFSET = 0.8  # [m] vehicles on one lane this close across it are in line
 HIT_MARGIN = 0.3  # [m] ... or short of the last predicted box clear of the other's current box
 COMMIT_BRAKE = 3.0  # [m/s^2] a vehicle that would brake harder to give way goes first instead
 
@@ -237,8 +238,8 @@ class ConflictResolver:
         will choose it where that is decided: the ego's toward the far exit
         (:func:`~scenegym.traffic.routing.sdv_next`), else the successor with the movement ``v``
         plans at the next junction, else the straight one, else the first but a U-turn
-        (:func:`~scenegym.traffic.routing.default_next`; a roundabout's exit-or-ring draw is not
-        known ahead)."""
+        (:func:`~scenegym.traffic.routing.default_next`); on a roundabout, toward the exit
+        planned at its entry (:func:`~scenegym.traffic.routing.ring_next`)."""
         chain = [v.target_lane_index]
         if v.next_lane is None:
             return chain
@@ -247,8 +248,11 @@ class ConflictResolver:
         if not succ:
             return chain
         moves = [self.map.lanes[k].movement for k in succ]
+        ring = ring_next(self.map, v, succ)
         if v.is_ego:  # the router's rule for the ego: toward the far exit
             chain.append(sdv_next(self.map, succ))
+        elif ring is not None:  # a roundabout's planned exit
+            chain.append(ring)
         elif v.movement is not None and v.movement in moves:
             chain.append(succ[moves.index(v.movement)])
         else:
@@ -335,6 +339,28 @@ class ConflictResolver:
         lat = dpos[:, 1] * dirs[ii, 0] - dpos[:, 0] * dirs[ii, 1]
         dh = np.abs(wrap_angle(heading[jj] - heading[ii]))
         following = (dh < 0.6) & (np.abs(lat) < (width[ii] + width[jj]) / 2 + 0.3)
+        # Two vehicles in line on one lane (both on it, keeping to it, at most
+        # SAME_LANE_OFFSET apart across it) follow each other along it, however much it
+        # curves (on a tight turn their headings and sideways offset can differ more than
+        # above): their gap is measured along the lane.
+        for p_ in np.flatnonzero(~following):
+            a, b = vs[int(ii[p_])], vs[int(jj[p_])]
+            if (
+                a.target_lane_index != b.target_lane_index
+                or a.lane_index != a.target_lane_index
+                or b.lane_index != b.target_lane_index
+                or isinstance(a, PullOutVehicle)
+                or isinstance(b, PullOutVehicle)
+            ):
+                continue
+            lane = self.map.network.get_lane(a.target_lane_index)
+            s_a, r_a = lane.local_coordinates(a.position)
+            s_b, r_b = lane.local_coordinates(b.position)
+            if abs(r_b - r_a) > SAME_LANE_OFFSET:
+                continue  # side by side (one still turning in): a crossing pair
+            lon[p_] = s_b - s_a
+            dh[p_] = 0.0
+            following[p_] = True
         # Followers: hold a gap to the leader.
         for p_ in np.flatnonzero(following):
             i, j = int(ii[p_]), int(jj[p_])

@@ -17,7 +17,15 @@ from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.scenario import TrafficConfig
 from scenegym.traffic.idm import IDMParameters, idm_stop_acceleration
 
-__all__ = ["LONG_VEHICLE", "RoutedVehicle", "RouteProvider", "Router", "default_next", "sdv_next"]
+__all__ = [
+    "LONG_VEHICLE",
+    "RoutedVehicle",
+    "RouteProvider",
+    "Router",
+    "default_next",
+    "ring_next",
+    "sdv_next",
+]
 
 LONG_VEHICLE = 7.0  # [m] longer vehicles avoid tight turns where they can
 
@@ -28,6 +36,7 @@ class RoutedVehicle(IDMParameters, Protocol):
     Attributes:
         is_ego: the vehicle is the ego (it follows the map's main way to the far exit).
         movement: the planned movement at the next junction (``LaneInfo.movement``) or None.
+        ring_exit: the exit lane planned on the roundabout the vehicle is in (None: none).
         LENGTH: length [m].
         lane_index: the lane the vehicle is on.
         target_lane_index: the lane the vehicle drives toward.
@@ -37,6 +46,7 @@ class RoutedVehicle(IDMParameters, Protocol):
 
     is_ego: bool
     movement: str | None
+    ring_exit: LaneIndex | None
     LENGTH: float
     lane_index: LaneIndex
     target_lane_index: LaneIndex
@@ -95,6 +105,19 @@ def default_next(road_map: RoadMap, succ: list[LaneIndex]) -> LaneIndex:
     return next((k for k in succ if lanes[k].movement != "uturn"), succ[0])
 
 
+def ring_next(road_map: RoadMap, v: RoutedVehicle, succ: list[LaneIndex]) -> LaneIndex | None:
+    """At a roundabout's exit (``succ`` holds a ring lane), the way on of a vehicle that
+    planned its exit: the exit when it is the planned one, else on along the ring; None for
+    other successors or without a plan."""
+    planned = getattr(v, "ring_exit", None)
+    if planned is None:
+        return None
+    moves = [road_map.lanes[k].movement for k in succ]
+    if "ring" not in moves:
+        return None
+    return planned if planned in succ else succ[moves.index("ring")]
+
+
 class Router:
     """Routing on one ``RoadMap``.
 
@@ -131,6 +154,8 @@ class Router:
             v.movement = None
         if not succ:
             return None
+        if info.movement == "entry" and not v.is_ego:
+            v.ring_exit = self._plan_ring_exit(succ[0])
         if len(succ) == 1:
             return succ[0]
         lanes = self.map.lanes
@@ -139,18 +164,78 @@ class Router:
             v.movement = lanes[best].movement
             return best
         moves = [lanes[k].movement for k in succ]
-        if "ring" in moves:  # roundabout: leave at an exit or go on circling
+        if "ring" in moves:  # roundabout: leave at the planned exit, else draw
+            planned = ring_next(self.map, v, succ)
+            if planned is not None:
+                if planned == v.ring_exit:
+                    v.ring_exit = None
+                return planned
             want = "exit" if self.rng.random() < 0.45 else "ring"
             return succ[moves.index(want)] if want in moves else succ[0]
         if v.LENGTH > LONG_VEHICLE and "straight" in moves:
             v.movement = "straight"  # trucks and buses keep to the main roads
             return succ[moves.index("straight")]
-        if v.movement is None or v.movement not in self._road_movements(idx):
-            available = self._road_movements(idx)
-            w = np.array([self.config.turns.get(mv, 0.0) for mv in available])
-            if w.sum() <= 0:
-                w = np.ones(len(available))
-            v.movement = available[int(self.rng.choice(len(available), p=w / w.sum()))]
+        self.plan_movement(v, idx)
+        if v.movement in moves:
+            return succ[moves.index(v.movement)]
+        return default_next(self.map, succ)
+
+    def _plan_ring_exit(self, ring0: LaneIndex) -> LaneIndex | None:
+        """The exit a vehicle entering a roundabout on ring lane ``ring0`` leaves by: the
+        exits in driving order get the scenario's turn weights (the first ``right``, the last
+        before the vehicle's own arm ``left``, those between ``straight``); its own arm's
+        exit, a U-turn, gets the ``uturn`` weight (0 where the scenario has none)."""
+        lanes = self.map.lanes
+        exits: list[LaneIndex] = []
+        lane = ring0
+        for _ in range(64):
+            succ = lanes[lane].successors
+            exits += [k for k in succ if lanes[k].movement == "exit"]
+            ring = [k for k in succ if lanes[k].movement == "ring"]
+            if not ring or ring[0] == ring0:
+                break
+            lane = ring[0]
+        if len(exits) < 2:
+            return exits[0] if exits else None
+        turns = self.config.turns
+        n = len(exits) - 1  # the last one is the vehicle's own arm
+        w = [turns.get("straight", 0.0)] * n
+        w[0] = turns.get("right", 0.0)
+        if n > 1:
+            w[-1] = turns.get("left", 0.0)
+        w.append(turns.get("uturn", 0.0))
+        p = np.asarray(w, dtype=np.float64)
+        if p[:n].sum() <= 0:
+            p[:n] = 1.0
+        return exits[int(self.rng.choice(len(exits), p=p / p.sum()))]
+
+    def plan_movement(self, v: RoutedVehicle, idx: LaneIndex) -> None:
+        """Draw ``v.movement`` for the junction after lane ``idx`` (from the movements its road
+        offers, weighted by the scenario's turns) unless one of them is drawn already."""
+        available = self._road_movements(idx)
+        if v.movement is not None and v.movement in available:
+            return
+        w = np.array([self.config.turns.get(mv, 0.0) for mv in available])
+        if w.sum() <= 0:
+            w = np.ones(len(available))
+        v.movement = available[int(self.rng.choice(len(available), p=w / w.sum()))]
+
+    def _way_on(self, v: RoutedVehicle, idx: LaneIndex) -> LaneIndex | None:
+        """The lane ``v`` will take after lane ``idx`` of the road before its next junction,
+        as :meth:`choose_next` will choose it (the movement drawn now if it is not yet; None
+        where the choice is a draw of its own: a roundabout's exit or ring)."""
+        succ = self.map.lanes[idx].successors
+        if len(succ) <= 1:
+            return succ[0] if succ else None
+        lanes = self.map.lanes
+        if v.is_ego:
+            return sdv_next(self.map, succ)
+        moves = [lanes[k].movement for k in succ]
+        if "ring" in moves:
+            return ring_next(self.map, v, succ)
+        if v.LENGTH > LONG_VEHICLE and "straight" in moves:
+            return succ[moves.index("straight")]
+        self.plan_movement(v, idx)
         if v.movement in moves:
             return succ[moves.index(v.movement)]
         return default_next(self.map, succ)
@@ -221,5 +306,11 @@ class Router:
                 acc = min(acc, (limit**2 - v.speed**2) / (2 * max(ahead, 1.0)))
             ninfo = self.map.lanes[nxt]
             ahead += ninfo.length
-            nxt = ninfo.successors[0] if len(ninfo.successors) == 1 else None
+            if ninfo.junction:
+                # Past the next junction the way on is not planned yet.
+                nxt = ninfo.successors[0] if len(ninfo.successors) == 1 else None
+            else:
+                # Up to it, the movement there decides (drawn now if not yet: a turn's
+                # lower speed is braked for from the lane before the approach already).
+                nxt = self._way_on(v, nxt)
         return acc

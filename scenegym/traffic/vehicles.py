@@ -359,6 +359,7 @@ class SceneVehicle(IDMVehicle):
         self.height = 1.5
         self.is_ego = False
         self.movement: str | None = None  # planned movement at the next junction
+        self.ring_exit: LaneIndex | None = None  # planned exit of the roundabout it is in
         self.yield_acc: float | None = None
         self.stuck_time = 0.0
 
