@@ -94,14 +94,17 @@ def _add_actors(
     counted: tuple[str, ...] | None = None,
 ) -> tuple[Scene, int]:
     """Add actors of ``classes`` on the map layer ``region`` near the SDV until ``n_min`` actors
-    of ``counted`` (default ``classes``) are valid at ``frame``, the SDV not counted; they move
-    along their heading at ``speed`` [m/s]."""
+    of ``counted`` (default ``classes``) are valid at ``frame`` within ``radius[1]`` of the SDV,
+    the SDV not counted; they move along their heading at ``speed`` [m/s]."""
     from scenegym.geometry import box_corners
     from scenegym.scene import ACTOR_CLASSES
 
     kinds = [ACTOR_CLASSES.index(c) for c in classes]
     count = [ACTOR_CLASSES.index(c) for c in (counted or classes)]
-    have = int((scene.valid[frame] & np.isin(scene.classes, count)).sum())
+    # Those within the placement radius of the SDV count (the sensor cannot see farther ones).
+    ego_xy = scene.boxes[frame, scene.ego_index, :2]
+    near = np.linalg.norm(scene.boxes[frame, :, :2] - ego_xy, axis=1) <= radius[1]
+    have = int((scene.valid[frame] & near & np.isin(scene.classes, count)).sum())
     have -= int(scene.classes[scene.ego_index] in count)
     need = n_min - have
     if need <= 0:
