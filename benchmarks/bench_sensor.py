@@ -226,56 +226,34 @@ def relief_triangles(
     h = ground.heights[j0:j1, i0:i1].astype(np.int32)
     x = lambda i: ground.x0 + (i0 + i) * cell - centre[0]  # noqa: E731
     y = lambda j: ground.y0 + (j0 + j) * cell - centre[1]  # noqa: E731
-    parts = []
-    # Tops: runs along rows.
+
+    def quads(xa, ya, za, xb, yb, zb, vertical):  # type: ignore[no-untyped-def]
+        """``[Q, 4, 3]`` corners of axis-aligned quads from ``(xa, ya, za)`` to
+        ``(xb, yb, zb)``: level (z = za) or vertical (over x or y from za up to zb)."""
+        if vertical:
+            c = [(xa, ya, za), (xb, yb, za), (xb, yb, zb), (xa, ya, zb)]
+        else:
+            c = [(xa, ya, za), (xb, ya, za), (xb, yb, za), (xa, yb, za)]
+        return np.stack([np.stack(np.broadcast_arrays(*p), -1) for p in c], axis=1)
+
+    def steps(lo_h, hi_h):  # type: ignore[no-untyped-def]
+        lo = np.minimum(lo_h, hi_h) * STEP - centre[2]
+        return lo, np.maximum(lo_h, hi_h) * STEP - centre[2]
+
+    # Tops: runs of equal height along rows.
     r, a, b = _runs(h)
     z = h[r, a] * STEP - centre[2]
-    tops = np.stack(
-        [
-            np.stack([x(a), y(r), z], -1),
-            np.stack([x(b), y(r), z], -1),
-            np.stack([x(b), y(r + 1), z], -1),
-            np.stack([x(a), y(r + 1), z], -1),
-        ],
-        axis=1,
-    )
-    parts.append(tops)
-    # Walls between columns i and i + 1 (unit length along y; runs along columns merged).
-    step_x = h[:, 1:] != h[:, :-1]
-    key_x = np.where(step_x, h[:, :-1] * 256 + h[:, 1:], -1).T  # [C - 1, R]: runs along y
+    parts = [quads(x(a), y(r), z, x(b), y(r + 1), z, False)]
+    # Walls between columns i and i + 1 (runs along the columns).
+    key_x = np.where(h[:, 1:] != h[:, :-1], h[:, :-1] * 256 + h[:, 1:], -1).T  # [C - 1, R]
     c, ya, yb = _runs(key_x, skip=-1)
-    lo = np.minimum(h[ya, c], h[ya, c + 1]) * STEP - centre[2]
-    hi = np.maximum(h[ya, c], h[ya, c + 1]) * STEP - centre[2]
-    xs = x(c + 1)
-    parts.append(
-        np.stack(
-            [
-                np.stack([xs, y(ya), lo], -1),
-                np.stack([xs, y(yb), lo], -1),
-                np.stack([xs, y(yb), hi], -1),
-                np.stack([xs, y(ya), hi], -1),
-            ],
-            axis=1,
-        )
-    )
-    # Walls between rows j and j + 1 (runs along x).
-    step_y = h[1:] != h[:-1]
-    key_y = np.where(step_y, h[:-1] * 256 + h[1:], -1)
+    lo, hi = steps(h[ya, c], h[ya, c + 1])
+    parts.append(quads(x(c + 1), y(ya), lo, x(c + 1), y(yb), hi, True))
+    # Walls between rows j and j + 1 (runs along the rows).
+    key_y = np.where(h[1:] != h[:-1], h[:-1] * 256 + h[1:], -1)
     rr, xa, xb = _runs(key_y, skip=-1)
-    lo = np.minimum(h[rr, xa], h[rr + 1, xa]) * STEP - centre[2]
-    hi = np.maximum(h[rr, xa], h[rr + 1, xa]) * STEP - centre[2]
-    ys = y(rr + 1)
-    parts.append(
-        np.stack(
-            [
-                np.stack([x(xa), ys, lo], -1),
-                np.stack([x(xb), ys, lo], -1),
-                np.stack([x(xb), ys, hi], -1),
-                np.stack([x(xa), ys, hi], -1),
-            ],
-            axis=1,
-        )
-    )
+    lo, hi = steps(h[rr, xa], h[rr + 1, xa])
+    parts.append(quads(x(xa), y(rr + 1), lo, x(xb), y(rr + 1), hi, True))
     verts, tris = _quads(np.concatenate(parts))
     return verts.astype(np.float32), tris.astype(np.uint32)
 

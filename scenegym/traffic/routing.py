@@ -137,6 +137,7 @@ class Router:
         self.rng = rng
         self.dt = float(dt)
         self.lane_changes = bool(config.lane_changes)
+        self._movements: dict[LaneIndex, list[str]] = {}
 
     def lane_info(self, idx: LaneIndex) -> LaneInfo:
         """The map's metadata of lane ``idx``."""
@@ -158,22 +159,35 @@ class Router:
             v.ring_exit = self._plan_ring_exit(succ[0])
         if len(succ) == 1:
             return succ[0]
+        return self._pick(v, idx, succ, commit=True)
+
+    def _pick(
+        self, v: RoutedVehicle, idx: LaneIndex, succ: list[LaneIndex], *, commit: bool
+    ) -> LaneIndex | None:
+        """The way on among the successors ``succ`` (two or more) of lane ``idx``: the ego's
+        toward the far exit, a roundabout's planned exit (else a draw), straight on for long
+        vehicles, else the planned movement's (drawn now if not yet). ``commit``: this is the
+        choice itself (:meth:`choose_next`: it records the movement, takes the planned exit
+        off the plan and draws on the ring); without it, the choice foreseen (None where it
+        will be a draw of its own: a roundabout's exit or ring without a plan)."""
         lanes = self.map.lanes
         if v.is_ego:
             best = sdv_next(self.map, succ)
-            v.movement = lanes[best].movement
+            if commit:
+                v.movement = lanes[best].movement
             return best
         moves = [lanes[k].movement for k in succ]
         if "ring" in moves:  # roundabout: leave at the planned exit, else draw
             planned = ring_next(self.map, v, succ)
-            if planned is not None:
-                if planned == v.ring_exit:
+            if planned is not None or not commit:
+                if commit and planned == v.ring_exit:
                     v.ring_exit = None
                 return planned
             want = "exit" if self.rng.random() < 0.45 else "ring"
             return succ[moves.index(want)] if want in moves else succ[0]
         if v.LENGTH > LONG_VEHICLE and "straight" in moves:
-            v.movement = "straight"  # trucks and buses keep to the main roads
+            if commit:
+                v.movement = "straight"  # trucks and buses keep to the main roads
             return succ[moves.index("straight")]
         self.plan_movement(v, idx)
         if v.movement in moves:
@@ -222,32 +236,24 @@ class Router:
 
     def _way_on(self, v: RoutedVehicle, idx: LaneIndex) -> LaneIndex | None:
         """The lane ``v`` will take after lane ``idx`` of the road before its next junction,
-        as :meth:`choose_next` will choose it (the movement drawn now if it is not yet; None
-        where the choice is a draw of its own: a roundabout's exit or ring)."""
+        as :meth:`choose_next` will choose it (:meth:`_pick` without committing)."""
         succ = self.map.lanes[idx].successors
         if len(succ) <= 1:
             return succ[0] if succ else None
-        lanes = self.map.lanes
-        if v.is_ego:
-            return sdv_next(self.map, succ)
-        moves = [lanes[k].movement for k in succ]
-        if "ring" in moves:
-            return ring_next(self.map, v, succ)
-        if v.LENGTH > LONG_VEHICLE and "straight" in moves:
-            return succ[moves.index("straight")]
-        self.plan_movement(v, idx)
-        if v.movement in moves:
-            return succ[moves.index(v.movement)]
-        return default_next(self.map, succ)
+        return self._pick(v, idx, succ, commit=False)
 
     def _road_movements(self, idx: LaneIndex) -> list[str]:
-        """Movements offered by any lane of the road of ``idx`` (sorted for determinism)."""
-        out: list[str] = []
-        for side in self.map.network.all_side_lanes(idx):
-            for k in self.map.lanes[side].successors:
-                mv = self.map.lanes[k].movement
-                if mv not in out:
-                    out.append(mv)
+        """Movements offered by any lane of the road of ``idx`` (in lane and successor order,
+        for determinism; kept per lane: the map does not change)."""
+        out = self._movements.get(idx)
+        if out is None:
+            out = []
+            for side in self.map.network.all_side_lanes(idx):
+                for k in self.map.lanes[side].successors:
+                    mv = self.map.lanes[k].movement
+                    if mv not in out:
+                        out.append(mv)
+            self._movements[idx] = out
         return out
 
     def wanted_lanes(self, v: RoutedVehicle) -> list[int] | None:
