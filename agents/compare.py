@@ -27,8 +27,8 @@ Writes ``OUT/results.md`` and ``OUT/results.json``.
 
 GPU users, the paper's setup (150 m x 100 m at 0.16 m, T_h = 10)::
 
-    scenegym generate --scenario urban --scenes 200 --seed 0 --preset paper --out data/paper
-    scenegym generate --scenario urban --scenes 60 --seed 1000 --preset paper --out data/paper_test
+    scenegym generate --scenario mixed --scenes 200 --seed 0 --preset paper --out data/paper
+    scenegym generate --scenario mixed --scenes 60 --seed 1000 --preset paper --out data/paper_test
     agents compare --preset paper --device cuda --bf16 --pretrain-steps 20000 --steps 5000 \
         --batch-size 8 --data data/paper --test-data data/paper_test --out docs/paper
 """
@@ -118,8 +118,9 @@ COMPARE_MODEL = ModelConfig(history_roi=True)
 class CompareConfig:
     """Reproduce the paper's Table 1 and Table 2 (``agents compare``)."""
 
-    data: str = "data/urban"
-    """Training dataset directory (its last --val-scenes scenes are the validation split)."""
+    data: str = "data/mixed"
+    """Training dataset directory (its last --val-scenes scenes are the validation split); the
+    experiment's is the ``mixed`` scenario (scripts/results.sh generates it)."""
     test_data: str | None = None
     """Held-out dataset directory for the tables (scene seeds disjoint from --data); None = the
     validation split of --data (said so in the results)."""

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The committed results with one command: generate the experiment's data (urban: parking-street
-# merges, junction turns on turn lanes, U-turns, curves; 40 training scenes of seed 0, the last
+# The committed results with one command: generate the experiment's data (the mixed scenario:
+# urban streets with curves, roundabouts, junction turns on turn lanes, parking-street merges and
+# U-turns; 40 training scenes of seed 0, the last
 # 10 of them the validation split, and 60 test scenes of seed 1000: disjoint seeds), then run
 # `agents compare` (Table 1 and Table 2, 3 seeds, lambda selected on validation) writing
 # docs/results.md, docs/results.json and the pictures (docs/*.png).
@@ -16,10 +17,10 @@ WORK=${WORK:-runs/compare}
 OUT=${OUT:-docs}
 WORKERS=${WORKERS:-2}
 start=$(date +%s)
-.venv/bin/scenegym generate --scenario urban --scenes 40 --seed 0 --out "$DATA/urban" --workers "$WORKERS"
-.venv/bin/scenegym generate --scenario urban --scenes 60 --seed 1000 --out "$DATA/urban_test" --workers "$WORKERS"
+.venv/bin/scenegym generate --scenario mixed --scenes 40 --seed 0 --out "$DATA/mixed" --workers "$WORKERS"
+.venv/bin/scenegym generate --scenario mixed --scenes 60 --seed 1000 --out "$DATA/mixed_test" --workers "$WORKERS"
 data_done=$(date +%s)
-.venv/bin/agents compare --data "$DATA/urban" --test-data "$DATA/urban_test" --seeds 3 \
+.venv/bin/agents compare --data "$DATA/mixed" --test-data "$DATA/mixed_test" --seeds 3 \
   --out "$OUT" --work "$WORK" "$@"
 end=$(date +%s)
 echo "results.sh: data $(( (data_done - start) / 60 )) min, comparison $(( (end - data_done) / 60 )) min"

@@ -21,7 +21,7 @@ from scenegym.scenario import MapConfig, load_scenario, scenario_names
 from scenegym.scene import MAP_LAYERS, MapLayers, Structures
 from scenegym.world import build_scene_map
 
-SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge", "city")
+SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge", "city", "mixed")
 
 
 def _lanes():

@@ -18,7 +18,7 @@ from scenegym.traffic import offroad_frames, overlapping_pairs
 from scenegym.traffic.simulation import TrafficLog
 from scenegym.world import generate_scene, n_frames_for
 
-SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge", "city")
+SCENARIOS = ("urban", "highway", "roundabout", "intersection", "parking_merge", "city", "mixed")
 
 
 def _digest(scene: Scene) -> str:
@@ -158,7 +158,7 @@ def check_invariants(scene: Scene) -> None:
 
 #: Seeds per scenario of the invariants test: the busy scenarios (pedestrians, cyclists,
 #: lights: several seconds a scene) get fewer; benchmarks/bench_realism.py covers more.
-INVARIANT_SEEDS = {"urban": 12, "intersection": 12, "city": 10}
+INVARIANT_SEEDS = {"urban": 12, "intersection": 12, "city": 10, "mixed": 10}
 
 
 @pytest.mark.slow
