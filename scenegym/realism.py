@@ -16,7 +16,9 @@ into the figures of :data:`FIGURES`; :func:`map_figures` measures map variety. T
 - lane keeping: the lateral offset from the lane centre on ordinary lanes outside lane changes
   (std [m], and the share of positions within 5 cm of the centre);
 - U-turn share of the moving tracks (net heading change, wrapped, above 150 deg);
-- parked share of the off-drivable actor-frames (a box corner off ``scene.drivable``);
+- parked share of the off-drivable vehicle-frames (a box corner off ``scene.drivable``): the
+  frames of parked vehicles and of any vehicle standing (slower than ``STANDING_SPEED``, e.g.
+  one that has parked in a driveway); the rest are vehicles driving into or out of driveways;
 - prediction difficulty: a constant-velocity (CV) predictor's 3 s box is off the drivable
   surface while the ground-truth box is on it (share of moving samples), the across-path CV error
   at 3 s [m] (the error across the true heading at 3 s), and the share of 3 s futures turning
@@ -90,6 +92,7 @@ LC_SPEED = 0.2  # [m/s] lateral speed that starts and ends a lane change
 LC_WINDOW = 8.0  # [s] a lane change is looked for this far on both sides of the lane switch
 HARD_BRAKE = -6.0  # [m/s^2]
 MOVING_SPEED = 1.0  # [m/s] samples slower than this do not count as moving
+STANDING_SPEED = 0.1  # [m/s] an off-drivable vehicle slower than this counts as parked
 SLIP_SPEED = 2.0  # [m/s] sideslip is measured above this speed
 UTURN_DEG = 150.0  # [deg] net heading change of a U-turn track
 CV_HORIZON = 30  # frames (3 s at 10 Hz)
@@ -222,8 +225,8 @@ class SceneSamples:
         hard_brakes: braking events below ``HARD_BRAKE``.
         sideslip_deg, lat_acc, jerk: per moving sample [deg], [m/s^2], [m/s^3] (absolute).
         offsets: lateral offsets from the lane centre on ordinary lanes, outside lane changes [m].
-        offroad_frames, offroad_parked: valid actor-frames with a corner off the drivable
-            surface, and those of parked actors.
+        offroad_frames, offroad_parked: valid vehicle-frames with a corner off the drivable
+            surface, and those of parked or standing vehicles.
         cv_samples, cv_orfp: moving samples with a 3 s future on the drivable surface, and those
             whose CV box at 3 s is off it.
         cv_lateral: across-path CV errors at 3 s [m].
@@ -336,7 +339,8 @@ def scene_samples(scene: Scene, road_map: RoadMap) -> SceneSamples:
         corners = box_corners(boxes[fi, ai])
         off = ~shapely.contains_xy(drivable, corners[..., 0], corners[..., 1]).all(-1)
         out.offroad_frames = int(off.sum())
-        out.offroad_parked = int(scene.parked[ai[off]].sum())
+        standing = scene.parked[ai] | ~(scene.speeds[fi, ai] >= STANDING_SPEED)
+        out.offroad_parked = int((standing & off).sum())
     slips, lat_accs, jerks, offsets, cv_lat, turns = [], [], [], [], [], []
     for a in range(a_n):
         if scene.parked[a] or not vehicle[a]:

@@ -8,7 +8,9 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
+from scenegym.geometry import box_corners
 from scenegym.realism import (
     FIGURES,
     REFERENCE,
@@ -100,9 +102,12 @@ def test_urban_lane_keeping_and_invariants(urban_scene):
 
 
 def test_vehicles_park_in_and_stay_within_the_rules():
+    """Park-ins drive, then stand in their slot (strips and driveways); pull-outs leave strips
+    and driveways; no overlap and no moving box off the road outside the manoeuvres."""
     sc = load_scenario("urban")
     m = build_scene_map(sc, 0, 15.0)
-    parked_in = 0
+    lots = m.layers.layers["parking"]  # driveways (curbside strips are drivable)
+    parked_in = in_driveway = from_driveway = 0
     for seed in range(2):
         sim = TrafficSimulation(m, sc.traffic, seed=seed, n_frames=150, repair=True)
         log = sim.run()
@@ -113,11 +118,17 @@ def test_vehicles_park_in_and_stay_within_the_rules():
             assert not man[0] and man.any()  # drives first, then parks (and stands)
             assert man[int(np.argmax(man)) :].all()
             assert np.isfinite(log.boxes[f, c]).all()
-            parked_in += int(log.speeds[f[-5:], c].max() == 0.0)
+            stands = log.speeds[f[-5:], c].max() == 0.0
+            parked_in += int(stands)
+            last = shapely.Polygon(box_corners(log.boxes[f[-1], c]))
+            in_driveway += int(stands and last.difference(lots).area < 1e-3)
+        for c in [i for i, k in enumerate(log.kinds) if k == "pullout"]:
+            first = shapely.Polygon(box_corners(log.boxes[np.flatnonzero(log.valid[:, c])[0], c]))
+            from_driveway += int(first.difference(lots).area < 1e-3)
         assert not offroad_frames(log, m.layers.drivable).any()
         for fr in range(log.boxes.shape[0]):
             assert len(overlapping_pairs(log.boxes[fr], log.valid[fr])) == 0
-    assert parked_in >= 1
+    assert parked_in >= 1 and in_driveway >= 1 and from_driveway >= 1
 
 
 def test_lane_change_plan_is_smooth():

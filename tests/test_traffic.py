@@ -417,6 +417,67 @@ def test_park_in_brakes_smoothly_to_its_slot():
     assert dec.max() < 3.0, dec.max()
 
 
+def test_driveway_spots_join_their_curb_lane_and_only_nose_out_cars_pull_out():
+    """Driveways carry the curb lane of their side of the road (park-ins leave it, pull-outs
+    join it); a car in a driveway pulls out forwards only when it stands nose to the road."""
+    from scenegym.traffic.actors import Actor
+    from scenegym.traffic.pullouts import can_pull_out
+
+    m = build_scene_map(load_scenario("urban"), 0, 4.0)
+    driveways = [sp for sp in m.parking_spots if sp.kind == "driveway"]
+    assert driveways and all(sp.lane is not None for sp in driveways)
+    for sp in driveways:
+        lane = m.network.get_lane(sp.lane)
+        s, lat = lane.local_coordinates(np.array([sp.x, sp.y]))
+        assert s == pytest.approx(sp.s)
+        # Behind the curb, heading away from the lane.
+        assert abs(lat) > lane.width / 2 + 2.0
+        away = np.array([sp.x, sp.y]) - np.array(lane.position(s, 0.0))
+        assert away @ np.array([math.cos(sp.heading), math.sin(sp.heading)]) > 0.99 * abs(lat)
+    sp = driveways[0]
+    actor = Actor(1, "car", 4.5, 1.9, 1.5, True, "parked")
+    actor.spot = sp
+    actor.parked_box = np.array([sp.x, sp.y, 4.5, 1.9, sp.heading])
+    assert not can_pull_out(actor)  # nose in: it would have to back out
+    actor.parked_box = np.array([sp.x, sp.y, 4.5, 1.9, sp.heading + math.pi])
+    assert can_pull_out(actor)
+
+
+def test_manoeuvres_stop_for_pedestrians_on_their_path():
+    """A pull-out whose path (across the sidewalk) has a pedestrian on it is told to stop short
+    of them; with the pedestrian off the path it is not held."""
+    from scenegym.traffic.pedestrians import Pedestrian
+
+    sc = load_scenario("urban")
+    m = build_scene_map(sc, 0, 4.0)
+    sim = TrafficSimulation(m, sc.traffic, seed=0, n_frames=10)
+    crowd = sim.users.crowd
+    assert crowd is not None
+    lane = next(idx for idx, info in m.lanes.items() if not info.junction and info.length > 40)
+    ln = m.network.get_lane(lane)
+    h0 = float(ln.heading_at(20.0))
+    p3 = np.array(ln.position(20.0, 0.0))
+    p0 = p3 - 12.0 * np.array([math.cos(h0), math.sin(h0)])
+    v = PullOutVehicle(sim.road, p0.copy(), h0, 3.0, target_lane_index=lane)
+    v.setup_path(p0, h0, p3, h0, 4.0)
+    rng = np.random.default_rng(0)
+
+    def held(ped_at: np.ndarray) -> float | None:
+        crowd.peds = {900: Pedestrian(900, 0.5, 0.6, 1.3, rng, ped_at, 0.0, mode="stand")}
+        v.yield_acc = None
+        sim.users.after_resolve([v])
+        return v.yield_acc
+
+    on_path, _ = v.pose_at(np.array([6.0]))
+    acc = held(on_path[0])
+    assert acc is not None and acc < -0.5
+    # Stopping at that deceleration ends short of the pedestrian (about 6 m ahead, less the
+    # half length and the margins).
+    assert 3.0**2 / (2 * -acc) < 6.0 - v.LENGTH / 2
+    side = np.array([-math.sin(h0), math.cos(h0)])
+    assert held(on_path[0] + 6.0 * side) is None
+
+
 def test_conflict_prediction_follows_the_planned_movement():
     """The lane after next is the one the router will take: the planned movement's at a
     junction (not the first successor), the straight one without a plan, the far exit's for

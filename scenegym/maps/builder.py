@@ -347,8 +347,9 @@ class ParkingSpot:
     Attributes:
         x, y, heading: centre pose [m, rad].
         length, width: the slot [m].
-        lane: index of the adjacent curb lane (for pull-outs), or None.
-        s: station of the slot centre on that lane [m].
+        lane: index of the adjacent curb lane (the lane pull-outs join and park-ins leave; a
+            driveway's is the curb lane of its side of the road), or None.
+        s: station of the slot centre (projected) on that lane [m].
         kind: ``"strip"`` (parallel parking beside the road) or ``"driveway"``.
     """
 
@@ -660,6 +661,7 @@ class MapBuilder:
             # Driveways cross the sidewalk to the plots behind it.
             if self.urban and isinstance(path, StraightPath) and path.length > 30:
                 heading = path.heading + side * math.pi / 2
+                curb = None if curb_lane is None else self.lanes[curb_lane].lane
                 for s in np.arange(12.0, path.length - 8.0, float(self.rng.uniform(28, 45))):
                     c = path.points(np.array([s]), off + side * (self.section.sidewalk + 3.0))[0]
                     u = np.array([math.cos(heading), math.sin(heading)])
@@ -675,8 +677,8 @@ class MapBuilder:
                             float(heading),
                             6.0,
                             3.2,
-                            None,
-                            0.0,
+                            curb_lane,
+                            0.0 if curb is None else float(curb.local_coordinates(c)[0]),
                             "driveway",
                         )
                     )

@@ -1,5 +1,5 @@
-"""Park-ins: moving vehicles that leave their curb lane into a free roadside slot and park
-there (the pull-out the other way round). :class:`ParkInPlan` is one free slot waiting for a
+"""Park-ins: moving vehicles that leave their curb lane into a free roadside slot or driveway
+and park there (the pull-out the other way round). :class:`ParkInPlan` is one free slot waiting for a
 vehicle; :class:`ParkInScheduler` picks the slots at population time, chooses a passing vehicle,
 slows it down to the start of the manoeuvre, drives it into the slot as a ``ParkInVehicle`` and
 parks it when it stands."""
@@ -33,7 +33,7 @@ class ParkInPlan:
     """One free slot waiting for a vehicle to park in it.
 
     Attributes:
-        spot: the slot (a strip slot with a curb lane).
+        spot: the slot (a strip slot or a driveway, with a curb lane).
         s_start: station on the curb lane where the manoeuvre starts [m].
         vehicle: id of the vehicle approaching it (-1: none yet).
         started: the vehicle is in the manoeuvre (or the plan was given up).
@@ -103,10 +103,11 @@ class ParkInScheduler:
         limit: int,
         pullouts: list[PullOutPlan],
     ) -> None:
-        """Plan up to ``limit`` park-ins: free strip slots (no parked actor in them, away from
-        planned pull-outs) in random order, three times as many waiting for a vehicle as may be
-        used; parked actors in the way of a path from the lane (at most two, none about to pull
-        out) leave the scene."""
+        """Plan up to ``limit`` park-ins: free strip slots and driveways (entered nose first, a
+        right turn across the sidewalk) with no parked actor in them, away from planned
+        pull-outs, in random order, three times as many waiting for a vehicle as may be used;
+        parked actors in the way of a path from the lane (at most two, none about to pull out)
+        leave the scene."""
         self.limit = int(limit)
         if limit <= 0:
             return
@@ -116,7 +117,9 @@ class ParkInScheduler:
             for p in pullouts
         ]
         free = [
-            sp for sp in spots if sp.kind == "strip" and sp.lane is not None and id(sp) not in taken
+            sp
+            for sp in spots
+            if sp.kind in ("strip", "driveway") and sp.lane is not None and id(sp) not in taken
         ]
         for k in rng.permutation(len(free)):
             if len(self.plans) >= 3 * limit:

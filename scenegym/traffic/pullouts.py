@@ -1,4 +1,4 @@
-"""Pull-outs: parked vehicles leaving a roadside slot into the curb lane. :class:`PullOutPlan`
+"""Pull-outs: parked vehicles leaving a roadside slot or a driveway into the curb lane. :class:`PullOutPlan`
 is one planned manoeuvre (its path ends and start time); :class:`PullOutScheduler` plans them
 at population time (clearing parked vehicles out of the way), starts each when the curb lane is
 free and hands finished ones over to ordinary lane following."""
@@ -18,7 +18,7 @@ from scenegym.traffic.conflicts import boxes_overlap
 from scenegym.traffic.routing import RouteProvider
 from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle
 
-__all__ = ["JOIN_AHEAD", "PULLOUT_SPEED", "PullOutPlan", "PullOutScheduler"]
+__all__ = ["JOIN_AHEAD", "PULLOUT_SPEED", "PullOutPlan", "PullOutScheduler", "can_pull_out"]
 
 JOIN_AHEAD = 14.0  # [m] the path joins the curb lane this far past the slot centre
 PULLOUT_SPEED = 4.0  # [m/s] top speed along the pull-out path
@@ -69,6 +69,18 @@ class PullOutPlan:
                 raise ValueError(f"PullOutPlan.{name} must be a finite heading [rad]")
         if not (math.isfinite(self.t_start) and self.t_start >= 0.0):
             raise ValueError(f"PullOutPlan.t_start must be a time >= 0 [s], got {self.t_start}")
+
+
+def can_pull_out(actor: Actor) -> bool:
+    """Whether a parked actor can pull out forwards: it stands in a strip slot, or in a
+    driveway with its nose to the road; either with a curb lane to join."""
+    spot, box = actor.spot, actor.parked_box
+    if spot is None or spot.lane is None or box is None:
+        return False
+    if spot.kind == "strip":
+        return True
+    # A driveway's heading points away from the road.
+    return spot.kind == "driveway" and math.cos(float(box[4]) - spot.heading) < 0.0
 
 
 class PullOutScheduler:
@@ -135,15 +147,11 @@ class PullOutScheduler:
         return PullOutPlan(aid, lane_index, p0, h0, p3, h3), blockers
 
     def schedule(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
-        """Plan up to ``limit`` pull-outs from strip slots in random order, each starting at a
-        random time in ``[0.5, horizon - 9]`` s; parked actors in their way are removed."""
-        candidates = [
-            i
-            for i in self.parked_ids
-            if (spot := self.actors[i].spot) is not None
-            and spot.kind == "strip"
-            and spot.lane is not None
-        ]
+        """Plan up to ``limit`` pull-outs in random order, each starting at a random time in
+        ``[0.5, horizon - 9]`` s; parked actors in their way are removed. Candidates: the
+        vehicles in strip slots, and those in driveways that stand nose to the road (a right
+        turn across the sidewalk into the curb lane)."""
+        candidates = [i for i in self.parked_ids if can_pull_out(self.actors[i])]
         order = rng.permutation(len(candidates))
         for k in order:
             if len(self.plans) >= limit:

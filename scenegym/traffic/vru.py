@@ -44,6 +44,7 @@ _NETWORKS: weakref.WeakKeyDictionary[RoadMap, tuple[StopZones, WalkNetwork]] = (
 )
 
 PROBE_TIME = 1.5  # [s] vehicles look this far ahead for pedestrians in the road
+PULLOUT_PROBE_SPEED = 2.0  # [m/s] pull-outs and park-ins look at least this fast ahead
 KEEP_CLEAR_REACH = 25.0  # [m] the keep-clear rule looks at crosswalks this close ahead
 
 
@@ -245,6 +246,7 @@ class RoadUsers:
                 if d is None or d < -0.3:
                     continue
                 _set_yield(v, stop_acceleration(v, d))
+        self._maneuvers_yield(vehicles)
         # Safety net: pedestrians in the road right ahead of a vehicle.
         road_peds = [p for p in crowd.peds.values() if p.mode == "cross"]
         if not road_peds or not vehicles:
@@ -265,6 +267,33 @@ class RoadUsers:
             ahead = (pboxes[near][hit, :2] - v.position) @ u
             d = float(ahead.min()) - v.LENGTH / 2 - 0.6
             _set_yield(v, stop_acceleration(v, d + 0.8))
+
+    def _maneuvers_yield(self, vehicles: list[SceneVehicle]) -> None:
+        """Pull-outs and park-ins stop for pedestrians on their paths (a driveway's crosses the
+        sidewalk): the path ahead, within the stopping distance and ``PROBE_TIME`` of travel,
+        is probed every 0.5 m against every pedestrian's box."""
+        assert self.crowd is not None
+        moves = [v for v in vehicles if isinstance(v, PullOutVehicle)]
+        if not moves:
+            return
+        pboxes = np.array([p.box() for p in self.crowd.peds.values()])
+        for v in moves:
+            speed = max(float(v.speed), 0.0)
+            reach = (
+                1.5 + max(speed, PULLOUT_PROBE_SPEED) * PROBE_TIME + speed**2 / (2 * COMFORT_STOP)
+            )
+            near = np.linalg.norm(pboxes[:, :2] - v.position, axis=1) < reach + v.LENGTH
+            if not near.any():
+                continue
+            ahead = np.arange(0.0, reach + 0.25, 0.5)
+            pos, h = v.pose_at(v.path_pos + ahead)
+            probe = np.column_stack(
+                [pos, np.full(len(h), v.LENGTH + 0.6), np.full(len(h), v.WIDTH + 0.6), h]
+            )
+            hit = boxes_overlap(probe[:, None, :], pboxes[near][None, :, :]).any(1)
+            if hit.any():
+                # Stop with the front short of the probe box that first touches a pedestrian.
+                _set_yield(v, stop_acceleration(v, float(ahead[int(np.argmax(hit))])))
 
     def _keep_clear(self, vehicles: list[SceneVehicle], chains: dict[int, list]) -> None:
         """Vehicles do not stop on a crosswalk: one that could not clear it behind a slow
