@@ -10,9 +10,12 @@ prediction); every model of that seed starts from it and trains ``--steps`` more
 loss (the same initialisation for every loss: detection differences do not decide the
 comparison). lambda is chosen on the validation split (``--val-scenes`` scenes of ``--data``)
 with the seed-0 models of a small grid: the lowest validation BoxORFP Avg among the lambdas whose
-validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's; when no model of the grid
-reaches 0.8 recall there, the default lambda is used and the tables say "default (not
-selected)". Table 2 reuses the ellipse lambda.
+validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's, on the true positives at 0.8
+recall - or, where vanilla's recall on the validation split peaks below 0.8, at that peak
+rounded down to a multiple of 0.05 (every model of the grid shares the seed's frozen first
+stage, so all reach it; the tables say so); when none can be selected (a peak below 0.6), the
+default lambda is used and the tables say "default (not selected)". Table 2 reuses the ellipse
+lambda.
 
 Evaluation: the test set is ``--test-data`` (every ``--test-stride``-th frame of every scene; its
 scene seeds must not overlap the training data's). Beside the paper's protocol (true positives at
@@ -101,6 +104,11 @@ LAMBDA_GRID: dict[str, tuple[float, ...]] = {
     "ellipse": (0.5, 1.17, 3.0, 10.0),
     "point_dtr": (0.3, 1.0, 3.0),
 }
+#: The paper's operating point: each model's true positives at the score reaching this recall.
+TARGET_RECALL = 0.8
+#: lambda is not selected when vanilla's validation recall peaks below this (see
+#: :func:`validation_recall`).
+MIN_SELECTION_RECALL = 0.6
 #: The ratios of ``results.json["ratios"]`` (ellipse over vanilla) and of every model's row.
 RATIO_KEYS = METRICS
 QUICK_MODEL = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
@@ -401,16 +409,25 @@ class _Runner:
             self._train(pre)
 
     def run(
-        self, kind: str, truncation: str, lam: float | None, seed: int, split: str
+        self,
+        kind: str,
+        truncation: str,
+        lam: float | None,
+        seed: int,
+        split: str,
+        target_recall: float = TARGET_RECALL,
     ) -> dict[str, Any]:
-        """Train (or reuse) one model and evaluate it on ``split`` ('val' or 'test'); the test
-        evaluation also writes its per-actor records (``records_test.npz``)."""
+        """Train (or reuse) one model and evaluate it on ``split`` ('val' or 'test') at
+        ``target_recall``; the test evaluation also writes its per-actor records
+        (``records_test.npz``; another recall than the paper's 0.8 is kept apart,
+        ``eval_val_r75.json`` for 0.75)."""
         tcfg = self.train_config(kind, truncation, lam, seed)
         out = Path(tcfg.out)
         if split == "test" and self.test_set is self.val_set:
             split = "val"  # the same samples: one evaluation serves both
-        result_path = out / f"eval_{split}.json"
-        records_path = out / f"records_{split}.npz"
+        at = "" if target_recall == TARGET_RECALL else f"_r{round(100 * target_recall)}"
+        result_path = out / f"eval_{split}{at}.json"
+        records_path = out / f"records_{split}{at}.npz"
         if result_path.exists() and records_path.exists():
             result = json.loads(result_path.read_text())
             self.eval_seconds[f"{out.name}/{split}"] = result.get("seconds", 0.0)
@@ -429,6 +446,7 @@ class _Runner:
             oracle=self.cfg.oracle and split != "val",
             records=records_path,
             first_stage=self.first_stage_store(tcfg, split),
+            target_recall=target_recall,
         )
         result.update(kind=kind, truncation=truncation, lam=lam, seed=seed, split=split)
         write_json_atomic(result_path, result)
@@ -450,22 +468,39 @@ class Selection:
     trials: list[dict[str, Any]]
 
 
+def validation_recall(max_recall: float | None) -> float | None:
+    """The recall lambda is selected at when vanilla's peak on the validation split is below
+    the paper's 0.8: that peak rounded down to a multiple of 0.05, if at least
+    ``MIN_SELECTION_RECALL``; None (no selection) below that or without a peak. The models of
+    a comparison share their seed's frozen first stage, so every model of the grid has the
+    same detections and reaches the same recall."""
+    if max_recall is None or not math.isfinite(max_recall):
+        return None
+    r = math.floor(round(max_recall * 20, 9)) / 20
+    return r if r >= MIN_SELECTION_RECALL else None
+
+
 def select_lambda(
-    runner: _Runner, kind: str, truncation: str, vanilla_l2: float | None
+    runner: _Runner,
+    kind: str,
+    truncation: str,
+    vanilla_l2: float | None,
+    recall: float = TARGET_RECALL,
 ) -> Selection:
-    """Choose lambda for ``kind`` on the validation split (see the module docstring)."""
+    """Choose lambda for ``kind`` on the validation split (see the module docstring), at
+    ``recall`` (the paper's 0.8 unless vanilla falls short of it there: :func:`validation_recall`)."""
     grid = LAMBDA_GRID[kind]
     if runner.cfg.quick:
         grid = (DEFAULT_LAMBDA[kind],)
     if not runner.cfg.lambda_grid:
         return Selection(DEFAULT_LAMBDA[kind], "default (no grid: --no-lambda-grid)", [])
-    trials = [runner.run(kind, truncation, lam, 0, "val") for lam in grid]
+    trials = [runner.run(kind, truncation, lam, 0, "val", recall) for lam in grid]
     reached = [r for r in trials if r.get("l2_avg") is not None]
     if vanilla_l2 is None or not reached:
-        why = "vanilla" if vanilla_l2 is None else "no model of the grid"
+        why = "vanilla did not reach" if vanilla_l2 is None else "no model of the grid reached"
         return Selection(
             DEFAULT_LAMBDA[kind],
-            f"default (not selected: {why} did not reach 0.8 recall on validation)",
+            f"default (not selected: {why} {recall:.0%} recall on validation)",
             trials,
         )
     allowed = vanilla_l2 * (1 + runner.cfg.l2_tolerance)
@@ -483,6 +518,8 @@ def select_lambda(
     else:
         best = min(reached, key=lambda r: r["l2_avg"])
         how = "selected: lowest val l2 Avg (none within the l2 tolerance)"
+    if recall != TARGET_RECALL:
+        how += f" at {recall:.0%} recall (vanilla's peak on validation is below 80%)"
     return Selection(float(best["lam"]), how, trials)
 
 
@@ -539,9 +576,20 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     )
 
     vanilla_val = runner.run("vanilla", "1", None, 0, "val")
+    val_recall = TARGET_RECALL
+    if not vanilla_val.get("reached_recall") and cfg.lambda_grid and not cfg.quick:
+        fallback = validation_recall(vanilla_val.get("max_recall"))
+        if fallback is not None:
+            val_recall = fallback
+            vanilla_val = runner.run("vanilla", "1", None, 0, "val", val_recall)
+            print(
+                f"  vanilla peaks at {vanilla_val['max_recall']:.1%} recall on validation: "
+                f"lambda is selected at {val_recall:.0%}",
+                flush=True,
+            )
     chosen: dict[str, Selection] = {}
     for kind in LAMBDA_GRID:
-        chosen[kind] = select_lambda(runner, kind, "1", vanilla_val.get("l2_avg"))
+        chosen[kind] = select_lambda(runner, kind, "1", vanilla_val.get("l2_avg"), val_recall)
         print(f"  lambda[{kind}] = {chosen[kind].lam:g} ({chosen[kind].how})", flush=True)
 
     models = _model_runs(cfg, chosen)
@@ -556,7 +604,10 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
         records[name] = [runner.records(kind, trunc, lam, s) for s in seeds]
 
     results = _results(cfg, runner, command, models, per_seed, records)
-    results["lambda"] = {kind: {"value": sel.lam, "how": sel.how} for kind, sel in chosen.items()}
+    results["lambda"] = {
+        kind: {"value": sel.lam, "how": sel.how, "recall": val_recall}
+        for kind, sel in chosen.items()
+    }
     results["targets"] = targets(results)
 
     if cfg.rrd:

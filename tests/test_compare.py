@@ -186,3 +186,50 @@ def test_history_skip_bins_reaches_the_network_and_the_run_names(data_dir, tmp_p
     assert "_g1" in pre[1] and pre[0] != pre[1]
     with pytest.raises(ValueError, match="history_skip_bins"):
         CompareConfig(history_skip_bins=-1)
+
+
+def test_validation_recall_falls_back_to_the_peak_in_steps_of_five_percent():
+    from agents.compare import validation_recall
+
+    assert validation_recall(0.7904) == 0.75
+    assert validation_recall(0.75) == 0.75
+    assert validation_recall(0.7999999999) == 0.75
+    assert validation_recall(0.6) == 0.6
+    assert validation_recall(0.59) is None
+    assert validation_recall(None) is None
+    assert validation_recall(float("nan")) is None
+
+
+def test_lambda_is_selected_at_the_fallback_recall():
+    """select_lambda evaluates the grid at the recall it is given, selects as at 0.8 and says
+    at which recall; a grid that reaches nothing keeps the default and names the recall."""
+    from types import SimpleNamespace
+
+    from agents.compare import LAMBDA_GRID, select_lambda
+    from agents.config import DEFAULT_LAMBDA
+
+    calls = []
+
+    class Runner:
+        cfg = SimpleNamespace(quick=False, lambda_grid=True, l2_tolerance=0.03)
+
+        def __init__(self, reach: bool) -> None:
+            self.reach = reach
+
+        def run(self, kind, truncation, lam, seed, split, target_recall=0.8):
+            calls.append((lam, split, target_recall))
+            if not self.reach:
+                return {"lam": lam, "l2_avg": None}
+            # Larger lambdas: fewer off-road waypoints, a little more l2.
+            return {"lam": lam, "l2_avg": 1.0 + 0.001 * lam, "box_orfp_avg": 1.0 / (1 + lam)}
+
+    sel = select_lambda(Runner(True), "ellipse", "1", 1.0, 0.75)
+    assert sel.lam == max(LAMBDA_GRID["ellipse"])
+    assert "at 75% recall" in sel.how and sel.how.startswith("selected")
+    assert {c[1:] for c in calls} == {("val", 0.75)}
+    assert [c[0] for c in calls] == list(LAMBDA_GRID["ellipse"])
+    sel = select_lambda(Runner(False), "offroad", "1", 1.0, 0.75)
+    assert sel.lam == DEFAULT_LAMBDA["offroad"]
+    assert (
+        sel.how == "default (not selected: no model of the grid reached 75% recall on validation)"
+    )
