@@ -6,7 +6,7 @@
 # `agents compare` (Table 1 and Table 2, 3 seeds, lambda selected on validation) writing
 # docs/results.md, docs/results.json and the pictures (docs/*.png).
 #
-# On 2 CPU cores: about 4 min of data, then about 62 min of comparison (its wall time is in
+# On 2 CPU cores: about 4 min of data, then about 60-100 min of comparison (its wall time is in
 # results.md);
 # re-running reuses complete datasets and runs (DATA=, WORK=, OUT= move them).
 #   bash scripts/results.sh [extra agents compare flags]
