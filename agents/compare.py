@@ -430,7 +430,7 @@ class _Runner:
         records_path = out / f"records_{split}{at}.npz"
         if result_path.exists() and records_path.exists():
             result = json.loads(result_path.read_text())
-            self.eval_seconds[f"{out.name}/{split}"] = result.get("seconds", 0.0)
+            self.eval_seconds[f"{out.name}/{split}{at}"] = result.get("seconds", 0.0)
             pre = self.pretrain_config(seed)
             for run_dir in (out, None if pre is None else Path(pre.out)):
                 self._note_train_seconds(run_dir)
@@ -450,7 +450,7 @@ class _Runner:
         )
         result.update(kind=kind, truncation=truncation, lam=lam, seed=seed, split=split)
         write_json_atomic(result_path, result)
-        self.eval_seconds[f"{out.name}/{split}"] = result["seconds"]
+        self.eval_seconds[f"{out.name}/{split}{at}"] = result["seconds"]
         return result
 
     def records(self, kind: str, truncation: str, lam: float | None, seed: int) -> Records:
@@ -519,7 +519,9 @@ def select_lambda(
         best = min(reached, key=lambda r: r["l2_avg"])
         how = "selected: lowest val l2 Avg (none within the l2 tolerance)"
     if recall != TARGET_RECALL:
-        how += f" at {recall:.0%} recall (vanilla's peak on validation is below 80%)"
+        how += (
+            f" at {recall:.0%} recall (vanilla's peak on validation is below {TARGET_RECALL:.0%})"
+        )
     return Selection(float(best["lam"]), how, trials)
 
 

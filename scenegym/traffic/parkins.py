@@ -116,11 +116,8 @@ class ParkInScheduler:
             (p.lane, self.road.network.get_lane(p.lane).local_coordinates(p.p0)[0])
             for p in pullouts
         ]
-        free = [
-            sp
-            for sp in spots
-            if sp.kind in ("strip", "driveway") and sp.lane is not None and id(sp) not in taken
-        ]
+        # Strip slots and driveways alike: every spot with a curb lane.
+        free = [sp for sp in spots if sp.lane is not None and id(sp) not in taken]
         for k in rng.permutation(len(free)):
             if len(self.plans) >= 3 * limit:
                 break
