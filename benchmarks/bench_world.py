@@ -5,7 +5,9 @@ vehicles (same network, positions, speeds, lanes and per-instance sizes) as plai
 ``IDMVehicle``s, measured in the same run, on a copy of the network with highway-env's own lane
 methods (``scenegym.maps.lanes.accelerate_lanes`` undone). ``plain ticks/s`` is our traffic on
 that copy too and without the per-tick ``LaneTable`` (every lane tested on its own): the same
-simulation (same bytes) as it ran before those two; ``lane speedup`` = ours / plain.
+simulation as it ran before those two (the fast lane coordinates agree with highway-env's to
+rounding: ``plain_max_diff_m``, the largest difference of any box coordinate after the run, is
+checked below ``PLAIN_TOLERANCE``); ``lane speedup`` = ours / plain.
 
 Usage::
 
@@ -35,6 +37,9 @@ from scenegym.traffic.lane_table import LaneTable
 from scenegym.traffic.simulation import TrafficSimulation
 from scenegym.traffic.vehicles import PullOutVehicle
 from scenegym.world import DT, build_scene_map, generate_scene
+
+#: [m] largest box difference allowed between our traffic and its plain-lane copy after a run.
+PLAIN_TOLERANCE = 1e-9
 
 
 def plain_lanes(road_map: RoadMap) -> RoadMap:
@@ -76,6 +81,7 @@ def bare_highway_env_road(sim: TrafficSimulation, road_map: RoadMap) -> Road:
 def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
     sc = load_scenario(name)
     build_ms, ours_tps, bare_tps, plain_tps, scene_s, n_vehicles = [], [], [], [], [], []
+    max_diff: list[float] = []
     for seed in range(seeds):
         t0 = time.perf_counter()
         road_map = build_scene_map(sc, seed, duration)
@@ -108,11 +114,21 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
                 spent[k] += time.perf_counter() - t0
         plain_tps.append(ticks / spent[0])
         ours_tps.append(ticks / spent[1])
-        # The same traffic either way.
+        # The same traffic either way (to rounding: no decision came out otherwise).
         last = sim.frame - 1
-        for aid, act in sim.actors.items():
-            if last in act.boxes:
-                assert np.array_equal(act.boxes[last], plain.actors[aid].boxes[last])
+        diff = max(
+            (
+                float(np.abs(np.asarray(act.boxes[last]) - plain.actors[aid].boxes[last]).max())
+                for aid, act in sim.actors.items()
+                if last in act.boxes
+            ),
+            default=0.0,
+        )
+        if not diff <= PLAIN_TOLERANCE:
+            raise AssertionError(
+                f"{name} seed {seed}: the plain-lane copy drifted {diff:.3g} m from ours"
+            )
+        max_diff.append(diff)
         t0 = time.perf_counter()
         generate_scene(name, seed=seed, duration_s=duration)
         scene_s.append(time.perf_counter() - t0)
@@ -127,6 +143,7 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
         "ratio": ours / bare_,
         "plain_ticks_per_s": plain_,
         "lane_speedup": ours / plain_,
+        "plain_max_diff_m": max(max_diff),
         "traffic_s_per_scene": (duration / DT) / ours,
         "scene_s": statistics.median(scene_s),
     }

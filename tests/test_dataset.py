@@ -515,3 +515,22 @@ def test_pickled_dataset_reads(dataset_dir: Path) -> None:
 def test_dataclass_replace_keeps_validation(scenes: list[Scene]) -> None:
     with pytest.raises(ValueError, match="no sensor"):
         encode_shard([(0, dataclasses.replace(scenes[0], beam_angles=None))])
+
+
+def test_generation_stops_numpy_hugepage_advice(monkeypatch):
+    """Generation turns numpy's transparent-huge-page advice off (it stalls page faults in
+    synchronous compaction on hosts whose THP defrag is ``madvise``), unless the user set
+    ``NUMPY_MADVISE_HUGEPAGE``; arrays are unchanged either way."""
+    from scenegym.dataset.writer import no_hugepage_advice
+
+    mod = np._core.multiarray
+    before = mod._get_madvise_hugepage()
+    try:
+        mod._set_madvise_hugepage(True)
+        monkeypatch.setenv("NUMPY_MADVISE_HUGEPAGE", "1")
+        assert no_hugepage_advice() is True  # the user's choice stands
+        monkeypatch.delenv("NUMPY_MADVISE_HUGEPAGE")
+        assert no_hugepage_advice() is False
+        assert mod._get_madvise_hugepage() is False
+    finally:
+        mod._set_madvise_hugepage(before)

@@ -15,12 +15,14 @@ from shapely.geometry import LineString, Point, box
 
 from scenegym.geometry import boxes_world_to_frame, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS, LidarConfig
+from scenegym.scenario import load_scenario
 from scenegym.scene import ACTOR_CLASSES, MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
 from scenegym.sensors import (
     GROUND,
     NO_HIT,
     Boxes3D,
     GroundConfig,
+    GroundRaster,
     LidarSource,
     MaterialRaster,
     Sweep,
@@ -31,6 +33,7 @@ from scenegym.sensors import (
     make_lidar_source,
     raycast,
 )
+from scenegym.world import build_scene_map
 
 M = {name: i for i, name in enumerate(MATERIALS)}
 PED, CYC = ACTOR_CLASSES.index("pedestrian"), ACTOR_CLASSES.index("cyclist")
@@ -362,6 +365,23 @@ def test_ground_relief_curbs_and_camber(heading, preset, scene_factory):
     # Curb faces are hit: points between the gutter's and the sidewalk's heights at the curb.
     face = on_road & (d < 0.2) & (err > 0.01)
     assert face.sum() > 0
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_ground_relief_fast_equals_reference(seed):
+    """``GroundRaster.from_materials``: the lookup-table masks composed in one pass give the
+    plain numpy heights, cell for cell, on a generated city map (every material present)."""
+    scene_map = build_scene_map(load_scenario("city"), seed, 2.0).layers
+    materials = MaterialRaster.from_map(scene_map)
+    assert len(np.unique(materials.codes)) >= 4  # asphalt, paint, concrete, grass at least
+    fast = GroundRaster.from_materials(materials, GroundConfig(), seed)
+    ref = GroundRaster.from_materials(materials, GroundConfig(), seed, method="reference")
+    assert fast.heights.dtype == np.uint8 and fast.heights.shape == materials.codes.shape
+    np.testing.assert_array_equal(fast.heights, ref.heights)
+    assert (fast.curb, fast.camber) == (ref.curb, ref.camber)
+    assert len(np.unique(fast.heights)) > 3  # camber, verges and curbs, not a flat field
+    with pytest.raises(ValueError, match="method"):
+        GroundRaster.from_materials(materials, GroundConfig(), seed, method="slow")
 
 
 def test_scene_lidar_matches_independent_projection(scene_factory):

@@ -197,6 +197,25 @@ def _shard_complete(frames_path: Path, maps_path: Path) -> bool:
     return True
 
 
+def no_hugepage_advice() -> bool:
+    """Stop numpy advising transparent huge pages for its large arrays in this process, unless
+    ``NUMPY_MADVISE_HUGEPAGE`` is set (then numpy's choice stands). Returns whether numpy still
+    advises them.
+
+    A scene allocates a few hundred MB of arrays for its map rasters (0.1 m cells over the whole
+    map). Where the kernel's ``transparent_hugepage/defrag`` is ``madvise`` (common on VMs), a
+    page fault in an advised region compacts memory synchronously when no huge page is free
+    (numpy/numpy#31590): allocating and touching 30 MB measured 6-810 ms with the advice and
+    15-20 ms without it on the project's 2-core machine. The setting changes no array's values.
+    """
+    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return bool(np._core.multiarray._get_madvise_hugepage())
+    setter = getattr(np._core.multiarray, "_set_madvise_hugepage", None)
+    if setter is not None:
+        setter(False)
+    return bool(np._core.multiarray._get_madvise_hugepage())
+
+
 def write_shard(
     root: str | os.PathLike[str],
     config: GenerateConfig | dict[str, Any],
@@ -214,6 +233,7 @@ def write_shard(
     if isinstance(config, dict):
         config = GenerateConfig.from_dict(config)
     frames_path, maps_path = shard_paths(Path(root), shard)
+    no_hugepage_advice()
     if _shard_complete(frames_path, maps_path):
         return False
     scenes = generate_shard_scenes(config, shard, timings, scenario=scenario)

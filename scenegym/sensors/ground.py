@@ -23,6 +23,7 @@ import functools
 import math
 
 import cv2
+import numba
 import numpy as np
 import shapely
 
@@ -138,32 +139,21 @@ class GroundRaster:
         return GroundRaster(np.zeros((1, 1), np.uint8), materials.x0, materials.y0, 1.0, 0)
 
     @staticmethod
-    def from_materials(materials: MaterialRaster, config: GroundConfig, seed: int) -> GroundRaster:
-        """The relief of the map whose ground materials are ``materials`` (see the module)."""
+    def from_materials(
+        materials: MaterialRaster, config: GroundConfig, seed: int, *, method: str = "fast"
+    ) -> GroundRaster:
+        """The relief of the map whose ground materials are ``materials`` (see the module).
+
+        ``method``: ``"fast"`` (the full-resolution masks by table lookup, composed in one pass:
+        about a third of the memory traffic) or ``"reference"`` (plain numpy); the same
+        heights."""
+        if method not in ("fast", "reference"):
+            raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
         curb, camber = config.draw(seed)
         if config.flat or (curb == 0 and camber == 0):
             return GroundRaster.flat(materials)
-        codes = materials.codes
-        road = (codes == material_index("asphalt")) | (codes == material_index("lane_paint"))
-        sidewalk = codes == material_index("concrete")
-        n_y, n_x = codes.shape
-        # The smooth parts (camber, verges) from distances on a grid COARSE times coarser,
-        # interpolated back (their slopes are a few percent: a coarse cell's error is a few
-        # millimetres); the curbs from the full-resolution masks.
-        f = _COARSE
-        size = (max(1, -(-n_x // f)), max(1, -(-n_y // f)))
-        coarse_cell = materials.cell * f
-        road_c = cv2.resize(road.view(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
-        walk_c = cv2.resize(sidewalk.view(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
-        d_edge = cv2.distanceTransform(road_c.astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
-        d_side = cv2.distanceTransform((~walk_c).astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
-        camber_c = np.minimum(d_edge, config.crown_cap) * (camber / STEP)
-        verge_c = np.clip(1.0 - d_side / config.verge, 0.0, 1.0) * (curb / STEP)
-        up = cv2.INTER_LINEAR
-        heights = cv2.resize(np.round(camber_c).astype(np.uint8), (n_x, n_y), interpolation=up)
-        verge = cv2.resize(np.round(verge_c).astype(np.uint8), (n_x, n_y), interpolation=up)
-        np.copyto(heights, verge, where=~road)
-        heights[sidewalk] = np.uint8(round(curb / STEP))
+        build = _relief if method == "fast" else _relief_reference
+        heights = build(materials, config, curb, camber)
         heights.setflags(write=False)
         return GroundRaster(
             heights, materials.x0, materials.y0, materials.cell, 0, float(curb), float(camber)
@@ -201,3 +191,78 @@ def curb_lines(scene_map: MapLayers, tolerance: float = 0.05) -> shapely.Geometr
     return (
         shapely.line_merge(shapely.MultiLineString(lines)) if lines else shapely.MultiLineString()
     )
+
+
+def _smooth_parts(
+    road: np.ndarray,
+    sidewalk: np.ndarray,
+    cell: float,
+    config: GroundConfig,
+    curb: float,
+    camber: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camber and verge height codes (uint8, full resolution) from the road and sidewalk masks
+    (uint8 0/1 ``[n_y, n_x]``): distances on a grid ``_COARSE`` times coarser, interpolated back
+    (their slopes are a few percent: a coarse cell's error is a few millimetres)."""
+    n_y, n_x = road.shape
+    f = _COARSE
+    size = (max(1, -(-n_x // f)), max(1, -(-n_y // f)))
+    coarse_cell = cell * f
+    road_c = cv2.resize(road, size, interpolation=cv2.INTER_AREA) > 0
+    walk_c = cv2.resize(sidewalk, size, interpolation=cv2.INTER_AREA) > 0
+    d_edge = cv2.distanceTransform(road_c.astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
+    d_side = cv2.distanceTransform((~walk_c).astype(np.uint8), cv2.DIST_L2, 3) * coarse_cell
+    camber_c = np.minimum(d_edge, config.crown_cap) * (camber / STEP)
+    verge_c = np.clip(1.0 - d_side / config.verge, 0.0, 1.0) * (curb / STEP)
+    up = cv2.INTER_LINEAR
+    heights = cv2.resize(np.round(camber_c).astype(np.uint8), (n_x, n_y), interpolation=up)
+    verge = cv2.resize(np.round(verge_c).astype(np.uint8), (n_x, n_y), interpolation=up)
+    return heights, verge
+
+
+def _relief_reference(
+    materials: MaterialRaster, config: GroundConfig, curb: float, camber: float
+) -> np.ndarray:
+    """Height codes ``[n_y, n_x]``, plain numpy: camber on the road, the curb height on
+    sidewalks, verges elsewhere."""
+    codes = materials.codes
+    road = (codes == material_index("asphalt")) | (codes == material_index("lane_paint"))
+    sidewalk = codes == material_index("concrete")
+    heights, verge = _smooth_parts(
+        road.view(np.uint8), sidewalk.view(np.uint8), materials.cell, config, curb, camber
+    )
+    np.copyto(heights, verge, where=~road)
+    heights[sidewalk] = np.uint8(round(curb / STEP))
+    return heights
+
+
+def _relief(
+    materials: MaterialRaster, config: GroundConfig, curb: float, camber: float
+) -> np.ndarray:
+    """As :func:`_relief_reference`, with the masks from one table lookup each (cv2.LUT) and
+    the composition in one pass (no full-resolution temporaries besides the masks)."""
+    codes = materials.codes
+    road_lut = np.zeros(256, np.uint8)
+    road_lut[[material_index("asphalt"), material_index("lane_paint")]] = 1
+    walk_lut = np.zeros(256, np.uint8)
+    walk_lut[material_index("concrete")] = 1
+    road = cv2.LUT(codes, road_lut)
+    sidewalk = cv2.LUT(codes, walk_lut)
+    heights, verge = _smooth_parts(road, sidewalk, materials.cell, config, curb, camber)
+    _compose(heights, verge, road, sidewalk, np.uint8(round(curb / STEP)))
+    return heights
+
+
+@numba.njit(cache=True)
+def _compose(
+    heights: np.ndarray, verge: np.ndarray, road: np.ndarray, sidewalk: np.ndarray, curb: int
+) -> None:
+    """In place: ``heights`` (the camber) stays on road cells, sidewalks get ``curb``, the rest
+    ``verge``."""
+    n_y, n_x = heights.shape
+    for j in range(n_y):
+        for i in range(n_x):
+            if sidewalk[j, i]:
+                heights[j, i] = curb
+            elif not road[j, i]:
+                heights[j, i] = verge[j, i]
