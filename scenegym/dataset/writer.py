@@ -208,12 +208,10 @@ def no_hugepage_advice() -> bool:
     (numpy/numpy#31590): allocating and touching 30 MB measured 6-810 ms with the advice and
     15-20 ms without it on the project's 2-core machine. The setting changes no array's values.
     """
-    if "NUMPY_MADVISE_HUGEPAGE" in os.environ:
-        return bool(np._core.multiarray._get_madvise_hugepage())
-    setter = getattr(np._core.multiarray, "_set_madvise_hugepage", None)
-    if setter is not None:
-        setter(False)
-    return bool(np._core.multiarray._get_madvise_hugepage())
+    multiarray: Any = importlib.import_module("numpy._core.multiarray")
+    if "NUMPY_MADVISE_HUGEPAGE" not in os.environ:
+        multiarray._set_madvise_hugepage(False)
+    return bool(multiarray._get_madvise_hugepage())
 
 
 def write_shard(

@@ -249,7 +249,7 @@ def _relief(
     road = cv2.LUT(codes, road_lut)
     sidewalk = cv2.LUT(codes, walk_lut)
     heights, verge = _smooth_parts(road, sidewalk, materials.cell, config, curb, camber)
-    _compose(heights, verge, road, sidewalk, np.uint8(round(curb / STEP)))
+    _compose(heights, verge, road, sidewalk, int(round(curb / STEP)))
     return heights
 
 
