@@ -112,8 +112,10 @@ MIN_SELECTION_RECALL = 0.6
 #: The ratios of ``results.json["ratios"]`` (ellipse over vanilla) and of every model's row.
 RATIO_KEYS = METRICS
 QUICK_MODEL = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
-#: Default budget on 2 CPU cores (the whole comparison in about 100 min).
-PRETRAIN_STEPS = 1500
+#: Default budget on 2 CPU cores (the whole comparison in about 100 min). 3000 pretraining
+#: steps, not 1500: seed 0 on the committed data, validation AP 74.0 -> 78.2%, peak recall
+#: 79.0 -> 82.8% (the paper's 0.8 operating point reached), docs/trials/2026-12-18_pretrain_steps.
+PRETRAIN_STEPS = 3000
 FINETUNE_STEPS = 600
 #: Batch of the models' second-stage runs on a frozen first stage (a step is cheap there).
 HEAD_BATCH_SIZE = 8
@@ -141,7 +143,7 @@ class CompareConfig:
     quick: bool = False
     """Tiny everything (a few steps, a tiny network, one-value lambda grids): the harness test."""
     pretrain_steps: int | None = None
-    """Steps of the shared vanilla pretraining per seed; None = 1500 (quick: 2); 0 = none."""
+    """Steps of the shared vanilla pretraining per seed; None = 3000 (quick: 2); 0 = none."""
     steps: int | None = None
     """Training steps of every model from the pretraining; None = 600 (quick: 2)."""
     batch_size: int | None = None
