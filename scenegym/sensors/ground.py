@@ -144,9 +144,9 @@ class GroundRaster:
     ) -> GroundRaster:
         """The relief of the map whose ground materials are ``materials`` (see the module).
 
-        ``method``: ``"fast"`` (the full-resolution masks by table lookup, composed in one pass:
-        about a third of the memory traffic) or ``"reference"`` (plain numpy); the same
-        heights."""
+        ``method``: ``"fast"`` (the full-resolution masks by table lookup, composed in one
+        numba pass: two full-resolution temporaries fewer) or ``"reference"`` (plain numpy);
+        the same heights."""
         if method not in ("fast", "reference"):
             raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
         curb, camber = config.draw(seed)
