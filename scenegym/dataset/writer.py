@@ -20,6 +20,7 @@ import concurrent.futures
 import contextlib
 import ctypes
 import dataclasses
+import importlib
 import importlib.util
 import json
 import multiprocessing
