@@ -71,8 +71,10 @@ def test_highway_driving_is_human_like(highway_scenes):
     assert figs["lane_changes"] >= 3
     assert 3.0 <= figs["lc_duration_s"] <= 6.5
     assert figs["lc_heading_deg"] <= 8.0
-    # Most highway lane changes here are on-ramp merges, quicker near the acceleration lane's end.
-    assert figs["lc_lat_speed"] <= 2.0
+    # Most highway lane changes here are on-ramp merges; the heading tracks the plan's (its
+    # rate fed forward), so the lateral speed stays under the drivers' 1.4 m/s (1.55-1.83 m/s
+    # when the heading lagged the plan).
+    assert figs["lc_lat_speed"] <= 1.5
     assert figs["jerk_p99"] <= 5.0
     assert figs["lat_acc_p99"] <= 3.0
     assert figs["sideslip_p99_deg"] <= 3.0
@@ -139,6 +141,9 @@ def test_lane_change_plan_is_smooth():
     assert slope[0] == 0.0 and slope[-1] == pytest.approx(0.0)
     assert np.all(np.diff(y) >= 0)
     np.testing.assert_allclose(np.gradient(y, s), slope, atol=2e-3)
+    curv = np.array([plan.curvature(x, 0.0) for x in s])
+    np.testing.assert_allclose(np.gradient(slope, s)[1:-1], curv[1:-1], atol=1e-6)
+    assert plan.curvature(-1.0, 0.0) == plan.curvature(61.0, 0.0) == 0.0
     assert math.degrees(math.atan(slope.max())) < 6.5  # 1.875 * 3.5 / 60
 
 

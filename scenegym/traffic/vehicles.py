@@ -268,6 +268,14 @@ class LaneChangePlan:
         dq = 30.0 * tau**2 * (1.0 - tau) ** 2 / self.length
         return self.y0 + (y1 - self.y0) * q, (y1 - self.y0) * dq
 
+    def curvature(self, s: float, y1: float) -> float:
+        """Second derivative ``d2y/ds2`` [1/m] of the profile at distance ``s`` [m] since the
+        start, toward the end offset ``y1`` [m] (zero outside the plan)."""
+        tau = s / self.length
+        if not 0.0 < tau < 1.0:
+            return 0.0
+        return (y1 - self.y0) * 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / self.length**2
+
 
 class SceneVehicle(IDMVehicle):
     """An IDM/MOBIL vehicle of a scene (see the module docstring).
@@ -301,6 +309,7 @@ class SceneVehicle(IDMVehicle):
     TAU_YAW = 0.45  # [s] heading time constant
     LC_MIN, LC_MAX = 3.2, 10.0  # [s] shortest and longest lane changes at the start speed
     LC_HEADING = math.radians(6.0)  # [rad] planned heading deviation of a lane change
+    LC_ACCEL_TIME = 2.5  # [s] acceleration anticipated before a lane change's peak lateral speed
     DRIFT_TAU = 6.0  # [s] correlation time of the offset process
     DRIFT_FILTER = 3.0  # [s] its low-pass filter
     LANE_EDGE = 0.2  # [m] the box keeps this far inside its lane
@@ -434,7 +443,7 @@ class SceneVehicle(IDMVehicle):
         v = max(self.speed, 1.0)
         length = max(
             1.875 * dy / math.tan(self.LC_HEADING),
-            1.875 * dy * v / self.lat_speed,
+            1.875 * dy * self._lc_peak_speed(v) / self.lat_speed,
             self.LC_MIN * v,
         )
         length = min(length, self.LC_MAX * v)
@@ -445,6 +454,17 @@ class SceneVehicle(IDMVehicle):
             left = cur.length - cur.local_coordinates(self.position)[0] - self.LENGTH / 2
             length = min(length, max(2.0 * v, 0.8 * left))
         self.lane_change = LaneChangePlan(y0=float(y), length=float(max(length, 5.0)))
+
+    def _lc_peak_speed(self, v: float) -> float:
+        """The speed [m/s] expected at the middle of a lane change started at ``v``: a vehicle
+        below its desired speed (merging from an acceleration lane) gains up to
+        ``LC_ACCEL_TIME`` s of comfortable acceleration, so its lateral speed, planned over
+        the distance, stays under ``lat_speed`` when it arrives there faster."""
+        target = float(getattr(self, "target_speed", v))
+        limit = self.lane.speed_limit if self.lane is not None else None
+        if limit is not None:
+            target = min(target, float(limit))
+        return max(v, min(target, v + self.LC_ACCEL_TIME * self.COMFORT_ACC_MAX))
 
     def lateral_reference(self, idx: LaneIndex) -> tuple[float, float]:
         """Reference lateral coordinate [m] and slope ``dy/ds`` in target lane ``idx``."""
@@ -476,6 +496,13 @@ class SceneVehicle(IDMVehicle):
         self._ref_lane = target_lane_index
         y_ref, slope = self.lateral_reference(target_lane_index)
         v = max(self.speed, 0.5)
+        # The plan's own heading rate, fed forward so the heading does not lag the profile
+        # by TAU_YAW (which made the lateral speed overshoot the plan's by 10-25%).
+        plan = self.lane_change
+        plan_rate = 0.0
+        if plan is not None:
+            y1 = self.keep_offset(target_lane_index)
+            plan_rate = v * plan.curvature(plan.s, y1) / (1.0 + slope * slope)
         slope += (y_ref - y) / max(self.TAU_LAT * v, self.LOOKAHEAD)
         heading_cmd = math.atan(max(-0.7, min(0.7, slope)))
         lane_heading = lane.heading_at(s)
@@ -485,8 +512,10 @@ class SceneVehicle(IDMVehicle):
             curvature = lane.direction / lane.radius
         else:
             curvature = utils.wrap_to_pi(lane.heading_at(s + 1.0) - lane.heading_at(s - 1.0)) / 2
-        rate = v * curvature + utils.wrap_to_pi(lane_heading + heading_cmd - self.heading) / (
-            self.TAU_YAW
+        rate = (
+            v * curvature
+            + plan_rate
+            + utils.wrap_to_pi(lane_heading + heading_cmd - self.heading) / self.TAU_YAW
         )
         lr = self.rear_axle
         beta = math.asin(max(-0.9, min(0.9, rate * lr / v)))
