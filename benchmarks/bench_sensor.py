@@ -49,7 +49,7 @@ import shapely
 from scenegym.presets import get_preset
 from scenegym.progress import progress as progress_bar
 from scenegym.scene import VEHICLE_CLASSES, Scene
-from scenegym.sensors import Boxes3D, LidarSource, cast_rays, make_lidar_source
+from scenegym.sensors import Boxes3D, GroundConfig, LidarSource, cast_rays, make_lidar_source
 from scenegym.sensors.raycast import CYLINDER, FOLIAGE
 
 MIN_ACTORS = 40
@@ -223,7 +223,7 @@ def relief_triangles(
     j1 = min(int((centre[1] + radius - ground.y0) / cell) + 1, n_y)
     if i1 <= i0 or j1 <= j0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32)
-    h = ground.heights[j0:j1, i0:i1].astype(np.int32)
+    h = ground.heights[j0:j1, i0:i1].astype(np.int64)
     x = lambda i: ground.x0 + (i0 + i) * cell - centre[0]  # noqa: E731
     y = lambda j: ground.y0 + (j0 + j) * cell - centre[1]  # noqa: E731
 
@@ -245,12 +245,12 @@ def relief_triangles(
     z = h[r, a] * STEP - centre[2]
     parts = [quads(x(a), y(r), z, x(b), y(r + 1), z, False)]
     # Walls between columns i and i + 1 (runs along the columns).
-    key_x = np.where(h[:, 1:] != h[:, :-1], h[:, :-1] * 256 + h[:, 1:], -1).T  # [C - 1, R]
+    key_x = np.where(h[:, 1:] != h[:, :-1], h[:, :-1] * 65536 + h[:, 1:], -1).T  # [C - 1, R]
     c, ya, yb = _runs(key_x, skip=-1)
     lo, hi = steps(h[ya, c], h[ya, c + 1])
     parts.append(quads(x(c + 1), y(ya), lo, x(c + 1), y(yb), hi, True))
     # Walls between rows j and j + 1 (runs along the rows).
-    key_y = np.where(h[1:] != h[:-1], h[:-1] * 256 + h[1:], -1)
+    key_y = np.where(h[1:] != h[:-1], h[:-1] * 65536 + h[1:], -1)
     rr, xa, xb = _runs(key_y, skip=-1)
     lo, hi = steps(h[rr, xa], h[rr + 1, xa])
     parts.append(quads(x(xa), y(rr + 1), lo, x(xb), y(rr + 1), hi, True))
@@ -316,10 +316,19 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         scene, frame, MIN_CYCLISTS, 2, classes=("cyclist",), size=(1.75, 0.65, 1.7),
         speed=5.0, radius=(4.0, 50.0),
     )  # fmt: skip
+    # Embree gets the relief as the stair surface our caster marches: a level map's (curbs,
+    # camber). A sloped terrain's swell would be millions of stair triangles; ours is timed on
+    # it separately (``sloped_terrain_ms``, the same scene on a 1-4% swell).
+    level = GroundConfig(slope_share=0.0)
     src = make_lidar_source(
-        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0
-    )
-    assert isinstance(src, LidarSource)
+        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0,
+        ground=level,
+    )  # fmt: skip
+    sloped = make_lidar_source(
+        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0,
+        ground=GroundConfig(slope_share=1.0),
+    )  # fmt: skip
+    assert isinstance(src, LidarSource) and isinstance(sloped, LidarSource)
     prims = src.primitives(frame)
     origin, heading = src.sensor_pose(frame)
 
@@ -405,8 +414,9 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     }
     threads = numba.get_num_threads()
     par = make_lidar_source(
-        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0
-    )
+        scene.map, scene.boxes, scene.valid, scene.z, scene.classes, scene.ego_index, lidar, 0,
+        ground=level,
+    )  # fmt: skip
     par.parallel = True
     origins, headings = src.sensor_poses(frame)
     kwargs = {
@@ -419,6 +429,7 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
     sweep_fields = (frame, hits, prims)
     calls = {
         "ours": lambda: src.cast(frame),
+        "ours_sloped": lambda: sloped.cast(frame),
         "embree": lambda: rc.cast_rays(rays),
         "embree_relief": lambda: rc_relief.cast_rays(rays),
         "embree_relief_1t": lambda: rc_relief1.cast_rays(rays),
@@ -462,6 +473,8 @@ def run_lidar_bench(repeat: int = 30, reference: bool = True) -> dict[str, Any]:
         "embree_flat_ground_ms": ms["embree"],
         "embree_relief_1thread_ms": ms["embree_relief_1t"],
         "full_sweep_ms": ms["full"],
+        "sloped_terrain_ms": ms["ours_sloped"],
+        "sloped_terrain_grade": float(sloped.ground.terrain.grade),  # type: ignore[union-attr]
         "ours_parallel_ms": ms["ours_parallel"],
         "embree_1thread_ms": ms["embree_relief_1t"],
         "embree_flat_ground_1thread_ms": ms["embree_1t"],
@@ -542,6 +555,8 @@ def _table(r: dict[str, Any]) -> str:
         f"{'ours, {} numba threads'.format(r['numba_threads']):<28}{r['ours_parallel_ms']:>12.2f}",
         f"{'Open3D, 1 thread':<28}{r['embree_1thread_ms']:>12.2f}",
         f"{'ours, full sweep (noise..)':<28}{r['full_sweep_ms']:>12.2f}{r['full_sweep_best_ms']:>11.2f}",
+        f"{'ours, sloped terrain':<28}{r['sloped_terrain_ms']:>12.2f}"
+        f"   ({100 * r['sloped_terrain_grade']:.1f}% steepest grade; not given to Open3D)",
         f"  where the time goes (ms): primitives {br['primitives']:.2f}, sensor poses "
         f"{br['sensor_poses']:.2f}, windows + cast {br['cast_kernel_with_windows']:.2f}, finish "
         f"{br['finish']:.2f}",

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, box
 
-from scenegym.geometry import boxes_world_to_frame, frame_to_world, world_to_frame
+from scenegym.geometry import box_corners, boxes_world_to_frame, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS, LidarConfig
 from scenegym.scenario import load_scenario
 from scenegym.scene import ACTOR_CLASSES, MAP_LAYERS, MATERIALS, MapLayers, Scene, Structures
@@ -33,6 +33,7 @@ from scenegym.sensors import (
     make_lidar_source,
     raycast,
 )
+from scenegym.sensors.lidar import structure_primitives
 from scenegym.world import build_scene_map
 
 M = {name: i for i, name in enumerate(MATERIALS)}
@@ -367,21 +368,77 @@ def test_ground_relief_curbs_and_camber(heading, preset, scene_factory):
     assert face.sum() > 0
 
 
-@pytest.mark.parametrize("seed", [0, 7])
-def test_ground_relief_fast_equals_reference(seed):
-    """``GroundRaster.from_materials``: the lookup-table masks composed in one pass give the
-    plain numpy heights, cell for cell, on a generated city map (every material present)."""
+@pytest.mark.parametrize(("seed", "sloped"), [(0, True), (2, False)])
+def test_ground_relief_fast_equals_reference(seed, sloped):
+    """``GroundRaster.from_materials``: the lookup-table masks composed in one pass (and the
+    terrain's swell added row by row) give the plain numpy heights, cell for cell, on a
+    generated city map (every material present)."""
     scene_map = build_scene_map(load_scenario("city"), seed, 2.0).layers
     materials = MaterialRaster.from_map(scene_map)
     assert len(np.unique(materials.codes)) >= 4  # asphalt, paint, concrete, grass at least
     fast = GroundRaster.from_materials(materials, GroundConfig(), seed)
     ref = GroundRaster.from_materials(materials, GroundConfig(), seed, method="reference")
-    assert fast.heights.dtype == np.uint8 and fast.heights.shape == materials.codes.shape
+    assert (fast.terrain is not None) == sloped and fast.terrain == ref.terrain
+    dtype = np.uint16 if sloped else np.uint8
+    assert fast.heights.dtype == dtype and fast.heights.shape == materials.codes.shape
     np.testing.assert_array_equal(fast.heights, ref.heights)
     assert (fast.curb, fast.camber) == (ref.curb, ref.camber)
     assert len(np.unique(fast.heights)) > 3  # camber, verges and curbs, not a flat field
     with pytest.raises(ValueError, match="method"):
         GroundRaster.from_materials(materials, GroundConfig(), seed, method="slow")
+
+
+def test_terrain_draws_and_validation():
+    cfg = GroundConfig()
+    drawn = [cfg.draw_terrain(seed) for seed in range(200)]
+    sloped = [t for t in drawn if t is not None]
+    assert 0.35 < len(sloped) / len(drawn) < 0.65  # slope_share 0.5
+    grades = np.array([t.grade for t in sloped])
+    assert grades.min() >= 0.01 and grades.max() <= 0.04
+    # The curb and camber of a seed do not depend on the terrain's draws.
+    assert GroundConfig(slope_share=0.0).draw(3) == cfg.draw(3)
+    assert GroundConfig(slope_share=0.0).draw_terrain(3) is None
+    assert GroundConfig(flat=True).draw_terrain(0) is None
+    t = sloped[0]
+    x = np.linspace(-500, 500, 20001)
+    h = t.height(x * math.cos(t.direction), x * math.sin(t.direction))
+    assert np.abs(np.gradient(h, x)).max() == pytest.approx(t.grade, rel=1e-3)
+    for bad in ({"grade": (0.0, 0.2)}, {"slope_share": 1.5}, {"wavelength": (10.0, 20.0)}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            GroundConfig(**bad)
+
+
+SLOPED = GroundConfig(slope_share=1.0, grade=(0.06, 0.06), wavelength=(120.0, 120.0))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_sloped_ground_caster_matches_reference(seed):
+    """A steep swell (6% grade, 120 m wavelength: ground above the sensor within range, so
+    level and rising beams hit it too): the fast caster gives the reference's hits, ground
+    returns lie on the terrain in the ego frame, actors and structures stand on it."""
+    scene_map, boxes, valid, z, classes = random_world(seed)
+    src = make_lidar_source(scene_map, boxes, valid, z, classes, 0, SMALL, seed, ground=SLOPED)
+    ground = src.ground
+    assert ground.terrain is not None and ground.heights.dtype == np.uint16
+    assert ground.h_max - ground.h_min > 2.0  # a 2.3 m swell
+    fast, prims = src.cast(0)
+    ref, _ = src.cast(0, method="reference")
+    np.testing.assert_array_equal(np.isfinite(fast.t), np.isfinite(ref.t))
+    both = np.isfinite(ref.t)
+    assert np.abs(fast.t[both] - ref.t[both]).max() < 1e-3
+    assert (fast.prim == ref.prim).mean() > 0.999
+    up = SMALL.beam_angles() >= 0
+    assert (fast.prim[up] == GROUND).any(), "a level or rising beam meets the slope"
+    # Every structure's bottom is at or below the ground under its corners and centre.
+    st = prims.owner < 0
+    corners = np.concatenate([box_corners(prims.boxes[st]), prims.boxes[st, None, :2]], 1)
+    g = ground.lookup(corners[..., 0], corners[..., 1])
+    flat_z = structure_primitives(scene_map).z
+    np.testing.assert_allclose(prims.z[st, 0], flat_z[:, 0] + g.min(axis=1))
+    # Outside the raster the ground continues at the edge cell's height (no cliff).
+    x_out = ground.x0 - 50.0
+    y_in = ground.y0 + 0.5 * ground.cell * ground.heights.shape[0]
+    assert ground.lookup(x_out, y_in) == ground.lookup(ground.x0 + 1e-6, y_in)
 
 
 def test_scene_lidar_matches_independent_projection(scene_factory):

@@ -10,7 +10,13 @@ cell and shape): each cell is flat at its height (``GroundRaster.heights``, uint
 - sidewalks (concrete) are raised to the curb height (drawn per map): the step where they meet
   the road is the curb;
 - grass slopes from the sidewalk's height down to the road's over ``verge`` metres from the
-  nearest sidewalk (level with the road far from sidewalks: a highway's shoulder has no curb).
+  nearest sidewalk (level with the road far from sidewalks: a highway's shoulder has no curb);
+- on a share ``slope_share`` of the maps, the whole map lies on gentle slopes (a
+  :class:`Terrain`: a long swell of wavelength ``wavelength`` whose steepest grade is drawn from
+  ``grade``), added to the relief above; heights are then uint16 codes.
+
+Outside the raster the ground continues at the height of the nearest edge cell (no cliff at
+the raster's edge on a sloped map; the level 0 of the margin's cells on the others).
 
 The casters (``scenegym.sensors.raycast``) march each ray over this field; :func:`curb_lines`
 gives the curbs as lines (the sidewalk edges along the road) for the map raster.
@@ -30,9 +36,10 @@ import shapely
 from scenegym.scene import MapLayers
 from scenegym.sensors.materials import MaterialRaster, material_index
 
-__all__ = ["STEP", "TILE", "GroundConfig", "GroundRaster", "curb_lines"]
+__all__ = ["STEP", "TILE", "GroundConfig", "GroundRaster", "Terrain", "curb_lines"]
 
-#: Height quantum of ``GroundRaster.heights`` [m]: uint8 codes cover 0 .. 0.51 m.
+#: Height quantum of ``GroundRaster.heights`` [m]: uint8 codes cover 0 .. 0.51 m (the relief),
+#: uint16 codes 0 .. 131 m (the relief on a sloped terrain).
 STEP = 0.002
 # Cells of the material raster per cell of the grid the camber and verges are computed on.
 _COARSE = 4
@@ -49,6 +56,9 @@ class GroundConfig:
         camber: ``(low, high)`` range of the road's cross slope drawn per map (rise / run).
         crown_cap: distance from the road's edge beyond which the road is level [m].
         verge: width over which grass falls from the sidewalk's height to the road's [m].
+        slope_share: share of the maps that lie on a sloped :class:`Terrain` (drawn per map).
+        grade: ``(low, high)`` range of a sloped map's steepest grade (rise / run, uniform).
+        wavelength: ``(low, high)`` range of its swell's wavelength [m] (uniform).
         flat: no relief at all (every height 0): the plane ``z = 0`` of the older sensor.
     """
 
@@ -56,6 +66,9 @@ class GroundConfig:
     camber: tuple[float, float] = (0.015, 0.025)
     crown_cap: float = 3.5
     verge: float = 3.0
+    slope_share: float = 0.5
+    grade: tuple[float, float] = (0.01, 0.04)
+    wavelength: tuple[float, float] = (250.0, 500.0)
     flat: bool = False
 
     def __post_init__(self) -> None:
@@ -77,6 +90,20 @@ class GroundConfig:
                 raise ValueError(f"GroundConfig.{name} must be positive [m], got {value}")
         if self.curb_height[1] + self.camber[1] * self.crown_cap > 255 * STEP:
             raise ValueError("GroundConfig: the highest ground must stay under 0.51 m")
+        if not (math.isfinite(self.slope_share) and 0 <= self.slope_share <= 1):
+            raise ValueError(f"GroundConfig.slope_share must be in [0, 1], got {self.slope_share}")
+        g_lo, g_hi = (float(v) for v in self.grade)
+        if not 0 <= g_lo <= g_hi <= 0.08:
+            raise ValueError(
+                f"GroundConfig.grade must be (low, high) with 0 <= low <= high <= 0.08 "
+                f"(gentle slopes), got {self.grade}"
+            )
+        w_lo, w_hi = (float(v) for v in self.wavelength)
+        if not 50.0 <= w_lo <= w_hi <= 5000.0:
+            raise ValueError(
+                f"GroundConfig.wavelength must be (low, high) with 50 <= low <= high <= 5000 m, "
+                f"got {self.wavelength}"
+            )
 
     def draw(self, seed: int) -> tuple[float, float]:
         """``(curb height [m], camber)`` of the map of scene ``seed`` (0, 0 if ``flat``)."""
@@ -88,18 +115,77 @@ class GroundConfig:
         camber = self.camber[0] + v * (self.camber[1] - self.camber[0])
         return float(curb), float(camber)
 
+    def draw_terrain(self, seed: int) -> Terrain | None:
+        """The sloped :class:`Terrain` of the map of scene ``seed``, None for a level map (its
+        own stream: the curb and camber of a seed do not depend on it)."""
+        if self.flat or self.slope_share <= 0 or self.grade[1] <= 0:
+            return None
+        gen = np.random.Generator(np.random.PCG64([int(seed), 0x5109E]))
+        u = gen.random(5)
+        if u[0] >= self.slope_share:
+            return None
+        grade = self.grade[0] + u[1] * (self.grade[1] - self.grade[0])
+        if grade <= 0:
+            return None
+        wavelength = self.wavelength[0] + u[2] * (self.wavelength[1] - self.wavelength[0])
+        k = 2 * math.pi / wavelength
+        return Terrain(
+            float(grade / k), float(k), 2 * math.pi * float(u[3]), 2 * math.pi * float(u[4])
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Terrain:
+    """Gentle slopes under a whole map: a swell ``amplitude * sin(wavenumber * (x cos(direction)
+    + y sin(direction)) + phase)`` [m] (world frame), so the steepest grade is ``amplitude *
+    wavenumber``.
+
+    Attributes:
+        amplitude: [m]; wavenumber: [rad/m]; direction, phase: [rad].
+    """
+
+    amplitude: float
+    wavenumber: float
+    direction: float
+    phase: float
+
+    @property
+    def grade(self) -> float:
+        """Steepest grade (rise / run)."""
+        return self.amplitude * self.wavenumber
+
+    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Terrain height [m] at world points (any shape), between ``-amplitude`` and
+        ``amplitude``."""
+        k = self.wavenumber
+        kx, ky = k * math.cos(self.direction), k * math.sin(self.direction)
+        # The fast codes' order of operations: kx x + (ky y + phase).
+        return self.amplitude * np.sin(kx * np.asarray(x) + (ky * np.asarray(y) + self.phase))
+
+    def codes(self, x0: float, y0: float, cell: float, shape: tuple[int, int]) -> np.ndarray:
+        """uint16 ``[n_y, n_x]`` height codes (``STEP``, offset by ``amplitude``: 0 at the
+        swell's trough) of the cells ``x in [x0 + i*cell, ...)``, ``y in [y0 + j*cell, ...)``,
+        at their centres; plain numpy."""
+        n_y, n_x = shape
+        xc = x0 + (np.arange(n_x) + 0.5) * cell
+        yc = y0 + (np.arange(n_y) + 0.5) * cell
+        h = self.height(xc[None, :], yc[:, None]) + self.amplitude
+        return np.round(h / STEP).astype(np.uint16)
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class GroundRaster:
     """The ground's height per cell, on the cells of a :class:`MaterialRaster`.
 
     Attributes:
-        heights: uint8 ``[n_y, n_x]``: ``heights[j, i] * STEP`` is the height [m] of the cell
-            ``x in [x0 + i*cell, ...)``, ``y in [y0 + j*cell, ...)``.
+        heights: uint8 (uint16 on a sloped terrain) ``[n_y, n_x]``: ``heights[j, i] * STEP`` is
+            the height [m] of the cell ``x in [x0 + i*cell, ...)``, ``y in [y0 + j*cell, ...)``;
+            outside the raster, the nearest edge cell's.
         x0, y0, cell: as the material raster's.
-        default: height code outside the raster.
+        default: height code of an empty raster's outside (the flat ground's 0).
         curb: the curb height of this map [m].
         camber: the road's cross slope of this map.
+        terrain: the map's sloped :class:`Terrain` (None: level), in ``heights`` already.
     """
 
     heights: np.ndarray
@@ -109,6 +195,7 @@ class GroundRaster:
     default: int
     curb: float = 0.0
     camber: float = 0.0
+    terrain: Terrain | None = None
 
     @functools.cached_property
     def h_min(self) -> float:
@@ -128,8 +215,8 @@ class GroundRaster:
         skip test)."""
         n_y, n_x = self.heights.shape
         t_y, t_x = -(-n_y // TILE), -(-n_x // TILE)
-        pad = np.zeros((t_y * TILE, t_x * TILE), np.uint8)
-        pad[:n_y, :n_x] = self.heights
+        # Edge-padded: the partial tiles of the last row and column see their own cells.
+        pad = np.pad(self.heights, ((0, t_y * TILE - n_y), (0, t_x * TILE - n_x)), mode="edge")
         tiles = pad.reshape(t_y, TILE, t_x, TILE).max(axis=(1, 3))
         return cv2.dilate(tiles, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
 
@@ -150,27 +237,37 @@ class GroundRaster:
         if method not in ("fast", "reference"):
             raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
         curb, camber = config.draw(seed)
-        if config.flat or (curb == 0 and camber == 0):
+        terrain = config.draw_terrain(seed)
+        if config.flat or (curb == 0 and camber == 0 and terrain is None):
             return GroundRaster.flat(materials)
         build = _relief if method == "fast" else _relief_reference
         heights = build(materials, config, curb, camber)
+        if terrain is not None:
+            m = materials
+            if method == "fast":
+                heights = _add_terrain(heights, m.x0, m.y0, m.cell, terrain)
+            else:
+                heights = heights + terrain.codes(m.x0, m.y0, m.cell, heights.shape)
         heights.setflags(write=False)
         return GroundRaster(
-            heights, materials.x0, materials.y0, materials.cell, 0, float(curb), float(camber)
+            heights,
+            materials.x0,
+            materials.y0,
+            materials.cell,
+            0,
+            float(curb),
+            float(camber),
+            terrain,
         )
 
     def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground height [m] at world points (any shape), float64."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        i = np.floor((x - self.x0) / self.cell)
-        j = np.floor((y - self.y0) / self.cell)
         n_y, n_x = self.heights.shape
-        inside = (i >= 0) & (i < n_x) & (j >= 0) & (j < n_y)
-        ii = np.where(inside, i, 0).astype(np.int64)
-        jj = np.where(inside, j, 0).astype(np.int64)
-        code = np.where(inside, self.heights[jj, ii], self.default)
-        return STEP * code.astype(np.float64)
+        i = np.clip(np.floor((x - self.x0) / self.cell), 0, n_x - 1).astype(np.int64)
+        j = np.clip(np.floor((y - self.y0) / self.cell), 0, n_y - 1).astype(np.int64)
+        return STEP * self.heights[j, i].astype(np.float64)
 
 
 def curb_lines(scene_map: MapLayers, tolerance: float = 0.05) -> shapely.Geometry:
@@ -266,3 +363,29 @@ def _compose(
                 heights[j, i] = curb
             elif not road[j, i]:
                 heights[j, i] = verge[j, i]
+
+
+def _add_terrain(
+    heights: np.ndarray, x0: float, y0: float, cell: float, terrain: Terrain
+) -> np.ndarray:
+    """uint16 ``heights + terrain.codes(...)``, the swell evaluated row by row (one sine per
+    cell, no full-resolution float temporaries)."""
+    out = heights.astype(np.uint16)
+    k = terrain.wavenumber
+    kx, ky = k * math.cos(terrain.direction), k * math.sin(terrain.direction)
+    _terrain_rows(out, x0, y0, cell, terrain.amplitude, kx, ky, terrain.phase)
+    return out
+
+
+@numba.njit(cache=True)
+def _terrain_rows(
+    out: np.ndarray, x0: float, y0: float, cell: float, amp: float, kx: float, ky: float, ph: float
+) -> None:
+    n_y, n_x = out.shape
+    xs = np.empty(n_x)
+    for i in range(n_x):
+        xs[i] = kx * (x0 + (i + 0.5) * cell)
+    for j in range(n_y):
+        yj = ky * (y0 + (j + 0.5) * cell) + ph
+        for i in range(n_x):
+            out[j, i] += np.uint16(np.round((amp * math.sin(xs[i] + yj) + amp) / STEP))

@@ -31,6 +31,7 @@ import numba
 import numpy as np
 import scipy.special
 
+from scenegym.geometry import box_corners
 from scenegym.presets import LidarConfig
 from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers
 from scenegym.sensors import buffers
@@ -255,6 +256,17 @@ def structure_primitives(scene_map: MapLayers) -> Boxes3D:
     )
 
 
+def _on_ground(prims: Boxes3D, ground: GroundRaster) -> Boxes3D:
+    """``prims`` with each bottom raised by the lowest ground under its footprint's corners
+    and centre [m]."""
+    if len(prims) == 0 or ground.h_max == 0:
+        return prims
+    pts = np.concatenate([box_corners(prims.boxes), prims.boxes[:, None, :2]], axis=1)
+    z = prims.z.copy()
+    z[:, 0] += ground.lookup(pts[..., 0], pts[..., 1]).min(axis=1)
+    return dataclasses.replace(prims, z=z)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Sweep:
     """One sweep, all arrays ``[B, Az]`` (beams top first, azimuth columns).
@@ -408,7 +420,8 @@ class LidarSource:
         self.azimuths = lidar.azimuths()
         self.column_times = lidar.column_times()
         self.sensor_offset = np.array([lidar.mount_x, 0.0, lidar.mount_height])
-        self.structures = structure_primitives(scene_map)
+        self._flat_structures = structure_primitives(scene_map)
+        self._structures: Boxes3D | None = None  # on the ground, built on first use
         self.scene_map = scene_map
         self._materials: MaterialRaster | None = None  # built on first use, not pickled
         self.ground_config = GroundConfig() if ground is None else ground
@@ -447,6 +460,7 @@ class LidarSource:
         state["_cache"] = OrderedDict()
         state["_materials"] = None
         state["_ground"] = None
+        state["_structures"] = None
         del state["_lock"]
         return state
 
@@ -470,11 +484,24 @@ class LidarSource:
         """The ground's relief (curbs, camber; world frame), built with the materials (once per
         map object, ground configuration and seed)."""
         with self._lock:
-            if self._ground is None:
-                ground = _map_raster(self.scene_map, self.ground_config, self.seed)
-                assert isinstance(ground, GroundRaster)
-                self._ground = ground
-            return self._ground
+            return self._ground_unlocked()
+
+    @property
+    def structures(self) -> Boxes3D:
+        """The map's static structures standing on the ground: each primitive's bottom at the
+        lowest ground under its footprint's corners and centre (a building on a slope reaches
+        into the hillside rather than floating above it)."""
+        with self._lock:
+            if self._structures is None:
+                self._structures = _on_ground(self._flat_structures, self._ground_unlocked())
+            return self._structures
+
+    def _ground_unlocked(self) -> GroundRaster:
+        if self._ground is None:
+            ground = _map_raster(self.scene_map, self.ground_config, self.seed)
+            assert isinstance(ground, GroundRaster)
+            self._ground = ground
+        return self._ground
 
     def ground_height(self, frame: int) -> float:
         """Height [m] of the ground under the SDV's centre at ``frame`` (world frame): the ego

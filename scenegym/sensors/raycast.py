@@ -30,11 +30,13 @@ Conventions: a ray of beam ``b`` and column ``a`` leaves the sensor at ``origin[
 frame) with elevation ``beam_angles[b]`` and world azimuth ``azimuths[a] + heading[a]``
 (azimuths are counter-clockwise from the ego's +x). The range ``t`` is the distance along the
 ray [m]. The ground is the plane ``z = 0``, or with ``ground`` a :class:`GroundRaster`: a height
-field of flat cells (curbs, camber). A ray meets it at the first sample ``s_k = k * cell`` of
-its horizontal distance (``k >= ceil(s_lo / cell)``, ``s_lo`` where the ray comes down to the
-highest ground) whose ray height is at or below the ground of the sample's cell ``H_k``; the hit
-is where the ray crosses ``H_k`` (the cell's top) if that lies after the previous sample, else
-at the previous sample (the ray entered a higher cell through its side: a curb's face where the
+field of flat cells (curbs, camber, a sloped terrain; outside the raster, the nearest edge
+cell's height). A ray meets it at the first sample ``s_k = k * cell`` of its horizontal
+distance (``k >= ceil(s_lo / cell)``, ``s_lo`` where the ray comes down to the highest ground,
+0 for a level or rising ray, which meets only ground above the sensor) whose ray height is at
+or below the ground of the sample's cell ``H_k``; the hit is where the ray crosses ``H_k`` (the
+cell's top) if that lies after the previous sample, else at the previous sample (the ray
+entered a higher cell through its side, as a rising ray always does: a curb's face where the
 step from the previous sample's cell is at least ``FACE_STEP``, with a vertical face's
 incidence; the top's otherwise). Both
 casters compute the samples from the same numpy tables (``cos``, ``sin`` of each column's
@@ -321,6 +323,8 @@ def cast_rays_reference(
         t_ground, cos_ground = _ground_reference(
             ground, origins, headings, beam_angles, azimuths, float(max_range)
         )
+        # Level and rising rays too: a slope may rise above the sensor.
+        down = np.isfinite(t_ground)
         best[down] = t_ground[down]
         cosi[down] = cos_ground[down]
     else:
@@ -407,16 +411,19 @@ def _ground_reference(
     cosi = np.zeros((n_b, n_az))
     cell = ground.cell
     h_min, h_max = ground.h_min, ground.h_max
+    oz = origins[:, 2]
     for b in range(n_b):
-        if not tan_el[b] < 0:
-            continue
         down = -tan_el[b]
-        oz = origins[:, 2]
-        s_lo = np.maximum((oz - h_max) / down, 0.0)
-        s_hi = (oz - h_min) / down
+        if down > 0:
+            s_lo = np.maximum((oz - h_max) / down, 0.0)
+            s_hi = (oz - h_min) / down
+        else:
+            # A level or rising ray meets only ground above the sensor (a slope ahead).
+            s_lo = np.where(oz <= h_max, 0.0, np.inf)
+            s_hi = np.full(n_az, np.inf)
         # Samples beyond the range cannot give a hit within it (t >= s): stop there.
         k_cap = int(max_range / cell) + 2
-        k0 = np.ceil(s_lo / cell).astype(np.int64)
+        k0 = np.ceil(np.minimum(s_lo, 1e9) / cell).astype(np.int64)
         k1 = np.minimum(np.ceil(np.minimum(s_hi, 1e9) / cell), k_cap).astype(np.int64)
         rows = np.flatnonzero(k0 <= k1)  # columns whose ray may meet the ground in range
         if rows.size == 0:
@@ -434,7 +441,8 @@ def _ground_reference(
         r = np.arange(rows.size)
         h_k = h[r, first]
         s_prev = np.maximum((kk[r, first] - 1) * cell, s_lo[rows])
-        s_top = (oz[rows] - h_k) / down
+        # A rising ray enters a hit cell through its side.
+        s_top = (oz[rows] - h_k) / down if down > 0 else np.full(rows.size, -np.inf)
         s_hit = np.maximum(s_top, s_prev)
         # Through a side (then s_prev is the previous sample): a face for a curb's step.
         h_prev = ground.lookup(
@@ -808,7 +816,6 @@ def _ground_bin(
     gx0 = g_par[0]
     gy0 = g_par[1]
     cell = g_par[2]
-    default = g_par[3]
     h_max = g_par[5]
     for a in range(a_start, a_end):
         ox = origins[a, 0]
@@ -818,13 +825,14 @@ def _ground_bin(
         sphi = g_sphi[a]
         k_prev = 0
         for b in range(n_b - 1, -1, -1):
-            if not g_tan[b] < 0:
+            down = -g_tan[b]
+            if not (down > 0 or oz <= h_max):
+                # A level or rising ray above the highest ground.
                 out_t[b, a] = np.inf
                 out_prim[b, a] = -2
                 out_cos[b, a] = 0.0
                 continue
-            down = -g_tan[b]
-            s_lo = max((oz - h_max) / down, 0.0)
+            s_lo = max((oz - h_max) / down, 0.0) if down > 0 else 0.0
             k = max(int(math.ceil(s_lo / cell)), k_prev)
             t = np.inf
             top = True
@@ -838,27 +846,25 @@ def _ground_bin(
                 ti = math.floor((ox + sk * cphi - gx0) * inv_tile)
                 tj = math.floor((oy + sk * sphi - gy0) * inv_tile)
                 if ti >= 0 and ti < t_x and tj >= 0 and tj < t_y:
-                    if oz - (sk + _SKIP * cell) * down > STEP * np.float64(tile_max[tj, ti]):
+                    # The ray's lowest point over the skipped samples: their far end when it
+                    # descends, this sample when it rises.
+                    z_low = oz - (sk + _SKIP * cell) * down if down > 0 else oz - sk * down
+                    if z_low > STEP * np.float64(tile_max[tj, ti]):
                         k += _SKIP
                         continue
-                fi = math.floor((ox + sk * cphi - gx0) / cell)
-                fj = math.floor((oy + sk * sphi - gy0) / cell)
-                if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y:
-                    h = STEP * np.float64(heights[int(fj), int(fi)])
-                else:
-                    h = STEP * default
+                # Outside the raster: the nearest edge cell (GroundRaster.lookup).
+                fi = min(max(math.floor((ox + sk * cphi - gx0) / cell), 0), n_x - 1)
+                fj = min(max(math.floor((oy + sk * sphi - gy0) / cell), 0), n_y - 1)
+                h = STEP * np.float64(heights[int(fj), int(fi)])
                 if oz - sk * down <= h:
-                    s_top = (oz - h) / down
+                    s_top = (oz - h) / down if down > 0 else -np.inf
                     s_hit = max(s_top, s_prev)
                     if s_top < s_prev:
                         # Entered through a side: a face if the step from the previous
-                        # sample's cell is a curb's, not a camber or verge stair.
-                        fi = math.floor((ox + s_prev * cphi - gx0) / cell)
-                        fj = math.floor((oy + s_prev * sphi - gy0) / cell)
-                        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y:
-                            h_prev = STEP * np.float64(heights[int(fj), int(fi)])
-                        else:
-                            h_prev = STEP * default
+                        # sample's cell is a curb's, not a camber, verge or slope stair.
+                        fi = min(max(math.floor((ox + s_prev * cphi - gx0) / cell), 0), n_x - 1)
+                        fj = min(max(math.floor((oy + s_prev * sphi - gy0) / cell), 0), n_y - 1)
+                        h_prev = STEP * np.float64(heights[int(fj), int(fi)])
                         top = bool(h - h_prev < FACE_STEP)
                     t = s_hit * inv_cos[b]
                     break
@@ -1244,8 +1250,8 @@ def cast_rays(
     if relief:
         assert ground is not None
         g_cphi, g_sphi, g_tan = _ground_tables(headings, beam_angles, azimuths)
-        heights = np.ascontiguousarray(ground.heights, dtype=np.uint8)
-        tile_max = np.ascontiguousarray(ground.tile_max, dtype=np.uint8)
+        heights = np.ascontiguousarray(ground.heights)
+        tile_max = np.ascontiguousarray(ground.tile_max)
         g_par = np.array(
             [ground.x0, ground.y0, ground.cell, ground.default, ground.h_min, ground.h_max]
         )
