@@ -47,6 +47,16 @@ _COARSE = 4
 TILE = 16
 
 
+def _check_range(name: str, value: tuple[float, float], lo: float, hi: float, unit: str) -> None:
+    """Raise a ValueError naming ``GroundConfig.<name>`` unless ``lo <= low <= high <= hi``."""
+    a, b = (float(v) for v in value)
+    if not lo <= a <= b <= hi:
+        raise ValueError(
+            f"GroundConfig.{name} must be (low, high) with {lo:g} <= low <= high <= {hi:g}"
+            f"{unit}, got {value}"
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class GroundConfig:
     """How the ground's relief is drawn per map.
@@ -72,18 +82,8 @@ class GroundConfig:
     flat: bool = False
 
     def __post_init__(self) -> None:
-        lo, hi = (float(v) for v in self.curb_height)
-        if not 0 <= lo <= hi <= 0.3:
-            raise ValueError(
-                f"GroundConfig.curb_height must be (low, high) with 0 <= low <= high <= 0.3 m, "
-                f"got {self.curb_height}"
-            )
-        c_lo, c_hi = (float(v) for v in self.camber)
-        if not 0 <= c_lo <= c_hi <= 0.05:
-            raise ValueError(
-                f"GroundConfig.camber must be (low, high) with 0 <= low <= high <= 0.05, "
-                f"got {self.camber}"
-            )
+        _check_range("curb_height", self.curb_height, 0.0, 0.3, " m")
+        _check_range("camber", self.camber, 0.0, 0.05, "")
         for name in ("crown_cap", "verge"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -92,18 +92,8 @@ class GroundConfig:
             raise ValueError("GroundConfig: the highest ground must stay under 0.51 m")
         if not (math.isfinite(self.slope_share) and 0 <= self.slope_share <= 1):
             raise ValueError(f"GroundConfig.slope_share must be in [0, 1], got {self.slope_share}")
-        g_lo, g_hi = (float(v) for v in self.grade)
-        if not 0 <= g_lo <= g_hi <= 0.08:
-            raise ValueError(
-                f"GroundConfig.grade must be (low, high) with 0 <= low <= high <= 0.08 "
-                f"(gentle slopes), got {self.grade}"
-            )
-        w_lo, w_hi = (float(v) for v in self.wavelength)
-        if not 50.0 <= w_lo <= w_hi <= 5000.0:
-            raise ValueError(
-                f"GroundConfig.wavelength must be (low, high) with 50 <= low <= high <= 5000 m, "
-                f"got {self.wavelength}"
-            )
+        _check_range("grade", self.grade, 0.0, 0.08, " (gentle slopes)")
+        _check_range("wavelength", self.wavelength, 50.0, 5000.0, " m")
 
     def draw(self, seed: int) -> tuple[float, float]:
         """``(curb height [m], camber)`` of the map of scene ``seed`` (0, 0 if ``flat``)."""
