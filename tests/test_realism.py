@@ -200,3 +200,28 @@ def test_acc_model_brakes_comfortably_unless_it_must():
     assert stop <= -5.0
     # Where IDM brakes less than the heuristic, IDM decides.
     assert acc_blend(-0.5, 10.0, 0.0, 0.0, 10.0, 1.4, 2.0) == -0.5
+
+
+def test_lane_drop_merges_zip_instead_of_waiting():
+    """At a lane drop (mixed seed 0: two lanes into one before a roundabout), a vehicle on the
+    ending lane near its end is let in by the first vehicle behind it on the through lane, and
+    drops behind one alongside instead of racing it to the end: nobody stands at the end of an
+    ending lane (before: the SDV waited 3 s there, side by side with the same car for 5 s)."""
+    sc = load_scenario("mixed")
+    road_map = build_scene_map(sc, 0, 20.0)
+    scene = generate_scene("mixed", seed=0, duration_s=20.0)
+    ends = [info.lane for info in road_map.lanes.values() if info.ending]
+    assert ends, "the map has a lane drop"
+    standing = 0
+    for a in range(scene.valid.shape[1]):
+        f = np.flatnonzero(scene.valid[:, a])
+        if len(f) < 3:
+            continue
+        p = scene.boxes[f, a, :2]
+        speed = np.linalg.norm(np.gradient(p, scene.dt, axis=0), axis=1)
+        for lane in ends:
+            s, y = lane_coordinates(lane, p)
+            at_end = (np.abs(y) < 1.0) & (s > 0) & (lane.length - s < 15.0) & (speed < 0.5)
+            standing += int(at_end.sum())
+    assert standing == 0
+    assert not overlapping_pairs_any(scene)

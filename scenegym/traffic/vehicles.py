@@ -313,6 +313,9 @@ class SceneVehicle(IDMVehicle):
     DRIFT_TAU = 6.0  # [s] correlation time of the offset process
     DRIFT_FILTER = 3.0  # [s] its low-pass filter
     LANE_EDGE = 0.2  # [m] the box keeps this far inside its lane
+    ZIPPER_RANGE = 60.0  # [m] a merger this far ahead on an ending side lane is let in ...
+    ZIPPER_ZONE = 50.0  # [m] ... when it is this close to its lane's end
+    ZIPPER_TIME = 4.0  # [s] a leader that began merging this recently was the last let in
 
     lane_index: LaneIndex
     target_lane_index: LaneIndex
@@ -334,6 +337,8 @@ class SceneVehicle(IDMVehicle):
         self.lat_speed = 1.1
         self.lc_cooldown = 8.0
         self.since_lane_change = math.inf
+        self.since_drop_merge = math.inf  # [s] since it began a merge off an ending lane
+        self.zipper_for = -1  # actor id of the merging vehicle it lets in, -1: none
         self.lane_change: LaneChangePlan | None = None
         self._ref_lane: LaneIndex | None = None
         self.acc_prev = 0.0
@@ -453,6 +458,7 @@ class SceneVehicle(IDMVehicle):
         if info is not None and info.ending:
             left = cur.length - cur.local_coordinates(self.position)[0] - self.LENGTH / 2
             length = min(length, max(2.0 * v, 0.8 * left))
+            self.since_drop_merge = 0.0
         self.lane_change = LaneChangePlan(y0=float(y), length=float(max(length, 5.0)))
 
     def _lc_peak_speed(self, v: float) -> float:
@@ -615,8 +621,79 @@ class SceneVehicle(IDMVehicle):
                 self.set_target(side)
                 return
 
+    def zipper_acceleration(self) -> float:
+        """Courtesy at a lane drop [m/s^2] (``inf``: none): the first vehicle behind one that
+        waits to merge from an ending side lane near its end lets it in (follows it), unless
+        its own leader has just merged from there (one by one: a zipper) or letting it in
+        would take more than comfortable braking."""
+        self.zipper_for = -1
+        router = self.router
+        if router is None or self.lane_index != self.target_lane_index:
+            return math.inf
+        info = router.lane_info(self.lane_index)
+        if info.junction or info.ending:
+            return math.inf
+        best = math.inf
+        for side in self.road.network.side_lanes(self.lane_index):
+            if not router.lane_info(side).ending:
+                continue
+            merger, _ = self.road.neighbour_vehicles(self, side)
+            if not isinstance(merger, SceneVehicle) or merger.lane_index != side:
+                continue
+            lane = self.road.network.get_lane(side)
+            s_m = lane.local_coordinates(merger.position)[0]
+            ahead = s_m - lane.local_coordinates(self.position)[0]
+            if not 0.0 < ahead < self.ZIPPER_RANGE or lane.length - s_m > self.ZIPPER_ZONE:
+                continue
+            front, _ = self.road.neighbour_vehicles(self, self.lane_index)
+            if front is not None:
+                if self.lane_distance_to(front) < ahead:
+                    continue  # someone else is behind the merger's way in
+                if getattr(front, "since_drop_merge", math.inf) < self.ZIPPER_TIME:
+                    continue  # my leader has just merged: the next one goes after me
+            acc = float(self.acceleration(ego_vehicle=self, front_vehicle=merger))
+            if acc >= -self.COMFORT_BRAKE and acc < best:
+                best = acc
+                self.zipper_for = merger.actor_id
+        return best
+
+    def drop_behind_acceleration(self) -> float:
+        """On an ending lane, waiting to merge [m/s^2] (``inf``: nothing to do):
+        a vehicle alongside on the lane to merge into (closer than the merge's clearance) is
+        let go ahead at a comfortable deceleration, so that the two do not race to the lane's
+        end side by side and the gap behind it opens while there is room to merge gently; and
+        the speed is matched to the leader on that lane, behind which it will merge."""
+        router = self.router
+        if router is None or self.lane_index != self.target_lane_index:
+            return math.inf
+        info = router.lane_info(self.lane_index)
+        if not info.ending:
+            return math.inf
+        lane = self.road.network.get_lane(self.lane_index)
+        s_self = lane.local_coordinates(self.position)[0]
+        wanted = router.wanted_lanes(self)
+        if not wanted:
+            return math.inf
+        best = math.inf
+        for side in self.road.network.side_lanes(self.lane_index):
+            if side[2] not in wanted:
+                continue
+            front, rear = self.road.neighbour_vehicles(self, side)
+            for other in (front, rear):
+                if other is None or getattr(other, "zipper_for", -1) == self.actor_id:
+                    continue
+                gap = abs(lane.local_coordinates(other.position)[0] - s_self)
+                if gap < (self.LENGTH + other.LENGTH) / 2 + self.min_gap and other.speed > 0.5:
+                    return -0.5 * self.COMFORT_BRAKE
+            if front is not None:
+                # Fall in behind the leader of the lane to merge into (the gap it will take).
+                acc = float(self.acceleration(ego_vehicle=self, front_vehicle=front))
+                best = min(best, max(acc, -self.COMFORT_BRAKE))
+        return best
+
     def safe_lane_change(self, lane_index: LaneIndex) -> bool:
-        """MOBIL's safety criterion plus clearance alongside on the target lane."""
+        """MOBIL's safety criterion plus clearance alongside on the target lane (behind: the
+        smaller of the two vehicles' jam gaps when the follower is letting this one in)."""
         front, rear = self.road.neighbour_vehicles(self, lane_index)
         lane = self.road.network.get_lane(lane_index)
         s_self = lane.local_coordinates(self.position)[0]
@@ -624,7 +701,10 @@ class SceneVehicle(IDMVehicle):
             if other is None:
                 continue
             gap = sign * (lane.local_coordinates(other.position)[0] - s_self)
-            need = (self.LENGTH + other.LENGTH) / 2 + self.min_gap
+            jam = self.min_gap
+            if sign < 0 and getattr(other, "zipper_for", -1) == self.actor_id:
+                jam = min(jam, other.min_gap)
+            need = (self.LENGTH + other.LENGTH) / 2 + jam
             if gap < need:
                 return False
         if rear is not None and isinstance(rear, IDMVehicle):
@@ -717,7 +797,12 @@ class SceneVehicle(IDMVehicle):
         acc = float(self.action["acceleration"])
         router = self.router
         if router is not None:
-            acc = min(acc, router.lane_end_acceleration(self))
+            acc = min(
+                acc,
+                router.lane_end_acceleration(self),
+                self.zipper_acceleration(),
+                self.drop_behind_acceleration(),
+            )
         if self.approach is not None:
             # Slow down to the start of a parking manoeuvre.
             idx, s_stop, v_stop = self.approach
@@ -763,6 +848,7 @@ class SceneVehicle(IDMVehicle):
                 self.lane_change = None
                 self.since_lane_change = 0.0
         self.since_lane_change += dt
+        self.since_drop_merge += dt
         self._drift_step(dt)
         self.on_state_update()
 
