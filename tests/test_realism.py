@@ -202,14 +202,17 @@ def test_acc_model_brakes_comfortably_unless_it_must():
     assert acc_blend(-0.5, 10.0, 0.0, 0.0, 10.0, 1.4, 2.0) == -0.5
 
 
-def test_lane_drop_merges_zip_instead_of_waiting():
+@pytest.mark.parametrize(("scenario", "seed"), [("mixed", 0), ("highway", 2)])
+def test_lane_drop_merges_zip_instead_of_waiting(scenario, seed):
     """At a lane drop (mixed seed 0: two lanes into one before a roundabout), a vehicle on the
     ending lane near its end is let in by the first vehicle behind it on the through lane, and
-    drops behind one alongside instead of racing it to the end: nobody stands at the end of an
-    ending lane (before: the SDV waited 3 s there, side by side with the same car for 5 s)."""
-    sc = load_scenario("mixed")
-    road_map = build_scene_map(sc, 0, 20.0)
-    scene = generate_scene("mixed", seed=0, duration_s=20.0)
+    drops behind one alongside instead of racing it to the end; at an on-ramp's end (highway
+    seed 2) a forced merge may ask the follower for comfortable braking: nobody stands at the
+    end of an ending lane (before: the SDV waited 3 s side by side with the same car, a
+    highway car 8 s at the end of its acceleration lane)."""
+    sc = load_scenario(scenario)
+    road_map = build_scene_map(sc, seed, 20.0)
+    scene = generate_scene(scenario, seed=seed, duration_s=20.0)
     ends = [info.lane for info in road_map.lanes.values() if info.ending]
     assert ends, "the map has a lane drop"
     standing = 0

@@ -693,7 +693,8 @@ class SceneVehicle(IDMVehicle):
 
     def safe_lane_change(self, lane_index: LaneIndex) -> bool:
         """MOBIL's safety criterion plus clearance alongside on the target lane (behind: the
-        smaller of the two vehicles' jam gaps when the follower is letting this one in)."""
+        smaller of the two vehicles' jam gaps when the follower is letting this one in; a
+        forced merge off an ending lane may impose up to ``COMFORT_BRAKE`` on the follower)."""
         front, rear = self.road.neighbour_vehicles(self, lane_index)
         lane = self.road.network.get_lane(lane_index)
         s_self = lane.local_coordinates(self.position)[0]
@@ -707,9 +708,13 @@ class SceneVehicle(IDMVehicle):
             need = (self.LENGTH + other.LENGTH) / 2 + jam
             if gap < need:
                 return False
+        # A forced merge off an ending lane may ask the follower for comfortable braking.
+        router = self.router
+        forced = router is not None and router.lane_info(self.lane_index).ending
+        imposed = self.COMFORT_BRAKE if forced else self.LANE_CHANGE_MAX_BRAKING_IMPOSED
         if rear is not None and isinstance(rear, IDMVehicle):
             pred = rear.acceleration(ego_vehicle=rear, front_vehicle=self)
-            if pred < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+            if pred < -imposed:
                 return False
         if front is not None:
             if (
