@@ -30,6 +30,7 @@ from scenegym.sensors import (
     cast_rays,
     cast_rays_reference,
     curb_lines,
+    ground_lift,
     make_lidar_source,
     raycast,
 )
@@ -439,6 +440,31 @@ def test_sloped_ground_caster_matches_reference(seed):
     x_out = ground.x0 - 50.0
     y_in = ground.y0 + 0.5 * ground.cell * ground.heights.shape[0]
     assert ground.lookup(x_out, y_in) == ground.lookup(ground.x0 + 1e-6, y_in)
+
+
+def test_ground_lift_puts_actors_on_the_ground():
+    """``ground_lift``: the relief under each valid actor above the relief under the SDV (a
+    live scene), or the seed's terrain alone (a stored scene: no LiDAR source), within a curb
+    and camber of the exact one; the SDV's own lift is 0."""
+    import scenegym
+
+    scene = scenegym.generate_scene("urban", seed=0, preset="cpu", duration_s=0.3)
+    src = scene.lidar_source
+    assert isinstance(src, LidarSource) and src.ground.terrain is not None
+    frame = 2
+    lift = ground_lift(scene, frame)
+    ok = scene.valid[frame]
+    x, y = scene.boxes[frame, ok, 0], scene.boxes[frame, ok, 1]
+    np.testing.assert_allclose(lift[ok], src.ground.lookup(x, y) - src.ground_height(frame))
+    assert (lift[~ok] == 0).all() and lift[scene.ego_index] == 0.0
+    assert np.ptp(lift[ok]) > 0.2
+    stored = dataclasses.replace(scene, lidar_source=None)
+    approx = ground_lift(stored, frame)
+    assert approx[scene.ego_index] == pytest.approx(0.0)
+    relief = src.ground.curb + src.ground.camber * 3.5 + 2 * 0.002
+    assert np.abs(approx[ok] - lift[ok]).max() <= relief
+    level = scenegym.generate_scene("urban", seed=2, preset="cpu", duration_s=0.3)
+    assert (ground_lift(dataclasses.replace(level, lidar_source=None), 1) == 0).all()
 
 
 def test_scene_lidar_matches_independent_projection(scene_factory):

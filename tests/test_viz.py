@@ -27,6 +27,7 @@ from scenegym.geometry import frame_to_world
 from scenegym.presets import get_preset
 from scenegym.records import Detections
 from scenegym.scene import ACTOR_CLASSES, CLASS_GROUPS, MAP_LAYERS, Scene, Structures
+from scenegym.sensors import ground_lift
 from scenegym.sweeps import points_from_range_image_reference
 from scenegym.viz import (
     RerunRecorder,
@@ -721,6 +722,14 @@ def test_replay_of_generated_scene(tmp_path: Path) -> None:
     ego = scene.ego_pose(2)
     dist = np.hypot(pts[:, 0] - ego[0], pts[:, 1] - ego[1])
     assert len(pts) > 1000 and np.median(dist) < 40 and dist.max() <= 121
+    # Boxes stand on the ground under them in the ego frame's heights, as the points do (urban
+    # seed 0 lies on a sloped terrain: the lifts differ by decimetres across the scene).
+    centers = np.array(_column(out, "/world/actors/gt", "Boxes3D:centers")[2])
+    idx = [a for a in np.flatnonzero(scene.valid[2]) if a != scene.ego_index]
+    lift = ground_lift(scene, 2)[idx]
+    assert np.ptp(lift) > 0.2
+    want = scene.z[idx, 0] + 0.5 * scene.z[idx, 1] + lift
+    np.testing.assert_allclose(centers[:, 2], want, atol=1e-4)
 
 
 def test_replay_shows_the_traffic_lights(tmp_path: Path) -> None:

@@ -2,17 +2,19 @@
 
 The Sensor -> world interface is :func:`make_lidar_source`; the casters are in
 :mod:`scenegym.sensors.raycast` (numba, culled) with a brute-force numpy reference; the ground's
-relief (curbs, camber) in :mod:`scenegym.sensors.ground`.
+relief (curbs, camber, sloped terrain) in :mod:`scenegym.sensors.ground`; ``ground_lift`` puts
+an actor on it in the ego frame.
 """
 
 from __future__ import annotations
 
-from scenegym.sensors.ground import GroundConfig, GroundRaster, curb_lines
+from scenegym.sensors.ground import GroundConfig, GroundRaster, Terrain, curb_lines
 from scenegym.sensors.lidar import (
     ACTOR_PARTS,
     LidarSource,
     Sweep,
     actor_primitives,
+    ground_lift,
     make_lidar_source,
     structure_primitives,
 )
@@ -37,10 +39,12 @@ __all__ = [
     "MaterialRaster",
     "RayHits",
     "Sweep",
+    "Terrain",
     "actor_primitives",
     "cast_rays",
     "cast_rays_reference",
     "curb_lines",
+    "ground_lift",
     "make_lidar_source",
     "material_index",
     "structure_primitives",

@@ -33,7 +33,7 @@ import scipy.special
 
 from scenegym.geometry import box_corners
 from scenegym.presets import LidarConfig
-from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers
+from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers, Scene
 from scenegym.sensors import buffers
 from scenegym.sensors.ground import GroundConfig, GroundRaster
 from scenegym.sensors.materials import MaterialRaster, material_index
@@ -56,6 +56,7 @@ __all__ = [
     "Part",
     "Sweep",
     "actor_primitives",
+    "ground_lift",
     "make_lidar_source",
     "structure_primitives",
 ]
@@ -1097,6 +1098,31 @@ def _finish_kernel(
                     inten_out[b, a] = np.uint8(math.floor(i_s * 255.0 + 0.5))
                     mat_out[b, a] = -1
                     own_out[b, a] = SPURIOUS_OWNER
+
+
+def ground_lift(scene: Scene, frame: int) -> np.ndarray:
+    """float64 ``[A]``: the ground under each actor's centre above the ground under the SDV at
+    ``frame`` [m] (0 for actors not valid then): where an actor stands in the ego frame, whose
+    ``z = 0`` is the ground under the SDV (an actor's ``scene.z`` is from its own ground).
+
+    A scene with a :class:`LidarSource` uses its relief (curbs, camber, terrain); another (a
+    stored scene) the sloped :class:`~scenegym.sensors.ground.Terrain` its seed draws under the
+    default ``GroundConfig``, the one generation uses (curbs and camber, a few centimetres, left
+    out)."""
+    frame = int(frame)
+    boxes = scene.boxes[frame]
+    valid = scene.valid[frame] & np.isfinite(boxes[:, :2]).all(axis=1)
+    out = np.zeros(boxes.shape[0])
+    src = scene.lidar_source
+    ego = boxes[scene.ego_index, :2]
+    if isinstance(src, LidarSource):
+        out[valid] = src.ground.lookup(boxes[valid, 0], boxes[valid, 1])
+        return np.where(valid, out - src.ground_height(frame), 0.0)
+    terrain = GroundConfig().draw_terrain(int(scene.seed))
+    if terrain is None or not np.isfinite(ego).all():
+        return out
+    out[valid] = terrain.height(boxes[valid, 0], boxes[valid, 1]) - terrain.height(*ego)
+    return out
 
 
 def make_lidar_source(

@@ -24,6 +24,7 @@ from scenegym.geometry import boxes_world_to_frame
 from scenegym.presets import Preset, get_preset
 from scenegym.progress import progress as progress_bar
 from scenegym.scene import ACTOR_CLASSES, MATERIALS, Scene
+from scenegym.sensors import ground_lift
 from scenegym.sweeps import SweepHistory
 from scenegym.viz.bev import log_bev
 from scenegym.viz.map import log_map
@@ -222,11 +223,15 @@ def log_frame(
     idx = _others(scene, frame)
     colors = np.array([CLASS_COLORS[c] for c in scene.classes[idx]], dtype=np.uint8).reshape(-1, 3)
     colors[scene.parked[idx]] = PARKED_COLOR
+    # Boxes on the ground under them, in the ego frame's heights (z = 0 under the SDV) as the
+    # LiDAR points are: a car on a sidewalk's curb or up a slope sits on its returns.
+    z = np.array(scene.z[idx], dtype=np.float64).reshape(-1, 2)
+    z[:, 0] += ground_lift(scene, frame)[idx]
     rec.log(
         "world/actors/gt",
         boxes3d(
             scene.boxes[frame, idx],
-            scene.z[idx],
+            z,
             colors=colors,
             labels=_actor_labels(scene, idx),
             class_ids=scene.classes[idx].astype(np.uint16),
