@@ -2,11 +2,15 @@
 
 Everything is in the ego frame of the sample's frame (DESIGN.md section 3): x forward, y left,
 z up, origin at the SDV's box centre on the ground. Poses are ``(x, y, theta)`` in the world;
-the ground is flat, so moving a sweep between ego frames is a 2D rigid motion and z is kept.
+the sensor does not pitch or roll, so moving a sweep between ego frames is a 2D rigid motion.
+On a sloped map the ground rises and falls under a level ego frame (by up to 1.6 m at the cpu
+grid's edge on a 4% grade), so the height bins measure a point's height above the map's terrain
+(``Preset.heights == "ground"``, a ``GroundWave`` per sweep) rather than its ego-frame z.
 
 - ``voxelize``: points -> occupancy ``uint8 [V, n_x, n_y]``, ``V = preset.n_z`` height bins of
   ``preset.z_cell`` from ``preset.z_min``; a point at ``(x, y, z)`` sets
-  ``[floor((z - z_min) / z_cell), floor((x - x_min) / cell), floor((y - y_min) / cell)]``.
+  ``[floor((z - z_min) / z_cell), floor((x - x_min) / cell), floor((y - y_min) / cell)]``
+  (with a ``ground``, ``z`` less the ground's height at ``(x, y)``).
 - ``voxelize_history``: the ``T_h`` most recent sweeps, each moved into the current ego frame,
   stacked as ``uint8 [V * T_h, n_x, n_y]`` with channel ``t * V + v`` (t = 0 the current sweep);
   ``voxelize_history_indices`` gives the same occupancy as flat indices (sparse).
@@ -40,6 +44,7 @@ from scenegym.geometry import Grid, box_corners, wrap_angle
 from scenegym.presets import Preset, get_preset
 from scenegym.raster import RasterGeometry, prepare_geometry, rasterize
 from scenegym.scene import MapLayers, Scene
+from scenegym.sensors import scene_terrain
 from scenegym.sensors.ground import curb_lines
 from scenegym.traffic.signals import GREEN, RED
 
@@ -48,6 +53,7 @@ __all__ = [
     "DERIVED_LAYERS",
     "DYNAMIC_LAYERS",
     "BevSample",
+    "GroundWave",
     "default_half_width",
     "drivable_mask",
     "layer_geometry",
@@ -288,10 +294,65 @@ def relative_pose(pose_from: Any, pose_to: Any) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(a[2] - b[2]))])
 
 
+@dataclasses.dataclass(frozen=True)
+class GroundWave:
+    """The ground under a sweep's points, in the frame they are voxelized in: at ``(x, y)`` it
+    lies ``amplitude * sin(ax * x + ay * y + b) - ref`` [m] above the sweep's ``z = 0`` (the
+    ground under the SDV when the sweep was taken). :meth:`from_terrain` builds it from a map's
+    :class:`~scenegym.sensors.ground.Terrain`; ``amplitude = 0`` is level ground.
+
+    Attributes:
+        amplitude: [m]; ax, ay: [rad/m]; b: [rad]; ref: [m].
+    """
+
+    amplitude: float = 0.0
+    ax: float = 0.0
+    ay: float = 0.0
+    b: float = 0.0
+    ref: float = 0.0
+
+    @classmethod
+    def from_terrain(cls, terrain: Any, pose: Any, sweep_pose: Any) -> GroundWave:
+        """The wave of ``terrain`` (a ``Terrain``, or None: level) in the frame of the world
+        pose ``pose`` ``(x, y, theta)``, for a sweep taken at ``sweep_pose`` (its ``z = 0`` is
+        the terrain there)."""
+        if terrain is None or terrain.amplitude == 0:
+            return cls()
+        x0, y0, th = _pose3(pose, "pose")
+        sx, sy = _pose3(sweep_pose, "sweep_pose")[:2]
+        k = terrain.wavenumber
+        kx, ky = k * math.cos(terrain.direction), k * math.sin(terrain.direction)
+        c, s = math.cos(th), math.sin(th)
+        ref = float(terrain.height(sx, sy))
+        return cls(
+            float(terrain.amplitude),
+            kx * c + ky * s,
+            ky * c - kx * s,
+            kx * x0 + ky * y0 + terrain.phase,
+            ref,
+        )
+
+    def height(self, x: Any, y: Any) -> np.ndarray:
+        """The ground [m] above the sweep's ``z = 0`` at points ``(x, y)`` (any shape)."""
+        arg = self.ax * np.asarray(x, np.float64) + self.ay * np.asarray(y, np.float64) + self.b
+        return self.amplitude * np.sin(arg) - self.ref
+
+
+def _wave_args(ground: GroundWave | None) -> tuple[float, float, float, float, float]:
+    if ground is None:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    if not isinstance(ground, GroundWave):
+        raise ValueError(f"ground must be a GroundWave or None, got {type(ground).__name__}")
+    return ground.amplitude, ground.ax, ground.ay, ground.b, ground.ref
+
+
+# fmt: off
 @numba.njit(cache=True)
 def _voxelize_kernel(
-    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, out
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ga, gx, gy, gb, gr,
+    out,
 ):  # pragma: no cover
+    # fmt: on
     n = 0
     for p in range(points.shape[0]):
         px = np.float64(points[p, 0])
@@ -299,6 +360,8 @@ def _voxelize_kernel(
         pz = np.float64(points[p, 2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
+        if ga != 0.0:
+            pz -= ga * math.sin(gx * x + gy * y + gb) - gr
         fi = math.floor((x - x_min) / cell)
         fj = math.floor((y - y_min) / cell)
         fk = math.floor((pz - z_min) / z_cell)
@@ -347,6 +410,7 @@ def voxelize(
     preset: str | Preset,
     *,
     transform: Any = None,
+    ground: GroundWave | None = None,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Occupancy voxels of a point cloud on the preset's grid and height bins.
@@ -359,6 +423,8 @@ def voxelize(
         transform: ``(x, y, theta)``: the source frame's pose in the target frame
             (``relative_pose``); a point ``p`` goes to ``R(theta) p + (x, y)``, z kept.
             None for points already in the target frame.
+        ground: the ground under the points in the target frame: a point's height bin is
+            taken from its z less ``ground.height(x, y)`` there; None keeps z.
         out: optional C-contiguous ``[V, n_x, n_y]`` array, uint8 or float32 (e.g. the numpy
             view of a torch tensor); occupied voxels are set to 1 in it (it is not cleared
             first, so sweeps can be OR-ed together).
@@ -375,25 +441,31 @@ def voxelize(
     else:
         _check_out(out, shape)
     c, s, tx, ty = _transform_args(transform)
+    wave = _wave_args(ground)
     if pts.shape[0]:
         _voxelize_kernel(
             pts, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
-            pr.n_z, out,
+            pr.n_z, *wave, out,
         )  # fmt: skip
     return out
 
 
-def voxelize_reference(points: Any, preset: str | Preset, *, transform: Any = None) -> np.ndarray:
+def voxelize_reference(
+    points: Any, preset: str | Preset, *, transform: Any = None, ground: GroundWave | None = None
+) -> np.ndarray:
     """Plain-loop reference of ``voxelize`` (same arguments, same result; slow)."""
     pr = get_preset(preset)
     pts = _check_points(points)
     g = pr.grid
     out = np.zeros((pr.n_z, *g.shape), dtype=np.uint8)
     c, s, tx, ty = _transform_args(transform)
+    _wave_args(ground)
     for row in pts:
         px, py, pz = float(row[0]), float(row[1]), float(row[2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
+        if ground is not None:
+            pz -= float(ground.height(x, y))
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(pz)):
             continue
         i = math.floor((x - g.x_min) / g.cell)
@@ -409,6 +481,7 @@ def voxelize_history(
     poses: Any,
     preset: str | Preset,
     *,
+    terrain: Any = None,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Stack the occupancy of ``T_h`` sweeps in the current ego frame.
@@ -419,6 +492,9 @@ def voxelize_history(
         poses: float ``[T_h, 3]`` world ego poses ``(x, y, theta)`` of those frames
             (rows of missing sweeps are ignored).
         preset: preset name or ``Preset``; ``len(sweeps)`` must equal ``preset.t_history``.
+        terrain: the map's sloped ``Terrain`` (``scenegym.sensors.scene_terrain``): heights are
+            then measured from it (``GroundWave.from_terrain`` per sweep); None keeps each
+            sweep's z (the z of a past sweep is from the ground under the SDV back then).
         out: optional C-contiguous ``[V * T_h, n_x, n_y]`` uint8 or float32 array to reuse
             (cleared, then filled): avoids faulting in a fresh 94 MB array per paper sample.
 
@@ -443,14 +519,18 @@ def voxelize_history(
         if pts is None:
             continue
         rel = None if t == 0 else relative_pose(ps[t], ps[0])
-        voxelize(pts, pr, transform=rel, out=out[t * v : (t + 1) * v])
+        wave = None if terrain is None else GroundWave.from_terrain(terrain, ps[0], ps[t])
+        voxelize(pts, pr, transform=rel, ground=wave, out=out[t * v : (t + 1) * v])
     return out
 
 
+# fmt: off
 @numba.njit(cache=True)
 def _voxel_index_kernel(
-    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, base, idx
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ga, gx, gy, gb, gr,
+    base, idx,
 ):  # pragma: no cover
+    # fmt: on
     n = 0
     for p in range(points.shape[0]):
         px = np.float64(points[p, 0])
@@ -458,6 +538,8 @@ def _voxel_index_kernel(
         pz = np.float64(points[p, 2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
+        if ga != 0.0:
+            pz -= ga * math.sin(gx * x + gy * y + gb) - gr
         fi = math.floor((x - x_min) / cell)
         fj = math.floor((y - y_min) / cell)
         fk = math.floor((pz - z_min) / z_cell)
@@ -468,7 +550,7 @@ def _voxel_index_kernel(
 
 
 def voxelize_history_indices(
-    sweeps: Sequence[Any | None], poses: Any, preset: str | Preset
+    sweeps: Sequence[Any | None], poses: Any, preset: str | Preset, *, terrain: Any = None
 ) -> np.ndarray:
     """Sparse form of ``voxelize_history``: the flat indices of its occupied voxels.
 
@@ -478,7 +560,7 @@ def voxelize_history_indices(
     94 MB paper-preset array on the CPU.
 
     Args:
-        sweeps, poses, preset: as ``voxelize_history``.
+        sweeps, poses, preset, terrain: as ``voxelize_history``.
 
     Returns:
         int64 ``[K]`` indices into the flattened ``[V * T_h, n_x, n_y]`` array, one per point
@@ -498,9 +580,12 @@ def voxelize_history_indices(
     n = 0
     for t, arr in clouds:
         c, s, tx, ty = _transform_args(None if t == 0 else relative_pose(ps[t], ps[0]))
+        wave = _wave_args(
+            None if terrain is None else GroundWave.from_terrain(terrain, ps[0], ps[t])
+        )
         n += _voxel_index_kernel(
             arr, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
-            pr.n_z, t * block, idx[n:],
+            pr.n_z, *wave, t * block, idx[n:],
         )  # fmt: skip
     return idx[:n]
 
@@ -558,7 +643,9 @@ def featurize(
     Args:
         scene: the scene (map, ego poses and ``scene.lidar``).
         frame: frame index in ``[0, scene.n_frames)``.
-        preset: preset name or ``Preset`` (grid, height bins, ``T_h``).
+        preset: preset name or ``Preset`` (grid, height bins and what they measure from,
+            ``Preset.heights``: the map's sloped terrain, ``scene_terrain``, by default;
+            ``T_h``).
         sweeps: optional point clouds by frame index (``{f: float [P, 3+]}`` in the ego frame
             of ``f``, as ``scene.lidar(f)`` returns), e.g. a cache shared by consecutive
             samples; frames not in it are read with ``scene.lidar(f)``.
@@ -590,7 +677,8 @@ def featurize(
         pts = sweeps.get(f) if sweeps is not None else None
         clouds.append(scene.lidar(f) if pts is None else pts)
         poses[t] = scene.ego_pose(f)
-    lidar = voxelize_history(clouds, poses, pr, out=lidar_out)
+    terrain = scene_terrain(scene) if pr.heights == "ground" else None
+    lidar = voxelize_history(clouds, poses, pr, terrain=terrain, out=lidar_out)
     grid = pr.grid
     hw = default_half_width(grid) if half_width is None else float(half_width)
     lights = _prepared_lights(scene, frame, hw) if math.isfinite(hw) and hw > 0 else None

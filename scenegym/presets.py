@@ -15,6 +15,7 @@ from scenegym.geometry import Grid
 from scenegym.scene import MATERIALS
 
 __all__ = [
+    "HEIGHT_REFERENCES",
     "LidarConfig",
     "Preset",
     "PRESETS",
@@ -278,6 +279,10 @@ def lidar_model(name: str, **overrides: object) -> LidarConfig:
     return LidarConfig(**{"model": name, **fields, **overrides})  # type: ignore[arg-type]
 
 
+#: What a BEV height bin can be measured from (``Preset.heights``).
+HEIGHT_REFERENCES: tuple[str, ...] = ("ground", "ego")
+
+
 @dataclasses.dataclass(frozen=True)
 class Preset:
     """A named configuration of the BEV grid, the horizons and the sensor.
@@ -292,6 +297,10 @@ class Preset:
         t_future: ``T_f`` future waypoints at t = 1..T_f.
         lidar: the sensor.
         dt: time step [s].
+        heights: what a point's height bin measures: ``"ground"``, its height above the map's
+            sloped terrain under it (``scenegym.sensors.scene_terrain``; curbs and camber are
+            not subtracted), so the ground's returns stay in the lowest bin on a slope, as
+            with a map's ground-height prior; ``"ego"``, its z in the ego frame.
     """
 
     name: str
@@ -303,8 +312,13 @@ class Preset:
     t_future: int
     lidar: LidarConfig
     dt: float = 0.1
+    heights: str = "ground"
 
     def __post_init__(self) -> None:
+        if self.heights not in HEIGHT_REFERENCES:
+            raise ValueError(
+                f"Preset.heights must be one of {list(HEIGHT_REFERENCES)}, got {self.heights!r}"
+            )
         if not (self.z_max > self.z_min):
             raise ValueError(f"Preset.z_max ({self.z_max}) must exceed Preset.z_min ({self.z_min})")
         if not (self.z_cell > 0):

@@ -12,7 +12,7 @@ from scenegym.maps.generate import RoadMap, build_map
 from scenegym.presets import get_preset
 from scenegym.scenario import Scenario, load_scenario
 from scenegym.scene import Scene
-from scenegym.sensors import make_lidar_source
+from scenegym.sensors import make_lidar_source, terrain_record
 from scenegym.traffic.simulation import (
     CollisionError,
     TrafficLog,
@@ -119,7 +119,8 @@ def generate_scene(
         lights: ``lights`` (int8 [F, S], 0 green, 1 yellow, 2 red) of the signalised junction
         arms ``light_arms`` (``(junction, arm)`` each), and their stop lines as lane strips
         ``light_boxes`` (float64 [N, 5], front edge on the stop line) with ``light_box_arms``
-        (int64 [N], each box's column in ``lights``): the BEV ``traffic_lights`` channel.
+        (int64 [N], each box's column in ``lights``): the BEV ``traffic_lights`` channel; and
+        ``terrain``, the map's sloped terrain (``scenegym.sensors.terrain_record``, None: level).
     """
     seed = _check_seed(seed)
     duration_s = _check_duration(duration_s)
@@ -173,5 +174,6 @@ def generate_scene(
             "light_arms": log.light_arms,
             "light_boxes": log.light_boxes,
             "light_box_arms": log.light_box_arms,
+            "terrain": terrain_record(lidar_source.ground_config.draw_terrain(seed)),
         },
     )

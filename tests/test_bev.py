@@ -3,6 +3,7 @@ tests/test_raster.py)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +15,7 @@ from scenegym.bev import (
     BEV_MAP_LAYERS,
     DYNAMIC_LAYERS,
     BevSample,
+    GroundWave,
     default_half_width,
     drivable_mask,
     featurize,
@@ -30,6 +32,7 @@ from scenegym.geometry import Grid, box_corners, frame_to_world, world_to_frame
 from scenegym.presets import PRESETS
 from scenegym.raster import cell_centres_world, polygonal, rasterize, rasterize_reference
 from scenegym.scene import MAP_LAYERS, MapLayers, Scene, Structures
+from scenegym.sensors import Terrain, scene_terrain, terrain_record
 
 CPU = PRESETS["cpu"]
 PAPER = PRESETS["paper"]
@@ -78,6 +81,91 @@ def test_voxelize_equals_plain_loop(dtype):
         ref = voxelize_reference(pts, CPU, transform=transform)
         assert fast.shape == (CPU.n_z, *CPU.grid.shape) and fast.dtype == np.uint8
         assert (fast == ref).all() and fast.sum() > 1000
+
+
+SWELL = Terrain(amplitude=2.5, wavenumber=2 * math.pi / 150.0, direction=0.7, phase=1.1)
+
+
+def test_ground_wave_is_the_terrain_under_the_points():
+    """A sweep's ground wave in the current frame is the terrain at each point's world position
+    less the terrain under the SDV when the sweep was taken (its z = 0)."""
+    rng = np.random.default_rng(8)
+    pose, sweep_pose = np.array([120.0, -40.0, 0.4]), np.array([114.0, -43.0, 0.35])
+    wave = GroundWave.from_terrain(SWELL, pose, sweep_pose)
+    xy = rng.uniform(-40, 40, (200, 2))
+    world = frame_to_world(xy, pose)
+    expect = SWELL.height(world[:, 0], world[:, 1]) - SWELL.height(*sweep_pose[:2])
+    np.testing.assert_allclose(wave.height(xy[:, 0], xy[:, 1]), expect, atol=1e-9)
+    assert np.ptp(expect) > 1.0  # a real swell across the grid
+    assert GroundWave.from_terrain(None, pose, sweep_pose) == GroundWave()
+    with pytest.raises(ValueError, match="ground"):
+        voxelize(np.zeros((5, 3), np.float32), CPU, ground=(1.0, 0.0, 0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_voxelize_with_ground_equals_plain_loop(dtype):
+    rng = np.random.default_rng(9)
+    pts = random_points(rng, 3000, dtype)
+    transform = np.array([3.2, -1.7, 0.61])
+    wave = GroundWave.from_terrain(SWELL, (80.0, 10.0, -0.3), (77.0, 11.0, -0.3))
+    fast = voxelize(pts, CPU, transform=transform, ground=wave)
+    ref = voxelize_reference(pts, CPU, transform=transform, ground=wave)
+    assert (fast == ref).all() and fast.sum() > 1000
+    assert (fast != voxelize(pts, CPU, transform=transform)).sum() > 500
+
+
+def test_history_heights_from_the_terrain(random_pose):
+    """Ground points on a swell land in the ground bin of every sweep once heights are taken
+    from the terrain (dense and sparse alike); measured from the ego frame they climb the bins."""
+    rng = np.random.default_rng(10)
+    th = CPU.t_history
+    poses = np.array([[200.0 - 1.5 * t, 30.0 - 0.4 * t, 0.25] for t in range(th)])
+    sweeps = []
+    for t in range(th):
+        xy = rng.uniform(-40, 40, (4000, 2))
+        world = frame_to_world(xy, poses[t])
+        z = SWELL.height(world[:, 0], world[:, 1]) - SWELL.height(*poses[t, :2])
+        z += rng.uniform(-0.1, 0.1, z.shape)  # the returns' noise, inside the ground bin
+        sweeps.append(np.c_[xy, z, np.ones(len(z))].astype(np.float32))
+    dense = voxelize_history(sweeps, poses, CPU, terrain=SWELL)
+    v = CPU.n_z
+    bins = dense.reshape(th, v, *CPU.grid.shape).sum(axis=(2, 3))
+    assert (bins[:, 1:] == 0).all() and (bins[:, 0] > 1000).all()
+    level = voxelize_history(sweeps, poses, CPU).reshape(th, v, -1).sum(axis=2)
+    assert level[:, 1:].sum() > 500 and level[:, 0].sum() < 0.8 * bins[:, 0].sum()
+    idx = voxelize_history_indices(sweeps, poses, CPU, terrain=SWELL)
+    sparse = np.zeros(dense.size, np.uint8)
+    sparse[idx] = 1
+    assert (sparse.reshape(dense.shape) == dense).all()
+
+
+def test_featurize_measures_heights_from_the_map_terrain():
+    """A generated scene on a sloped map: the terrain is recorded in its metadata, and the BEV's
+    ground returns stay in the ground bin (``Preset.heights == "ground"``); with heights from
+    the ego frame a large share of them leave it."""
+    from scenegym.world import generate_scene
+
+    scene = generate_scene("urban", 0, duration_s=0.6)
+    terrain = scene_terrain(scene)
+    assert terrain is not None and terrain.grade > 0.01
+    assert scene.metadata["terrain"] == terrain_record(terrain)
+    frame = 5
+    pts = scene.lidar(frame)
+    pose = scene.ego_pose(frame)
+    ground = GroundWave.from_terrain(terrain, pose, pose)
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    on_ground = np.abs(pts[:, 2] - ground.height(pts[:, 0], pts[:, 1])) < 0.1
+    far = on_ground & (r > 25) & (np.abs(pts[:, 0]) < 40) & (np.abs(pts[:, 1]) < 40)
+    assert far.sum() > 200
+    g = CPU.grid
+    i = np.floor((pts[far, 0] - g.x_min) / g.cell).astype(int)
+    j = np.floor((pts[far, 1] - g.y_min) / g.cell).astype(int)
+    sample = featurize(scene, frame, CPU)
+    ego = featurize(scene, frame, dataclasses.replace(CPU, heights="ego"))
+    assert sample.lidar[0, i, j].mean() > 0.99
+    assert ego.lidar[0, i, j].mean() < 0.9  # 0.77: a quarter of them lie above 0.2 m
+    with pytest.raises(ValueError, match="heights"):
+        dataclasses.replace(CPU, heights="sea level")
 
 
 def test_voxel_occupancy_consistent_with_points():
@@ -415,18 +503,27 @@ def check_scene_bev(scene: Scene, frame: int) -> None:
         )
         ref = rasterize_reference(polygonal(geom, hw), pose, g)
         assert int((s.map[m] != ref).sum()) == 0, name
-    # Occupancy of the current sweep: the plain loop over its points.
-    assert (s.lidar[:v] == voxelize_reference(sweeps[frame], pr)).all()
+    # Occupancy of the current sweep: the plain loop over its points, heights above the map's
+    # terrain (none on a level map).
+    terrain = scene_terrain(scene)
+    ground = None if terrain is None else GroundWave.from_terrain(terrain, pose, pose)
+    assert (s.lidar[:v] == voxelize_reference(sweeps[frame], pr, ground=ground)).all()
     assert s.lidar[:v].sum() > 1000
     # Past sweeps: the independent route ego(f) -> world -> ego(now) gives the same voxels
-    # (up to points within float rounding of a cell edge).
+    # (up to points within float rounding of a cell edge), each point's height taken above the
+    # terrain at its world position (the sweep's z = 0 is the terrain under the SDV back then).
     for t in range(1, th):
         if frame - t < 0:
             assert s.lidar[t * v : (t + 1) * v].sum() == 0
             continue
         pts = sweeps[frame - t].astype(np.float64)
-        cur = world_to_frame(frame_to_world(pts[:, :2], scene.ego_pose(frame - t)), pose)
-        expected = voxelize(np.column_stack([cur, pts[:, 2]]), pr)
+        then = scene.ego_pose(frame - t)
+        world = frame_to_world(pts[:, :2], then)
+        cur = world_to_frame(world, pose)
+        z = pts[:, 2]
+        if terrain is not None:
+            z = z - (terrain.height(world[:, 0], world[:, 1]) - terrain.height(*then[:2]))
+        expected = voxelize(np.column_stack([cur, z]), pr)
         block = s.lidar[t * v : (t + 1) * v]
         assert (block != expected).sum() <= 1e-3 * expected.sum() + 2
     # Static structures: above-ground cells on building footprints seen in the oldest sweep

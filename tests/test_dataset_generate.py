@@ -19,6 +19,7 @@ import pytest
 from scenegym.dataset import GenerateConfig, generate_dataset, open_dataset, scene_seed, writer
 from scenegym.dataset.cli import generate_main, info_main
 from scenegym.dataset.manifest import MANIFEST_NAME, PLAN_NAME, dumps
+from scenegym.sensors import scene_terrain
 
 # Short scenes keep this quick: 4.0 s = 40 frames, enough for T_h + T_f + a few samples.
 ARGS = ["--scenario", "urban", "--scenes", "3", "--seed", "5", "--scenes-per-shard", "1"]
@@ -74,6 +75,8 @@ def test_stored_scene_equals_generated(clean: Path) -> None:
         assert np.max(np.abs(r_s - r_r)) <= 0.005 + 1e-5
         np.testing.assert_array_equal(i_s, i_r)
     assert stored.map.drivable.equals(ref.map.drivable)
+    # The stored scene keeps its map's sloped terrain (the BEV measures heights from it).
+    assert scene_terrain(ref) is not None and scene_terrain(stored) == scene_terrain(ref)
 
 
 def test_two_workers_same_bytes(clean: Path, tmp_path: Path) -> None:

@@ -3,7 +3,8 @@
 The Sensor -> world interface is :func:`make_lidar_source`; the casters are in
 :mod:`scenegym.sensors.raycast` (numba, culled) with a brute-force numpy reference; the ground's
 relief (curbs, camber, sloped terrain) in :mod:`scenegym.sensors.ground`; ``ground_lift`` puts
-an actor on it in the ego frame.
+an actor on it in the ego frame, ``scene_terrain`` gives a scene's sloped terrain (the BEV
+measures LiDAR heights from it).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from scenegym.sensors.lidar import (
     actor_primitives,
     ground_lift,
     make_lidar_source,
+    scene_terrain,
     structure_primitives,
+    terrain_record,
 )
 from scenegym.sensors.materials import MaterialRaster, material_index
 from scenegym.sensors.raycast import (
@@ -47,5 +50,7 @@ __all__ = [
     "ground_lift",
     "make_lidar_source",
     "material_index",
+    "scene_terrain",
+    "terrain_record",
     "structure_primitives",
 ]

@@ -35,7 +35,7 @@ from scenegym.geometry import box_corners
 from scenegym.presets import LidarConfig
 from scenegym.scene import ACTOR_CLASSES, VEHICLE_CLASSES, MapLayers, Scene
 from scenegym.sensors import buffers
-from scenegym.sensors.ground import GroundConfig, GroundRaster
+from scenegym.sensors.ground import GroundConfig, GroundRaster, Terrain
 from scenegym.sensors.materials import MaterialRaster, material_index
 from scenegym.sensors.raycast import (
     BOX,
@@ -57,6 +57,8 @@ __all__ = [
     "Sweep",
     "actor_primitives",
     "ground_lift",
+    "scene_terrain",
+    "terrain_record",
     "make_lidar_source",
     "structure_primitives",
 ]
@@ -1100,15 +1102,43 @@ def _finish_kernel(
                     own_out[b, a] = SPURIOUS_OWNER
 
 
+def terrain_record(terrain: Terrain | None) -> list[float] | None:
+    """``scene.metadata["terrain"]``: ``[amplitude, wavenumber, direction, phase]`` of a sloped
+    :class:`~scenegym.sensors.ground.Terrain`, None for level ground (JSON as it is)."""
+    if terrain is None:
+        return None
+    return [terrain.amplitude, terrain.wavenumber, terrain.direction, terrain.phase]
+
+
+def scene_terrain(scene: Scene) -> Terrain | None:
+    """The sloped :class:`~scenegym.sensors.ground.Terrain` under ``scene``'s map (None: level):
+    its :class:`LidarSource`'s, else the one ``scene.metadata["terrain"]`` records (a stored
+    scene: :func:`terrain_record`). A scene with neither, such as a hand-built one or one stored
+    before the terrain was recorded, is level. The map's large-scale ground (the swell; curbs
+    and camber are not in it): ``scenegym.bev.featurize`` measures LiDAR heights from it, as a
+    map's ground-height prior does (HDNET, Yang et al. 2018)."""
+    src = scene.lidar_source
+    if isinstance(src, LidarSource):
+        return src.ground_config.draw_terrain(src.seed)
+    rec = scene.metadata.get("terrain")
+    if rec is None:
+        return None
+    if len(rec) != 4 or not all(math.isfinite(float(v)) for v in rec):
+        raise ValueError(
+            "scene.metadata['terrain'] must be [amplitude, wavenumber, direction, phase] "
+            f"(finite numbers) or None, got {rec!r}"
+        )
+    return Terrain(*(float(v) for v in rec))
+
+
 def ground_lift(scene: Scene, frame: int) -> np.ndarray:
     """float64 ``[A]``: the ground under each actor's centre above the ground under the SDV at
     ``frame`` [m] (0 for actors not valid then): where an actor stands in the ego frame, whose
     ``z = 0`` is the ground under the SDV (an actor's ``scene.z`` is from its own ground).
 
     A scene with a :class:`LidarSource` uses its relief (curbs, camber, terrain); another (a
-    stored scene) the sloped :class:`~scenegym.sensors.ground.Terrain` its seed draws under the
-    default ``GroundConfig``, the one generation uses (curbs and camber, a few centimetres, left
-    out)."""
+    stored scene) its recorded terrain, :func:`scene_terrain` (curbs and camber, a few
+    centimetres, left out)."""
     frame = int(frame)
     boxes = scene.boxes[frame]
     valid = scene.valid[frame] & np.isfinite(boxes[:, :2]).all(axis=1)
@@ -1118,7 +1148,7 @@ def ground_lift(scene: Scene, frame: int) -> np.ndarray:
     if isinstance(src, LidarSource):
         out[valid] = src.ground.lookup(boxes[valid, 0], boxes[valid, 1])
         return np.where(valid, out - src.ground_height(frame), 0.0)
-    terrain = GroundConfig().draw_terrain(int(scene.seed))
+    terrain = scene_terrain(scene)
     if terrain is None or not np.isfinite(ego).all():
         return out
     out[valid] = terrain.height(boxes[valid, 0], boxes[valid, 1]) - terrain.height(*ego)
