@@ -10,7 +10,7 @@ grid's edge on a 4% grade), so the height bins measure a point's height above th
 - ``voxelize``: points -> occupancy ``uint8 [V, n_x, n_y]``, ``V = preset.n_z`` height bins of
   ``preset.z_cell`` from ``preset.z_min``; a point at ``(x, y, z)`` sets
   ``[floor((z - z_min) / z_cell), floor((x - x_min) / cell), floor((y - y_min) / cell)]``
-  (with a ``ground``, ``z`` less the ground's height at ``(x, y)``).
+  (with a ``ground``, ``z`` less the ground's height at the centre of that cell).
 - ``voxelize_history``: the ``T_h`` most recent sweeps, each moved into the current ego frame,
   stacked as ``uint8 [V * T_h, n_x, n_y]`` with channel ``t * V + v`` (t = 0 the current sweep);
   ``voxelize_history_indices`` gives the same occupancy as flat indices (sparse).
@@ -299,7 +299,10 @@ class GroundWave:
     """The ground under a sweep's points, in the frame they are voxelized in: at ``(x, y)`` it
     lies ``amplitude * sin(ax * x + ay * y + b) - ref`` [m] above the sweep's ``z = 0`` (the
     ground under the SDV when the sweep was taken). :meth:`from_terrain` builds it from a map's
-    :class:`~scenegym.sensors.ground.Terrain`; ``amplitude = 0`` is level ground.
+    :class:`~scenegym.sensors.ground.Terrain`; ``amplitude = 0`` is level ground. The voxelizers
+    take it at the centre of each point's grid cell (:meth:`cell_tables`: the wave is separable
+    there, so a point costs two products, not a sine; the ground moves by at most grade *
+    cell / sqrt(2) within a cell, 1.1 cm on the cpu grid at a 4% grade).
 
     Attributes:
         amplitude: [m]; ax, ay: [rad/m]; b: [rad]; ref: [m].
@@ -337,36 +340,59 @@ class GroundWave:
         arg = self.ax * np.asarray(x, np.float64) + self.ay * np.asarray(y, np.float64) + self.b
         return self.amplitude * np.sin(arg) - self.ref
 
+    def cell_tables(self, grid: Grid) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """float64 ``(sx [n_x], cx [n_x], sy [n_y], cy [n_y])``: the ground at the centre of
+        cell ``[i, j]`` is ``sx[i] * cy[j] + cx[i] * sy[j] - ref`` (``sin(u + v) = sin u cos v
+        + cos u sin v`` with ``u = ax * x_i + b``, ``v = ay * y_j``)."""
+        xc = grid.x_min + (np.arange(grid.n_x) + 0.5) * grid.cell
+        yc = grid.y_min + (np.arange(grid.n_y) + 0.5) * grid.cell
+        u = self.ax * xc + self.b
+        v = self.ay * yc
+        a = self.amplitude
+        return a * np.sin(u), a * np.cos(u), np.sin(v), np.cos(v)
 
-def _wave_args(ground: GroundWave | None) -> tuple[float, float, float, float, float]:
+
+_LEVEL = np.zeros(0, dtype=np.float64)
+
+
+def _wave_table(ground: GroundWave | None, grid: Grid) -> np.ndarray:
+    """The voxel kernels' ground argument: float64 ``[sx, cx, sy, cy, ref]`` concatenated
+    (``2 n_x + 2 n_y + 1``; :meth:`GroundWave.cell_tables`), empty for level ground."""
     if ground is None:
-        return 0.0, 0.0, 0.0, 0.0, 0.0
+        return _LEVEL
     if not isinstance(ground, GroundWave):
         raise ValueError(f"ground must be a GroundWave or None, got {type(ground).__name__}")
-    return ground.amplitude, ground.ax, ground.ay, ground.b, ground.ref
+    if ground.amplitude == 0:
+        return _LEVEL
+    return np.concatenate([*ground.cell_tables(grid), [float(ground.ref)]])
 
 
 # fmt: off
 @numba.njit(cache=True)
 def _voxelize_kernel(
-    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ga, gx, gy, gb, gr,
-    out,
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ground, out,
 ):  # pragma: no cover
     # fmt: on
     n = 0
+    on = ground.shape[0] > 0
     for p in range(points.shape[0]):
         px = np.float64(points[p, 0])
         py = np.float64(points[p, 1])
         pz = np.float64(points[p, 2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
-        if ga != 0.0:
-            pz -= ga * math.sin(gx * x + gy * y + gb) - gr
         fi = math.floor((x - x_min) / cell)
         fj = math.floor((y - y_min) / cell)
+        if not (fi >= 0 and fi < n_x and fj >= 0 and fj < n_y):
+            continue
+        i, j = int(fi), int(fj)
+        if on:
+            sx, cx = ground[i], ground[n_x + i]
+            sy, cy = ground[2 * n_x + j], ground[2 * n_x + n_y + j]
+            pz -= sx * cy + cx * sy - ground[-1]
         fk = math.floor((pz - z_min) / z_cell)
-        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y and fk >= 0 and fk < n_z:
-            out[int(fk), int(fi), int(fj)] = 1
+        if fk >= 0 and fk < n_z:
+            out[int(fk), i, j] = 1
             n += 1
     return n
 
@@ -424,7 +450,8 @@ def voxelize(
             (``relative_pose``); a point ``p`` goes to ``R(theta) p + (x, y)``, z kept.
             None for points already in the target frame.
         ground: the ground under the points in the target frame: a point's height bin is
-            taken from its z less ``ground.height(x, y)`` there; None keeps z.
+            taken from its z less the ground at the centre of its grid cell
+            (``GroundWave.cell_tables``); None keeps z.
         out: optional C-contiguous ``[V, n_x, n_y]`` array, uint8 or float32 (e.g. the numpy
             view of a torch tensor); occupied voxels are set to 1 in it (it is not cleared
             first, so sweeps can be OR-ed together).
@@ -441,11 +468,11 @@ def voxelize(
     else:
         _check_out(out, shape)
     c, s, tx, ty = _transform_args(transform)
-    wave = _wave_args(ground)
+    wave = _wave_table(ground, g)
     if pts.shape[0]:
         _voxelize_kernel(
             pts, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
-            pr.n_z, *wave, out,
+            pr.n_z, wave, out,
         )  # fmt: skip
     return out
 
@@ -459,13 +486,16 @@ def voxelize_reference(
     g = pr.grid
     out = np.zeros((pr.n_z, *g.shape), dtype=np.uint8)
     c, s, tx, ty = _transform_args(transform)
-    _wave_args(ground)
+    _wave_table(ground, g)
     for row in pts:
         px, py, pz = float(row[0]), float(row[1]), float(row[2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
-        if ground is not None:
-            pz -= float(ground.height(x, y))
+        if ground is not None and math.isfinite(x) and math.isfinite(y):
+            # The ground at the centre of the point's cell.
+            xc = g.x_min + (math.floor((x - g.x_min) / g.cell) + 0.5) * g.cell
+            yc = g.y_min + (math.floor((y - g.y_min) / g.cell) + 0.5) * g.cell
+            pz -= float(ground.height(xc, yc))
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(pz)):
             continue
         i = math.floor((x - g.x_min) / g.cell)
@@ -527,24 +557,29 @@ def voxelize_history(
 # fmt: off
 @numba.njit(cache=True)
 def _voxel_index_kernel(
-    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ga, gx, gy, gb, gr,
-    base, idx,
+    points, c, s, tx, ty, x_min, y_min, cell, n_x, n_y, z_min, z_cell, n_z, ground, base, idx,
 ):  # pragma: no cover
     # fmt: on
     n = 0
+    on = ground.shape[0] > 0
     for p in range(points.shape[0]):
         px = np.float64(points[p, 0])
         py = np.float64(points[p, 1])
         pz = np.float64(points[p, 2])
         x = c * px - s * py + tx
         y = s * px + c * py + ty
-        if ga != 0.0:
-            pz -= ga * math.sin(gx * x + gy * y + gb) - gr
         fi = math.floor((x - x_min) / cell)
         fj = math.floor((y - y_min) / cell)
+        if not (fi >= 0 and fi < n_x and fj >= 0 and fj < n_y):
+            continue
+        i, j = int(fi), int(fj)
+        if on:
+            sx, cx = ground[i], ground[n_x + i]
+            sy, cy = ground[2 * n_x + j], ground[2 * n_x + n_y + j]
+            pz -= sx * cy + cx * sy - ground[-1]
         fk = math.floor((pz - z_min) / z_cell)
-        if fi >= 0 and fi < n_x and fj >= 0 and fj < n_y and fk >= 0 and fk < n_z:
-            idx[n] = base + (int(fk) * n_x + int(fi)) * n_y + int(fj)
+        if fk >= 0 and fk < n_z:
+            idx[n] = base + (int(fk) * n_x + i) * n_y + j
             n += 1
     return n
 
@@ -580,12 +615,11 @@ def voxelize_history_indices(
     n = 0
     for t, arr in clouds:
         c, s, tx, ty = _transform_args(None if t == 0 else relative_pose(ps[t], ps[0]))
-        wave = _wave_args(
-            None if terrain is None else GroundWave.from_terrain(terrain, ps[0], ps[t])
-        )
+        ground = None if terrain is None else GroundWave.from_terrain(terrain, ps[0], ps[t])
+        wave = _wave_table(ground, g)
         n += _voxel_index_kernel(
             arr, c, s, tx, ty, g.x_min, g.y_min, g.cell, g.n_x, g.n_y, pr.z_min, pr.z_cell,
-            pr.n_z, *wave, t * block, idx[n:],
+            pr.n_z, wave, t * block, idx[n:],
         )  # fmt: skip
     return idx[:n]
 
