@@ -185,8 +185,9 @@ class ModelConfig:
     """History window half width [m]."""
     history_skip_bins: int = 0
     """Height bins left out at the bottom of each sweep before its occupancy is taken for the
-    history window (0: any height; 1: not the lowest bin, z below z_min + z_cell = 0.2 m on
-    both presets, where the ground's returns are: the actor's own points stay)."""
+    history window (0: any height; 1: not the lowest bin, below z_min + z_cell = 0.2 m above
+    the map's terrain on both presets (``Preset.heights``), where the ground's returns are,
+    slopes included: the actor's own points stay)."""
     roi_detections: float = 0.5
     """Share of second-stage training RoIs taken from the model's own matched detections (the
     paper trains on detections); the rest are jittered ground-truth boxes."""

@@ -23,7 +23,11 @@ from scenegym.traffic import (
     overlapping_pairs,
     sample_size,
 )
-from scenegym.traffic.conflicts import corners_overlap
+from scenegym.traffic.conflicts import (
+    boxes_overlap_numpy,
+    corners_overlap,
+    corners_overlap_numpy,
+)
 from scenegym.traffic.lane_table import LaneTable
 from scenegym.traffic.pullouts import PullOutPlan
 from scenegym.traffic.simulation import placement_margins
@@ -60,6 +64,33 @@ def test_corners_overlap_matches_boxes_overlap():
     a, b = _random_boxes(rng, 300), _random_boxes(rng, 300)
     got = corners_overlap(box_corners(a), box_corners(b), a[:, 4], b[:, 4])
     np.testing.assert_array_equal(got, boxes_overlap(a, b))
+
+
+def test_overlap_kernels_equal_the_numpy_versions():
+    """The numba separating-axis tests give the numpy versions' results bit for bit: random
+    pairs, boxes a hair apart or touching (the tolerance's edge), NaN boxes and broadcasting."""
+    rng = np.random.default_rng(3)
+    a, b = _random_boxes(rng, 500), _random_boxes(rng, 500)
+    near = a.copy()
+    near[:250, 0] += near[:250, 2] * np.cos(near[:250, 4]) + rng.choice([-1e-9, 0.0, 1e-9], 250)
+    near[:250, 1] += near[:250, 2] * np.sin(near[:250, 4])
+    b = np.concatenate([b, near])
+    a = np.concatenate([a, a])
+    a[7] = np.nan
+    b[11, 2] = np.nan
+    np.testing.assert_array_equal(boxes_overlap(a, b), boxes_overlap_numpy(a, b))
+    assert 0.1 < boxes_overlap(a, b).mean() < 0.9
+    # Broadcast: [K, 1] against [1, M].
+    grid_a, grid_b = a[:40, None], b[None, :30]
+    np.testing.assert_array_equal(
+        boxes_overlap(grid_a, grid_b), boxes_overlap_numpy(grid_a, grid_b)
+    )
+    ca, cb = box_corners(a[:60]), box_corners(b[:60])
+    args = (ca[:, None], cb[None, :], a[:60, None, 4], b[None, :60, 4])
+    got = corners_overlap(*args)
+    assert got.shape == (60, 60)
+    np.testing.assert_array_equal(got, corners_overlap_numpy(*args))
+    assert corners_overlap(ca[:0], cb[:0], a[:0, 4], b[:0, 4]).shape == (0,)
 
 
 def test_overlapping_pairs_matches_all_pairs():

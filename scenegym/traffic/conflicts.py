@@ -1,5 +1,5 @@
-"""Conflicts between actors: oriented-box overlap tests (separating axes, vectorized, with a
-shapely reference) and :class:`ConflictResolver`, which predicts every vehicle's path a few
+"""Conflicts between actors: oriented-box overlap tests (separating axes in numba, with numpy
+and shapely references) and :class:`ConflictResolver`, which predicts every vehicle's path a few
 seconds ahead along its lanes and tells the vehicle that must give way how hard to brake."""
 
 from __future__ import annotations
@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba
 import numpy as np
 import shapely
 from highway_env.road.lane import StraightLane
@@ -21,8 +22,10 @@ __all__ = [
     "HORIZON",
     "ConflictResolver",
     "boxes_overlap",
+    "boxes_overlap_numpy",
     "boxes_overlap_reference",
     "corners_overlap",
+    "corners_overlap_numpy",
     "overlapping_pairs",
 ]
 
@@ -35,8 +38,53 @@ HIT_MARGIN = 0.3  # [m] ... or short of the last predicted box clear of the othe
 COMMIT_BRAKE = 3.0  # [m/s^2] a vehicle that would brake harder to give way goes first instead
 
 
+@numba.njit(cache=True)
+def _sat_kernel(ca, cb, axes, tol, out):  # pragma: no cover
+    """Separating axes: ``out[i]`` = no axis of ``axes[i]`` (``[N, 4, 2]``) separates the
+    corners ``ca[i]`` and ``cb[i]`` (``[N, 4, 2]``) by more than ``-tol``. Each projection is
+    ``x * ax + y * ay`` and each test ``max <= min + tol``, as in the numpy references, so the
+    results are the same bit for bit."""
+    for i in range(ca.shape[0]):
+        hit = True
+        for k in range(4):
+            ax = axes[i, k, 0]
+            ay = axes[i, k, 1]
+            a_lo = a_hi = ca[i, 0, 0] * ax + ca[i, 0, 1] * ay
+            b_lo = b_hi = cb[i, 0, 0] * ax + cb[i, 0, 1] * ay
+            nan = math.isnan(a_lo) or math.isnan(b_lo)
+            for c in range(1, 4):
+                pa = ca[i, c, 0] * ax + ca[i, c, 1] * ay
+                pb = cb[i, c, 0] * ax + cb[i, c, 1] * ay
+                nan = nan or math.isnan(pa) or math.isnan(pb)
+                a_lo = min(a_lo, pa)
+                a_hi = max(a_hi, pa)
+                b_lo = min(b_lo, pb)
+                b_hi = max(b_hi, pb)
+            if nan:
+                continue  # numpy's NaN extremes compare False: the axis does not separate
+            if a_hi <= b_lo + tol or b_hi <= a_lo + tol:
+                hit = False
+                break
+        out[i] = hit
+
+
+def _sat(ca: np.ndarray, cb: np.ndarray, axes: np.ndarray, tol: float) -> np.ndarray:
+    """:func:`_sat_kernel` over broadcast ``ca, cb [..., 4, 2]`` and ``axes [..., 4, 2]``."""
+    shape = np.broadcast_shapes(ca.shape[:-2], cb.shape[:-2], axes.shape[:-2])
+    flat = [
+        np.ascontiguousarray(np.broadcast_to(x, (*shape, 4, 2)), dtype=np.float64).reshape(-1, 4, 2)
+        for x in (ca, cb, axes)
+    ]
+    out = np.empty(flat[0].shape[0], dtype=np.bool_)
+    if out.size:
+        _sat_kernel(flat[0], flat[1], flat[2], float(tol), out)
+    return out.reshape(shape)
+
+
 def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Whether boxes ``a[i]`` and ``b[i]`` overlap with positive area.
+    """Whether boxes ``a[i]`` and ``b[i]`` overlap with positive area (a numba
+    separating-axis test; :func:`boxes_overlap_numpy` and :func:`boxes_overlap_reference`,
+    shapely, are the plain versions).
 
     Args:
         a, b: float ``[..., 5]`` boxes ``(x, y, l, w, theta)``, broadcastable.
@@ -45,6 +93,16 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray
     Returns:
         bool ``[...]``.
     """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a, b = np.broadcast_arrays(a, b)
+    angles = [ang for theta in (a[..., 4], b[..., 4]) for ang in (theta, theta + np.pi / 2)]
+    axes = np.stack([np.stack([np.cos(g), np.sin(g)], axis=-1) for g in angles], axis=-2)
+    return _sat(box_corners(a), box_corners(b), axes, tol)
+
+
+def boxes_overlap_numpy(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Vectorized numpy version of :func:`boxes_overlap` (same arguments, same result)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     a, b = np.broadcast_arrays(a, b)
@@ -64,7 +122,8 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray
 def corners_overlap(
     ca: np.ndarray, cb: np.ndarray, ha: np.ndarray, hb: np.ndarray, tol: float = 1e-9
 ) -> np.ndarray:
-    """Separating-axis overlap test on precomputed corners.
+    """Separating-axis overlap test on precomputed corners (numba; :func:`corners_overlap_numpy`
+    is the plain version).
 
     Args:
         ca, cb: float ``[..., 4, 2]`` corners (broadcastable).
@@ -73,6 +132,20 @@ def corners_overlap(
     Returns:
         bool ``[...]``: positive-area overlap.
     """
+    ha, hb = np.asarray(ha, dtype=np.float64), np.asarray(hb, dtype=np.float64)
+    parts = []
+    for theta in (ha, hb):
+        c, s = np.cos(theta), np.sin(theta)
+        parts += [np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)]
+    shape = np.broadcast_shapes(*(p.shape for p in parts))
+    axes = np.stack([np.broadcast_to(p, shape) for p in parts], axis=-2)
+    return _sat(np.asarray(ca, dtype=np.float64), np.asarray(cb, dtype=np.float64), axes, tol)
+
+
+def corners_overlap_numpy(
+    ca: np.ndarray, cb: np.ndarray, ha: np.ndarray, hb: np.ndarray, tol: float = 1e-9
+) -> np.ndarray:
+    """Vectorized numpy version of :func:`corners_overlap` (same arguments, same result)."""
     overlap = None
     for theta in (ha, hb):
         c, s = np.cos(theta), np.sin(theta)
