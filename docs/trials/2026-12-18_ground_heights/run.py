@@ -8,7 +8,6 @@ Usage: python run.py EGO_RUNS GROUND_RUNS TEST_DATA > summary.json
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import sys
