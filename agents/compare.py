@@ -10,8 +10,8 @@ prediction); every model of that seed starts from it and trains ``--steps`` more
 loss (the same initialisation for every loss: detection differences do not decide the
 comparison). lambda is chosen on the validation split (``--val-scenes`` scenes of ``--data``)
 with the seed-0 models of a small grid: the lowest validation BoxORFP Avg among the lambdas whose
-validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's, on the true positives at 0.8
-recall - or, where vanilla's recall on the validation split peaks below 0.8, at that peak
+validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's (when that is the grid's largest,
+the grid is extended upward, ``--lambda-extensions``), on the true positives at 0.8 recall - or, where vanilla's recall on the validation split peaks below 0.8, at that peak
 rounded down to a multiple of 0.05 (every model of the grid shares the seed's frozen first
 stage, so all reach it; the tables say so); when none can be selected (a peak below 0.6), the
 default lambda is used and the tables say "default (not selected)". Table 2 reuses the ellipse
@@ -104,6 +104,11 @@ LAMBDA_GRID: dict[str, tuple[float, ...]] = {
     "ellipse": (0.5, 1.17, 3.0, 10.0),
     "point_dtr": (0.3, 1.0, 3.0),
 }
+#: When the grid's largest lambda is selected within the l2 tolerance, the selection is not
+#: bracketed: the grid is extended upward by this factor (``CompareConfig.lambda_extensions``
+#: times at most) until a larger lambda no longer lowers the validation BoxORFP Avg or leaves
+#: the tolerance.
+LAMBDA_EXTEND_FACTOR = 3.0
 #: The paper's operating point: each model's true positives at the score reaching this recall.
 TARGET_RECALL = 0.8
 #: lambda is not selected when vanilla's validation recall peaks below this (see
@@ -155,6 +160,9 @@ class CompareConfig:
     """Choose lambda on the validation split from a small grid; False uses the defaults."""
     l2_tolerance: float = 0.03
     """lambda selection: allowed relative l2 Avg increase over vanilla on the validation split."""
+    lambda_extensions: int = 3
+    """lambda selection: when the grid's largest lambda is selected, try up to this many larger
+    ones (each 3x the last), so that the selection is bracketed; 0 keeps the grid as it is."""
     stride: int = 2
     """Every this many frames of a training scene is a sample."""
     val_scenes: int = 10
@@ -211,8 +219,17 @@ class CompareConfig:
             )
         if self.rrd is not None and not self.rrd.endswith(".rrd"):
             raise ValueError(f"--rrd must end in .rrd, got {self.rrd!r}")
-        if self.l2_tolerance < 0 or self.eval_samples < 0 or self.rrd_frames < 0:
-            raise ValueError("CompareConfig.l2_tolerance, eval_samples, rrd_frames must be >= 0")
+        if (
+            self.l2_tolerance < 0
+            or self.eval_samples < 0
+            or self.rrd_frames < 0
+            or self.lambda_extensions < 0
+        ):
+            raise ValueError(
+                "CompareConfig.l2_tolerance, eval_samples, rrd_frames, lambda_extensions must be "
+                f">= 0, got {self.l2_tolerance}, {self.eval_samples}, {self.rrd_frames}, "
+                f"{self.lambda_extensions}"
+            )
         if self.history_skip_bins < 0:
             raise ValueError(
                 f"CompareConfig.history_skip_bins must be >= 0, got {self.history_skip_bins}"
@@ -327,6 +344,7 @@ class _Runner:
         return (
             f"b{self.batch_size}_r{self.cfg.stride}_v{self.n_val}"
             + (f"_g{skip}" if skip else "")
+            + ("_x" if self.model.history_correlation else "")
             + ("_quick" if self.cfg.quick else "")
         )
 
@@ -511,7 +529,22 @@ def select_lambda(
         box = r.get("box_orfp_avg")
         return (math.inf if box is None else box, r["l2_avg"])
 
-    ok = [r for r in reached if r["l2_avg"] <= allowed]
+    extended: list[float] = []
+    while True:
+        ok = [r for r in reached if r["l2_avg"] <= allowed]
+        top = max(float(r["lam"]) for r in trials)
+        if (
+            not ok
+            or float(min(ok, key=score)["lam"]) != top
+            or len(extended) >= (0 if runner.cfg.quick else runner.cfg.lambda_extensions)
+        ):
+            break
+        lam = float(f"{top * LAMBDA_EXTEND_FACTOR:.3g}")
+        extended.append(lam)
+        trial = runner.run(kind, truncation, lam, 0, "val", recall)
+        trials.append(trial)
+        if trial.get("l2_avg") is not None:
+            reached.append(trial)
     if ok:
         best = min(ok, key=score)
         how = (
@@ -523,6 +556,10 @@ def select_lambda(
     if recall != TARGET_RECALL:
         how += (
             f" at {recall:.0%} recall (vanilla's peak on validation is below {TARGET_RECALL:.0%})"
+        )
+    if extended:
+        how += (
+            f" (the grid's largest was chosen: extended to {', '.join(f'{v:g}' for v in extended)})"
         )
     return Selection(float(best["lam"]), how, trials)
 

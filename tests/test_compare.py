@@ -211,7 +211,7 @@ def test_lambda_is_selected_at_the_fallback_recall():
     calls = []
 
     class Runner:
-        cfg = SimpleNamespace(quick=False, lambda_grid=True, l2_tolerance=0.03)
+        cfg = SimpleNamespace(quick=False, lambda_grid=True, l2_tolerance=0.03, lambda_extensions=0)
 
         def __init__(self, reach: bool) -> None:
             self.reach = reach
@@ -233,3 +233,53 @@ def test_lambda_is_selected_at_the_fallback_recall():
     assert (
         sel.how == "default (not selected: no model of the grid reached 75% recall on validation)"
     )
+
+
+def _fake_runner(l2_of, box_of, extensions: int):
+    """A runner whose validation trials score ``l2_of(lam)`` and ``box_of(lam)``."""
+    from types import SimpleNamespace
+
+    class Runner:
+        cfg = SimpleNamespace(
+            quick=False, lambda_grid=True, l2_tolerance=0.03, lambda_extensions=extensions
+        )
+
+        def __init__(self) -> None:
+            self.calls: list[float] = []
+
+        def run(self, kind, truncation, lam, seed, split, target_recall=0.8):
+            assert (seed, split) == (0, "val")
+            self.calls.append(lam)
+            return {"lam": lam, "l2_avg": l2_of(lam), "box_orfp_avg": box_of(lam)}
+
+    return Runner()
+
+
+def test_lambda_grid_is_extended_while_its_largest_value_wins():
+    """The grid's largest lambda selected: larger ones (x3) are tried until one no longer lowers
+    BoxORFP within the l2 tolerance, at most ``lambda_extensions`` of them; an interior choice
+    or a largest value out of the tolerance tries nothing more."""
+    from agents.compare import LAMBDA_GRID, select_lambda
+
+    grid = list(LAMBDA_GRID["ellipse"])
+    top = max(grid)
+    # BoxORFP falls up to 3x the grid's top, then rises: one extension wins, the second stops.
+    runner = _fake_runner(lambda lam: 1.0, lambda lam: abs(lam - 3 * top), extensions=5)
+    sel = select_lambda(runner, "ellipse", "1", 1.0)
+    assert runner.calls == [*grid, 3 * top, 9 * top]
+    assert sel.lam == 3 * top
+    assert f"extended to {3 * top:g}, {9 * top:g}" in sel.how
+    assert len(sel.trials) == len(grid) + 2
+    # Monotone gains: capped at lambda_extensions.
+    runner = _fake_runner(lambda lam: 1.0, lambda lam: 1.0 / (1 + lam), extensions=1)
+    sel = select_lambda(runner, "ellipse", "1", 1.0)
+    assert runner.calls == [*grid, 3 * top] and sel.lam == 3 * top
+    # The extension breaks the l2 tolerance: the grid's top stays selected.
+    runner = _fake_runner(lambda lam: 1.0 + (lam > top), lambda lam: 1.0 / (1 + lam), extensions=3)
+    sel = select_lambda(runner, "ellipse", "1", 1.0)
+    assert runner.calls == [*grid, 3 * top] and sel.lam == top
+    # An interior choice: no extension.
+    mid = sorted(grid)[1]
+    runner = _fake_runner(lambda lam: 1.0, lambda lam: abs(lam - mid), extensions=3)
+    sel = select_lambda(runner, "ellipse", "1", 1.0)
+    assert runner.calls == grid and sel.lam == mid and "extended" not in sel.how
