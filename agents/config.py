@@ -188,6 +188,11 @@ class ModelConfig:
     history window (0: any height; 1: not the lowest bin, below z_min + z_cell = 0.2 m above
     the map's terrain on both presets (``Preset.heights``), where the ground's returns are,
     slopes included: the actor's own points stay)."""
+    history_correlation: bool = False
+    """The history encoder also reads, for every past sweep, its correlation with the current
+    sweep moved back along the heading by each shift (2 m of reversing to the window's back
+    edge) and the travel at the correlation's soft maximum: the actor's speed, read directly
+    (agents.model.history.shift_correlation; requires history_roi)."""
     roi_detections: float = 0.5
     """Share of second-stage training RoIs taken from the model's own matched detections (the
     paper trains on detections); the rest are jittered ground-truth boxes."""
@@ -267,6 +272,8 @@ class ModelConfig:
                 "ModelConfig.lidar_channels must be >= 1 and map_channels >= 0, got "
                 f"{self.lidar_channels}, {self.map_channels}"
             )
+        if self.history_correlation and not self.history_roi:
+            raise ValueError("ModelConfig.history_correlation requires history_roi=True")
         bins = self.lidar_channels // p.t_history
         if self.history_roi and self.history_skip_bins >= bins:
             raise ValueError(
@@ -304,6 +311,7 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "history_roi",
     "history_samples",
     "history_skip_bins",
+    "history_correlation",
 )
 
 

@@ -411,3 +411,57 @@ def test_history_roi_reads_the_actors_own_past_sweeps(tiny_model, synthetic_batc
     assert not torch.allclose(a, b)
     with pytest.raises(ValueError, match="history_roi"):
         model.predict_trajectories(feats[:1], rois, idx, motion[:1])
+
+
+def test_shift_correlation_agrees_with_its_reference_and_finds_the_travel():
+    """The vectorised correlation equals the plain loops on random windows (shifts of both
+    signs, one beyond the window, an empty sweep); a box that travels 3 samples per sweep peaks
+    at 3 t for sweep t, and the encoder's soft-argmax travel reads 3 samples per sweep."""
+    from agents.model.history import (
+        HistoryEncoder,
+        correlation_shifts,
+        shift_correlation,
+        shift_correlation_reference,
+    )
+
+    g = torch.Generator().manual_seed(0)
+    w = (torch.rand(3, 4, 10, 5, generator=g) > 0.6).float()
+    w[1, 2] = 0  # an empty past sweep: correlation 0
+    shifts = (-2, -1, 0, 1, 3, 12)
+    fast = shift_correlation(w, shifts)
+    ref = shift_correlation_reference(w, shifts)
+    assert fast.shape == (3, 3, 6)
+    assert torch.allclose(fast.double(), ref, atol=1e-6)
+    assert fast[1, 1].abs().max() == 0 and fast[:, :, -1].abs().max() == 0
+
+    su, t_h = 32, 5
+    win = torch.zeros(1, t_h, su, 6)
+    for t in range(t_h):  # the current sweep's box at u = 20..24; sweep t is 3 t samples back
+        win[0, t, 20 - 3 * t : 25 - 3 * t, 1:5] = 1
+    shifts = correlation_shifts((su, 6), front=4.0, back=9.0)
+    assert shifts[0] < 0 < shifts[-1] and 0 in shifts
+    corr = shift_correlation(win, shifts)
+    peaks = [shifts[i] for i in corr[0].argmax(-1).tolist()]
+    assert peaks == [3, 6, 9, 12]
+    enc = HistoryEncoder(t_h, (su, 6), shifts=shifts)
+    out = enc(win)
+    assert out.shape == (1, enc.out_features)
+    travel = out[0, -(t_h - 1) :] * max(abs(s) for s in shifts)
+    assert torch.allclose(travel, torch.full((t_h - 1,), 3.0), atol=0.05)
+    assert HistoryEncoder(t_h, (su, 6)).out_features == enc.out_features - (t_h - 1) * (
+        len(shifts) + 1
+    )
+
+
+def test_history_correlation_trains_and_requires_the_history_roi(tiny_model, synthetic_batch):
+    with pytest.raises(ValueError, match="history_correlation requires history_roi"):
+        ModelConfig(history_correlation=True)
+    cfg = dataclasses.replace(
+        tiny_model, history_roi=True, history_samples=(16, 4), history_correlation=True
+    )
+    torch.manual_seed(0)
+    model = MultiXNet(cfg, LossConfig(kind="ellipse")).train()
+    assert model.history is not None and model.history.shifts
+    terms = model(synthetic_batch())
+    sum(terms.values()).backward()
+    assert not [n for n, p in model.named_parameters() if p.grad is None]

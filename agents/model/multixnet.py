@@ -19,7 +19,12 @@ from agents.losses import detection_terms, trajectory_terms
 from agents.losses.regression import vanilla
 from agents.model.backbone import BEVBackbone
 from agents.model.detection import DetectionHead, build_targets, detect
-from agents.model.history import HistoryEncoder, history_occupancy, history_roi
+from agents.model.history import (
+    HistoryEncoder,
+    correlation_shifts,
+    history_occupancy,
+    history_roi,
+)
 from agents.model.roi import point_features, rotated_roi_features
 from agents.model.trajectory import TrajectoryHead, actor_to_ego
 from scenegym.geometry import Grid
@@ -105,7 +110,12 @@ class MultiXNet(nn.Module):
         self.t_history = preset.t_history
         self.history: HistoryEncoder | None = None
         if config.history_roi:
-            self.history = HistoryEncoder(self.t_history, config.history_samples)
+            shifts = ()
+            if config.history_correlation:
+                shifts = correlation_shifts(
+                    config.history_samples, config.history_front, config.history_back
+                )
+            self.history = HistoryEncoder(self.t_history, config.history_samples, shifts=shifts)
         self.traj_head = TrajectoryHead(
             config.fpn_channels,
             config.roi_samples,
