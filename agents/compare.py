@@ -558,8 +558,10 @@ def select_lambda(
             f" at {recall:.0%} recall (vanilla's peak on validation is below {TARGET_RECALL:.0%})"
         )
     if extended:
+        capped = float(best["lam"]) == max(float(r["lam"]) for r in trials)
         how += (
-            f" (the grid's largest was chosen: extended to {', '.join(f'{v:g}' for v in extended)})"
+            f" (the grid's largest was chosen: extended to {', '.join(f'{v:g}' for v in extended)}"
+            + ("; still the largest, at the --lambda-extensions cap)" if capped else ")")
         )
     return Selection(float(best["lam"]), how, trials)
 

@@ -268,12 +268,13 @@ def test_lambda_grid_is_extended_while_its_largest_value_wins():
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == [*grid, 3 * top, 9 * top]
     assert sel.lam == 3 * top
-    assert f"extended to {3 * top:g}, {9 * top:g}" in sel.how
+    assert sel.how.endswith(f"extended to {3 * top:g}, {9 * top:g})")
     assert len(sel.trials) == len(grid) + 2
     # Monotone gains: capped at lambda_extensions.
     runner = _fake_runner(lambda lam: 1.0, lambda lam: 1.0 / (1 + lam), extensions=1)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == [*grid, 3 * top] and sel.lam == 3 * top
+    assert sel.how.endswith("still the largest, at the --lambda-extensions cap)")
     # The extension breaks the l2 tolerance: the grid's top stays selected.
     runner = _fake_runner(lambda lam: 1.0 + (lam > top), lambda lam: 1.0 / (1 + lam), extensions=3)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
