@@ -130,6 +130,8 @@ class HistoryEncoder(nn.Module):
     :func:`shift_correlation` of every past sweep and its soft-argmax displacement [samples].
     """
 
+    shift_values: torch.Tensor
+
     def __init__(
         self,
         t_history: int,

@@ -110,7 +110,7 @@ class MultiXNet(nn.Module):
         self.t_history = preset.t_history
         self.history: HistoryEncoder | None = None
         if config.history_roi:
-            shifts = ()
+            shifts: tuple[int, ...] = ()
             if config.history_correlation:
                 shifts = correlation_shifts(
                     config.history_samples, config.history_front, config.history_back
