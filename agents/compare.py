@@ -160,7 +160,7 @@ class CompareConfig:
     """Choose lambda on the validation split from a small grid; False uses the defaults."""
     l2_tolerance: float = 0.03
     """lambda selection: allowed relative l2 Avg increase over vanilla on the validation split."""
-    lambda_extensions: int = 3
+    lambda_extensions: int = 5
     """lambda selection: when the grid's largest lambda is selected, try up to this many larger
     ones (each 3x the last), so that the selection is bracketed; 0 keeps the grid as it is."""
     stride: int = 2
