@@ -1,4 +1,4 @@
-"""``agents`` command line: ``train``, ``evaluate``, ``compare``, ``figures``.
+"""``agents`` command line: ``train``, ``evaluate``, ``compare``, ``figures``, ``outcome``.
 
 Each command is the ``main(argv) -> int`` of its module.
 """
@@ -14,6 +14,7 @@ COMMANDS: dict[str, Command] = {
     "evaluate": Command("agents.evaluate:main", "Evaluate a checkpoint: AP, l2, CtrORFP, BoxORFP."),
     "compare": Command("agents.compare:main", "Reproduce the paper's Table 1 and Table 2."),
     "figures": Command("agents.figures:main", "Draw the comparison's pictures from results.json."),
+    "outcome": Command("agents.outcome:main", "Write the README's outcome from results.json."),
 }
 
 

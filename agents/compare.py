@@ -11,11 +11,11 @@ loss (the same initialisation for every loss: detection differences do not decid
 comparison). lambda is chosen on the validation split (``--val-scenes`` scenes of ``--data``)
 with the seed-0 models of a small grid: the lowest validation BoxORFP Avg among the lambdas whose
 validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's (when that is the grid's largest,
-the grid is extended upward, ``--lambda-extensions``), on the true positives at 0.8 recall - or, where vanilla's recall on the validation split peaks below 0.8, at that peak
-rounded down to a multiple of 0.05 (every model of the grid shares the seed's frozen first
-stage, so all reach it; the tables say so); when none can be selected (a peak below 0.6), the
-default lambda is used and the tables say "default (not selected)". Table 2 reuses the ellipse
-lambda.
+the grid is extended upward, ``--lambda-extensions``), on the true positives at 0.8 recall -
+or, where vanilla's recall on the validation split peaks below 0.8, at that peak rounded down to
+a multiple of 0.05 (every model of the grid shares the seed's frozen first stage, so all reach
+it; the tables say so); when none can be selected (a peak below 0.6), the default lambda is used
+and the tables say "default (not selected)". Table 2 reuses the ellipse lambda.
 
 Evaluation: the test set is ``--test-data`` (every ``--test-stride``-th frame of every scene; its
 scene seeds must not overlap the training data's). Beside the paper's protocol (true positives at
