@@ -129,6 +129,32 @@ def _dataset_line(path: str) -> str:
         return f"`{path}` (manifest unreadable: {e})"
 
 
+#: Instruction-set extensions that change which CPU kernels torch runs (and so its rounding).
+_ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+
+
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU's model name and its vector extensions among ``_ISA_FLAGS``, e.g.
+    ``"AMD EPYC (avx2)"``: a training run's float rounding, and so its exact numbers, depend on
+    them. ``cpuinfo``: the text of ``/proc/cpuinfo`` (read when None; where it cannot be read,
+    ``platform.processor()`` or the architecture)."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpuinfo = f.read()
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() not in fields:
+            fields[key.strip()] = value.strip()
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    flags = set(fields.get("flags", "").split())
+    isa = [f for f in _ISA_FLAGS if f in flags]
+    return f"{name} ({', '.join(isa)})" if isa else name
+
+
 def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
     """The whole ``results.md``."""
     keys = list(METRIC_KEYS)
@@ -172,7 +198,7 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
         )
         + "; "
         f"{cfg.seeds} seeds; model {dataclasses.asdict(runner.model)}.",
-        f"- Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+        f"- Machine: {platform.platform()}, {cpu_model()}, "
         f"{os.cpu_count()} CPUs visible, torch {torch.__version__} with {torch.get_num_threads()} "
         f"threads, device {cfg.device}.",
         f"- Runs trained in this invocation: {runner.trained} (complete runs under --work are "

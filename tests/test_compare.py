@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from agents.compare import main, summarize
-from agents.report import targets
+from agents.report import cpu_model, targets
 from scenegym.viz.recording import empty_views, entity_rows
 
 METRICS = {
@@ -163,6 +163,15 @@ def test_targets_say_met_missed_or_unknown():
     # box: met; ctr: interval crosses 1; l2 1.05 > 1.03; 0.3/0.5 = 0.6x; a seed missed; order
     assert met == [True, False, False, True, False, True]
     assert [t["met"] for t in targets({})] == [None, None, None, None, False, None]
+
+
+def test_the_machine_line_names_the_cpu_and_its_vector_extensions():
+    info = "processor\t: 0\nmodel name\t: Xeon Y\nflags\t\t: fpu avx2 avx512f amx_bf16\n"
+    assert cpu_model(info + "processor\t: 1\nmodel name\t: other\n") == (
+        "Xeon Y (avx2, avx512f, amx_bf16)"
+    )
+    assert cpu_model("model name\t: AMD EPYC\nflags\t: fpu sse2 avx2\n") == "AMD EPYC (avx2)"
+    assert cpu_model("") != ""  # no /proc/cpuinfo: the platform's name
 
 
 def test_history_skip_bins_reaches_the_network_and_the_run_names(data_dir, tmp_path):
