@@ -139,6 +139,11 @@ class CompareConfig:
     test_data: str | None = None
     """Held-out dataset directory for the tables (scene seeds disjoint from --data); None = the
     validation split of --data (said so in the results)."""
+    val_data: str | None = None
+    """Validation dataset directory (lambda selection; scene seeds disjoint from --data and
+    --test-data): every scene of it validates and --data trains on all its scenes; None = the last
+    --val-scenes scenes of --data. A larger validation set than --data can spare ranks the
+    lambdas with less noise (docs/trials/2026-12-18_rerun_other_cpu)."""
     out: str = "docs"
     """Directory of results.md and results.json."""
     work: str = "runs/compare"
@@ -166,7 +171,8 @@ class CompareConfig:
     stride: int = 2
     """Every this many frames of a training scene is a sample."""
     val_scenes: int = 10
-    """Scenes of --data held out as the validation split (at most half of them)."""
+    """Scenes of --data held out as the validation split (at most half of them; not with
+    --val-data)."""
     test_stride: int = 10
     """Every this many frames of a test (and validation) scene is evaluated."""
     eval_samples: int = 0
@@ -258,13 +264,16 @@ def _scene_seeds(path: str) -> set[int]:
     return {scene_seed(int(config["seed"]), i) for i in range(int(config["scenes"]))}
 
 
-def check_disjoint(train_data: str, test_data: str) -> None:
-    """Raise ``ValueError`` when a test scene was generated with a training scene's seed."""
+def check_disjoint(
+    train_data: str, test_data: str, test_flag: str = "--test-data", train_flag: str = "--data"
+) -> None:
+    """Raise ``ValueError`` when a scene of ``test_data`` was generated with a seed of a scene of
+    ``train_data`` (the message names both flags)."""
     shared = _scene_seeds(train_data) & _scene_seeds(test_data)
     if shared:
         raise ValueError(
-            f"--test-data {test_data!r} shares {len(shared)} scene seeds with --data "
-            f"{train_data!r}; generate the test set with another --seed"
+            f"{test_flag} {test_data!r} shares {len(shared)} scene seeds with {train_flag} "
+            f"{train_data!r}; generate one of them with another --seed"
         )
 
 
@@ -276,15 +285,22 @@ class _Runner:
         self.work = Path(cfg.work)
         self.work.mkdir(parents=True, exist_ok=True)
         n_scenes = int(read_manifest(cfg.data)["config"]["scenes"])
-        self.n_val = min(cfg.val_scenes, max(1, n_scenes // 2))
+        # Scenes of --data held out for validation (0 with --val-data: it trains on them all).
+        self.n_val = 0 if cfg.val_data else min(cfg.val_scenes, max(1, n_scenes // 2))
         frac = self.n_val / n_scenes if n_scenes > 1 else 0.0
         self.val_fraction = frac
+        if cfg.val_data:
+            check_disjoint(cfg.data, cfg.val_data, "--val-data")
+            if cfg.test_data:
+                check_disjoint(cfg.val_data, cfg.test_data, "--test-data", "--val-data")
+            val = open_dataset(cfg.val_data, "all", cfg.test_stride)
+        else:
+            val = open_dataset(cfg.data, "val", cfg.test_stride, val_fraction=frac)
         self.train_set = CachedDataset(
             open_dataset(cfg.data, "train", cfg.stride, val_fraction=frac)
         ).fill()
-        self.val_set = self._limit(
-            CachedDataset(open_dataset(cfg.data, "val", cfg.test_stride, val_fraction=frac))
-        )
+        self.val_set = self._limit(CachedDataset(val))
+        self.val_scenes = len(val.scenes)
         if cfg.test_data:
             check_disjoint(cfg.data, cfg.test_data)
             test = open_dataset(cfg.test_data, "all", cfg.test_stride)
@@ -448,8 +464,12 @@ class _Runner:
         at = "" if target_recall == TARGET_RECALL else f"_r{round(100 * target_recall)}"
         result_path = out / f"eval_{split}{at}.json"
         records_path = out / f"records_{split}{at}.npz"
+        data = self.split_data(split)
         if result_path.exists() and records_path.exists():
             result = json.loads(result_path.read_text())
+        else:
+            result = None
+        if result is not None and result.get("data", data) == data:
             self.eval_seconds[f"{out.name}/{split}{at}"] = result.get("seconds", 0.0)
             pre = self.pretrain_config(seed)
             for run_dir in (out, None if pre is None else Path(pre.out)):
@@ -468,10 +488,29 @@ class _Runner:
             first_stage=self.first_stage_store(tcfg, split),
             target_recall=target_recall,
         )
-        result.update(kind=kind, truncation=truncation, lam=lam, seed=seed, split=split)
+        result.update(kind=kind, truncation=truncation, lam=lam, seed=seed, split=split, data=data)
         write_json_atomic(result_path, result)
         self.eval_seconds[f"{out.name}/{split}{at}"] = result["seconds"]
         return result
+
+    def split_data(self, split: str) -> dict[str, Any]:
+        """What identifies the dataset a split is evaluated on (its manifest's generation
+        config, the split and the stride): a stored evaluation of another dataset under the same
+        run name (another --val-data or --test-data) is not reused."""
+        if split == "test" and self.cfg.test_data:
+            path, part = self.cfg.test_data, "all"
+        elif self.cfg.val_data:
+            path, part = self.cfg.val_data, "all"
+        else:
+            path, part = self.cfg.data, f"last {self.n_val} scenes"
+        config = dict(read_manifest(path).get("config", {}))
+        samples = len(self.test_set if split == "test" else self.val_set)
+        return {
+            "config": config,
+            "scenes": part,
+            "stride": self.cfg.test_stride,
+            "samples": samples,
+        }
 
     def records(self, kind: str, truncation: str, lam: float | None, seed: int) -> Records:
         out = Path(self.train_config(kind, truncation, lam, seed).out)
@@ -785,7 +824,11 @@ def _results(
             "scenario": manifest.get("scenario"),
             "disjoint_from_train": bool(cfg.test_data),
         },
-        "validation": {"data": cfg.data, "scenes": runner.n_val, "samples": len(runner.val_set)},
+        "validation": {
+            "data": cfg.val_data or cfg.data,
+            "scenes": runner.val_scenes,
+            "samples": len(runner.val_set),
+        },
         "training": {
             "data": cfg.data,
             "samples": len(runner.train_set),

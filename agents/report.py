@@ -172,8 +172,12 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
         "",
         f"- Training data: {_dataset_line(cfg.data)} (split 'train', one frame in {cfg.stride}: "
         f"{len(runner.train_set)} samples).",
-        f"- Validation (lambda): the last {runner.n_val} scenes of `{cfg.data}`, one frame in "
-        f"{cfg.test_stride} ({len(runner.val_set)} samples), seed 0.",
+        (
+            f"- Validation (lambda): {_dataset_line(cfg.val_data)}; {runner.val_scenes} scenes, "
+            if cfg.val_data
+            else f"- Validation (lambda): the last {runner.n_val} scenes of `{cfg.data}`, "
+        )
+        + f"one frame in {cfg.test_stride} ({len(runner.val_set)} samples), seed 0.",
         (
             f"- Test data (the tables): {_dataset_line(cfg.test_data)}; {test['scenes']} scenes, "
             f"one frame in {cfg.test_stride} ({test['samples']} samples); scene seeds disjoint "

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from agents.compare import main, summarize
+from agents.compare import CompareConfig, _Runner, main, summarize
 from agents.report import cpu_model, targets
 from scenegym.viz.recording import empty_views, entity_rows
 
@@ -293,3 +294,49 @@ def test_lambda_grid_is_extended_while_its_largest_value_wins():
     runner = _fake_runner(lambda lam: 1.0, lambda lam: abs(lam - mid), extensions=3)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == grid and sel.lam == mid and "extended" not in sel.how
+
+
+def _reseeded_copy(src: Path, dst: Path, seed: int) -> Path:
+    """A copy of a dataset whose manifest says it was generated with ``seed`` (its scenes are
+    the same: enough for the harness's seed checks and split plumbing)."""
+    shutil.copytree(src, dst)
+    manifest = json.loads((dst / "manifest.json").read_text())
+    manifest["config"]["seed"] = seed
+    (dst / "manifest.json").write_text(json.dumps(manifest))
+    return dst
+
+
+def test_val_data_validates_on_its_own_scenes_and_trains_on_all_of_data(data_dir, tmp_path):
+    val = _reseeded_copy(data_dir, tmp_path / "val", 7000)
+    default = _Runner(CompareConfig(quick=True, data=str(data_dir), work=str(tmp_path / "a")))
+    runner = _Runner(
+        CompareConfig(quick=True, data=str(data_dir), val_data=str(val), work=str(tmp_path / "b"))
+    )
+    assert default.n_val == 1 and default.val_scenes == 1  # the last scene of --data
+    assert runner.n_val == 0 and runner.val_scenes == 2  # every scene of --val-data
+    assert len(runner.train_set) > len(default.train_set)  # --data trains on both its scenes
+    assert "_v0_" in runner.pretrain_config(0).out  # runs kept apart from the default split's
+    # an evaluation stored for another validation set is not reused
+    assert runner.split_data("val") != default.split_data("val")
+    assert runner.split_data("val")["config"]["seed"] == 7000
+    with pytest.raises(ValueError, match="--val-data .* shares 2 scene seeds with --data"):
+        _Runner(CompareConfig(quick=True, data=str(data_dir), val_data=str(data_dir)))
+    test = _reseeded_copy(data_dir, tmp_path / "test", 7000)
+    with pytest.raises(ValueError, match="--test-data .* with --val-data"):
+        _Runner(
+            CompareConfig(quick=True, data=str(data_dir), val_data=str(val), test_data=str(test))
+        )
+
+
+def test_compare_quick_with_val_data_says_where_it_validated(data_dir, tmp_path):
+    val = _reseeded_copy(data_dir, tmp_path / "val", 7000)
+    out = tmp_path / "docs"
+    args = ["--quick", "--seeds", "1", "--data", str(data_dir), "--val-data", str(val)]
+    args += ["--out", str(out), "--work", str(tmp_path / "work"), "--no-figures"]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["validation"]["data"] == str(val) and results["validation"]["scenes"] == 2
+    md = (out / "results.md").read_text()
+    assert f"- Validation (lambda): `{val}`:" in md and "seed=7000; 2 scenes" in md
+    evals = list((tmp_path / "work").glob("vanilla_*/eval_val.json"))
+    assert evals and json.loads(evals[0].read_text())["data"]["config"]["seed"] == 7000
