@@ -4,10 +4,11 @@
 # U-turns; 40 training scenes of seed 0, the last
 # 10 of them the validation split, and 60 test scenes of seed 1000: disjoint seeds), then run
 # `agents compare` (Table 1 and Table 2, 3 seeds, lambda selected on validation) writing
-# docs/results.md, docs/results.json and the pictures (docs/*.png).
+# docs/results.md, docs/results.json and the pictures (docs/*.png), then the README's outcome
+# paragraph from docs/results.json (`agents outcome`; only when OUT is docs).
 #
-# On 2 CPU cores: about 4 min of data, then about 60-100 min of comparison (its wall time is in
-# results.md);
+# On 2 CPU cores: about 5 min of data, then about 80 min of comparison (its wall time is in
+# results.md; from scratch on 2 cores of an AMD EPYC, 2026-12-18: 85.8 min in all);
 # re-running reuses complete datasets and runs (DATA=, WORK=, OUT= move them).
 #   bash scripts/results.sh [extra agents compare flags]
 set -euo pipefail
@@ -23,5 +24,8 @@ start=$(date +%s)
 data_done=$(date +%s)
 .venv/bin/agents compare --data "$DATA/mixed" --test-data "$DATA/mixed_test" --seeds 3 \
   --out "$OUT" --work "$WORK" "$@"
+if [ "$OUT" = docs ]; then
+  .venv/bin/agents outcome --results docs/results.json --readme README.md
+fi
 end=$(date +%s)
 echo "results.sh: data $(( (data_done - start) / 60 )) min, comparison $(( (end - data_done) / 60 )) min"
