@@ -10,12 +10,12 @@ prediction); every model of that seed starts from it and trains ``--steps`` more
 loss (the same initialisation for every loss: detection differences do not decide the
 comparison). lambda is chosen on the validation split (``--val-scenes`` scenes of ``--data``)
 with the seed-0 models of a small grid: the lowest validation BoxORFP Avg among the lambdas whose
-validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's (when that is the grid's largest,
-the grid is extended upward, ``--lambda-extensions``), on the true positives at 0.8 recall -
-or, where vanilla's recall on the validation split peaks below 0.8, at that peak rounded down to
-a multiple of 0.05 (every model of the grid shares the seed's frozen first stage, so all reach
-it; the tables say so); when none can be selected (a peak below 0.6), the default lambda is used
-and the tables say "default (not selected)". Table 2 reuses the ellipse lambda.
+validation l2 Avg is within ``--l2-tolerance`` (3%) of vanilla's (the grid is extended upward
+while its largest value stays within it, ``--lambda-extensions``), on the true positives at 0.8
+recall - or, where vanilla's recall on the validation split peaks below 0.8, at that peak rounded
+down to a multiple of 0.05 (every model of the grid shares the seed's frozen first stage, so all
+reach it; the tables say so); when none can be selected (a peak below 0.6), the default lambda is
+used and the tables say "default (not selected)". Table 2 reuses the ellipse lambda.
 
 Evaluation: the test set is ``--test-data`` (every ``--test-stride``-th frame of every scene; its
 scene seeds must not overlap the training data's). Beside the paper's protocol (true positives at
@@ -104,10 +104,12 @@ LAMBDA_GRID: dict[str, tuple[float, ...]] = {
     "ellipse": (0.5, 1.17, 3.0, 10.0),
     "point_dtr": (0.3, 1.0, 3.0),
 }
-#: When the grid's largest lambda is selected within the l2 tolerance, the selection is not
-#: bracketed: the grid is extended upward by this factor (``CompareConfig.lambda_extensions``
-#: times at most) until a larger lambda no longer lowers the validation BoxORFP Avg or leaves
-#: the tolerance.
+#: While the grid's largest lambda stays within the l2 tolerance, the constraint that decides the
+#: selection has not been reached: the grid is extended upward by this factor
+#: (``CompareConfig.lambda_extensions`` times at most) until its largest value leaves the
+#: tolerance (or misses the recall). Whether to look further is decided by validation l2, which
+#: ranks lambdas with intervals of about 0.5%, not by validation BoxORFP, whose intervals on 10
+#: scenes are about 20% (docs/trials/2026-12-18_rerun_other_cpu).
 LAMBDA_EXTEND_FACTOR = 3.0
 #: The paper's operating point: each model's true positives at the score reaching this recall.
 TARGET_RECALL = 0.8
@@ -166,8 +168,9 @@ class CompareConfig:
     l2_tolerance: float = 0.03
     """lambda selection: allowed relative l2 Avg increase over vanilla on the validation split."""
     lambda_extensions: int = 5
-    """lambda selection: when the grid's largest lambda is selected, try up to this many larger
-    ones (each 3x the last), so that the selection is bracketed; 0 keeps the grid as it is."""
+    """lambda selection: while the grid's largest lambda is within the l2 tolerance, try up to
+    this many larger ones (each 3x the last), so that the tolerance brackets the selection; 0
+    keeps the grid as it is."""
     stride: int = 2
     """Every this many frames of a training scene is a sample."""
     val_scenes: int = 10
@@ -569,14 +572,13 @@ def select_lambda(
         return (math.inf if box is None else box, r["l2_avg"])
 
     extended: list[float] = []
+    cap = 0 if runner.cfg.quick else runner.cfg.lambda_extensions
     while True:
         ok = [r for r in reached if r["l2_avg"] <= allowed]
-        top = max(float(r["lam"]) for r in trials)
-        if (
-            not ok
-            or float(min(ok, key=score)["lam"]) != top
-            or len(extended) >= (0 if runner.cfg.quick else runner.cfg.lambda_extensions)
-        ):
+        largest = max(trials, key=lambda r: float(r["lam"]))
+        top = float(largest["lam"])
+        l2_top = largest.get("l2_avg")
+        if l2_top is None or l2_top > allowed or len(extended) >= cap:
             break
         lam = float(f"{top * LAMBDA_EXTEND_FACTOR:.3g}")
         extended.append(lam)
@@ -597,10 +599,12 @@ def select_lambda(
             f" at {recall:.0%} recall (vanilla's peak on validation is below {TARGET_RECALL:.0%})"
         )
     if extended:
-        capped = float(best["lam"]) == max(float(r["lam"]) for r in trials)
-        how += (
-            f" (the grid's largest was chosen: extended to {', '.join(f'{v:g}' for v in extended)}"
-            + ("; still the largest, at the --lambda-extensions cap)" if capped else ")")
+        largest = max(trials, key=lambda r: float(r["lam"]))
+        inside = largest.get("l2_avg") is not None and largest["l2_avg"] <= allowed
+        how += f" (the grid extended to {', '.join(f'{v:g}' for v in extended)}" + (
+            "; the largest still within the l2 tolerance, at the --lambda-extensions cap)"
+            if inside
+            else ", until the largest left the l2 tolerance)"
         )
     return Selection(float(best["lam"]), how, trials)
 

@@ -265,33 +265,46 @@ def _fake_runner(l2_of, box_of, extensions: int):
     return Runner()
 
 
-def test_lambda_grid_is_extended_while_its_largest_value_wins():
-    """The grid's largest lambda selected: larger ones (x3) are tried until one no longer lowers
-    BoxORFP within the l2 tolerance, at most ``lambda_extensions`` of them; an interior choice
-    or a largest value out of the tolerance tries nothing more."""
+def test_lambda_grid_is_extended_while_its_largest_value_is_within_the_l2_tolerance():
+    """While the largest lambda tried keeps validation l2 within the tolerance, a larger one (x3)
+    is tried, at most ``lambda_extensions`` of them; the selection is then the lowest BoxORFP
+    within the tolerance, wherever it lies. A grid whose largest value is out of the tolerance
+    tries nothing more."""
     from agents.compare import LAMBDA_GRID, select_lambda
 
     grid = list(LAMBDA_GRID["ellipse"])
     top = max(grid)
-    # BoxORFP falls up to 3x the grid's top, then rises: one extension wins, the second stops.
-    runner = _fake_runner(lambda lam: 1.0, lambda lam: abs(lam - 3 * top), extensions=5)
+    # l2 leaves the tolerance above 9x the grid's top; BoxORFP is lowest at 3x.
+    runner = _fake_runner(
+        lambda lam: 1.0 + (lam > 9 * top), lambda lam: abs(lam - 3 * top), extensions=5
+    )
     sel = select_lambda(runner, "ellipse", "1", 1.0)
-    assert runner.calls == [*grid, 3 * top, 9 * top]
+    assert runner.calls == [*grid, 3 * top, 9 * top, 27 * top]
     assert sel.lam == 3 * top
-    assert sel.how.endswith(f"extended to {3 * top:g}, {9 * top:g})")
-    assert len(sel.trials) == len(grid) + 2
-    # Monotone gains: capped at lambda_extensions.
+    assert sel.how.endswith(
+        f"extended to {3 * top:g}, {9 * top:g}, {27 * top:g}, until the largest left the l2 "
+        "tolerance)"
+    )
+    assert len(sel.trials) == len(grid) + 3
+    # A noisy interior minimum does not stop the search: the gain beyond the grid is found.
+    mid = sorted(grid)[1]
+    box = {mid: 0.5, 3 * top: 0.1}
+    runner = _fake_runner(lambda lam: 1.0 + (lam > 3 * top), lambda lam: box.get(lam, 0.6), 5)
+    sel = select_lambda(runner, "ellipse", "1", 1.0)
+    assert runner.calls == [*grid, 3 * top, 9 * top] and sel.lam == 3 * top
+    # l2 never leaves the tolerance: capped at lambda_extensions.
     runner = _fake_runner(lambda lam: 1.0, lambda lam: 1.0 / (1 + lam), extensions=1)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == [*grid, 3 * top] and sel.lam == 3 * top
-    assert sel.how.endswith("still the largest, at the --lambda-extensions cap)")
-    # The extension breaks the l2 tolerance: the grid's top stays selected.
+    assert sel.how.endswith(
+        "the largest still within the l2 tolerance, at the --lambda-extensions cap)"
+    )
+    # The first extension breaks the l2 tolerance: the grid's top stays selected.
     runner = _fake_runner(lambda lam: 1.0 + (lam > top), lambda lam: 1.0 / (1 + lam), extensions=3)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == [*grid, 3 * top] and sel.lam == top
-    # An interior choice: no extension.
-    mid = sorted(grid)[1]
-    runner = _fake_runner(lambda lam: 1.0, lambda lam: abs(lam - mid), extensions=3)
+    # The grid's largest value is out of the tolerance: no extension.
+    runner = _fake_runner(lambda lam: 1.0 + (lam >= top), lambda lam: abs(lam - mid), extensions=3)
     sel = select_lambda(runner, "ellipse", "1", 1.0)
     assert runner.calls == grid and sel.lam == mid and "extended" not in sel.how
 
