@@ -7,8 +7,9 @@
 # docs/results.md, docs/results.json and the pictures (docs/*.png), then the README's outcome
 # paragraph from docs/results.json (`agents outcome`; only when OUT is docs).
 #
-# On 2 CPU cores: about 5 min of data, then about 80 min of comparison (its wall time is in
-# results.md; from scratch on 2 cores of an AMD EPYC, 2026-12-18: 85.8 min in all);
+# On 2 CPU cores: about 5 min of data, then about 85 min of comparison (its wall time is in
+# results.md; from scratch on 2 cores of an AMD EPYC, 2026-12-18: 85.8 min in all, before the
+# lambda grid's l2-bracketed extension added a few runs);
 # re-running reuses complete datasets and runs (DATA=, WORK=, OUT= move them).
 #   bash scripts/results.sh [extra agents compare flags]
 set -euo pipefail
