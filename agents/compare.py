@@ -328,6 +328,7 @@ class _Runner:
         self._cache_key: str | None = None
         self._store: FirstStageStore | None = None
         self._store_key: tuple[str, str] | None = None
+        self._split_data = {split: self.split_data(split) for split in ("val", "test")}
         self.train_seconds: dict[str, float] = {}  # per run, as measured when it was trained
         self.eval_seconds: dict[str, float] = {}
 
@@ -467,7 +468,7 @@ class _Runner:
         at = "" if target_recall == TARGET_RECALL else f"_r{round(100 * target_recall)}"
         result_path = out / f"eval_{split}{at}.json"
         records_path = out / f"records_{split}{at}.npz"
-        data = self.split_data(split)
+        data = self._split_data[split]
         if result_path.exists() and records_path.exists():
             result = json.loads(result_path.read_text())
         else:
@@ -577,8 +578,8 @@ def select_lambda(
         ok = [r for r in reached if r["l2_avg"] <= allowed]
         largest = max(trials, key=lambda r: float(r["lam"]))
         top = float(largest["lam"])
-        l2_top = largest.get("l2_avg")
-        if l2_top is None or l2_top > allowed or len(extended) >= cap:
+        inside = largest.get("l2_avg") is not None and largest["l2_avg"] <= allowed
+        if not inside or len(extended) >= cap:
             break
         lam = float(f"{top * LAMBDA_EXTEND_FACTOR:.3g}")
         extended.append(lam)
@@ -599,8 +600,6 @@ def select_lambda(
             f" at {recall:.0%} recall (vanilla's peak on validation is below {TARGET_RECALL:.0%})"
         )
     if extended:
-        largest = max(trials, key=lambda r: float(r["lam"]))
-        inside = largest.get("l2_avg") is not None and largest["l2_avg"] <= allowed
         how += f" (the grid extended to {', '.join(f'{v:g}' for v in extended)}" + (
             "; the largest still within the l2 tolerance, at the --lambda-extensions cap)"
             if inside

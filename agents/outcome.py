@@ -14,12 +14,12 @@ import dataclasses
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from scenegym import cli_support
+from scenegym.dataset.manifest import write_atomic
 
 __all__ = [
     "OUTCOME_BEGIN",
@@ -192,15 +192,7 @@ def update_readme(path: str | os.PathLike[str], paragraph: str) -> bool:
         return False
     start = text.find(OUTCOME_BEGIN) + len(OUTCOME_BEGIN)
     end = text.find(OUTCOME_END)
-    new = text[:start] + "\n" + paragraph.strip() + "\n" + text[end:]
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(new)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(p, (text[:start] + "\n" + paragraph.strip() + "\n" + text[end:]).encode())
     return True
 
 
