@@ -72,8 +72,9 @@ GROUND = -1
 #: ``RayHits.prim`` value of a ray without a hit within range.
 NO_HIT = -2
 
-# Ground samples skipped at a time by the fast caster (half a tile of GroundRaster.tile_max).
-_SKIP = TILE // 2
+# Ground samples skipped at most at a time by the fast caster: the samples within a tile's width
+# of one (GroundRaster.tile_max bounds their cells' heights).
+_SKIP = TILE
 
 #: A ground step at least this high [m] is a face (a curb's) where a ray enters it from the
 #: side; lower steps (the stairs of a cambered road on its cells) count as the top.
@@ -806,8 +807,9 @@ def _ground_bin(
 
     Beams are marched from the steepest up: a shallower beam's ray lies above a steeper one's,
     so its first hit is no nearer and its march starts at the steeper beam's hit sample.
-    Samples are skipped ``_SKIP`` at a time where the ray stays above ``tile_max`` (the highest
-    ground near them), which changes no hit: the same samples as the reference decide.
+    Where a sample's ray height is above its tile's ``tile_max`` (the highest ground within a
+    tile's width of it), the following samples whose ray height stays above it, up to
+    ``_SKIP``, are skipped, which changes no hit: the same samples as the reference decide.
     """
     n_b = sin_el.shape[0]
     n_y, n_x = heights.shape
@@ -841,16 +843,24 @@ def _ground_bin(
                 if s_prev > max_range:
                     break
                 sk = k * cell
-                # Skip the next _SKIP samples where the ray stays above the highest ground
-                # within a tile of this sample (they lie within half a tile of it): exact.
+                # Skip the samples, up to _SKIP of them, where the ray stays above the highest
+                # ground within a tile of this sample (they lie within a tile of it): exact.
                 ti = math.floor((ox + sk * cphi - gx0) * inv_tile)
                 tj = math.floor((oy + sk * sphi - gy0) * inv_tile)
                 if ti >= 0 and ti < t_x and tj >= 0 and tj < t_y:
-                    # The ray's lowest point over the skipped samples: their far end when it
-                    # descends, this sample when it rises.
-                    z_low = oz - (sk + _SKIP * cell) * down if down > 0 else oz - sk * down
-                    if z_low > STEP * np.float64(tile_max[tj, ti]):
-                        k += _SKIP
+                    z_tile = STEP * np.float64(tile_max[tj, ti])
+                    if oz - sk * down > z_tile:
+                        if down > 0:
+                            # Descending: up to the last sample above z_tile (the samples'
+                            # heights, computed as below, never rise with k).
+                            j = k + _SKIP - 1
+                            if oz - (j * cell) * down <= z_tile:
+                                j = min(int((oz - z_tile) / (down * cell)), j)
+                                while j > k and oz - (j * cell) * down <= z_tile:
+                                    j -= 1
+                            k = j + 1
+                        else:
+                            k += _SKIP  # a level or rising ray only climbs above z_tile
                         continue
                 # Outside the raster: the nearest edge cell (GroundRaster.lookup).
                 fi = min(max(math.floor((ox + sk * cphi - gx0) / cell), 0), n_x - 1)
