@@ -34,9 +34,9 @@ from scenegym.maps.generate import RoadMap
 from scenegym.progress import progress as progress_bar
 from scenegym.scenario import load_scenario
 from scenegym.traffic.lane_table import LaneTable
-from scenegym.traffic.simulation import TrafficSimulation
+from scenegym.traffic.simulation import CollisionError, OffroadError, TrafficSimulation
 from scenegym.traffic.vehicles import PullOutVehicle
-from scenegym.world import DT, build_scene_map, generate_scene
+from scenegym.world import DT, MAX_ATTEMPTS, build_scene_map, generate_scene
 
 #: [m] largest box difference allowed between our traffic and its plain-lane copy after a run.
 PLAIN_TOLERANCE = 1e-9
@@ -82,36 +82,48 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
     sc = load_scenario(name)
     build_ms, ours_tps, bare_tps, plain_tps, scene_s, n_vehicles = [], [], [], [], [], []
     max_diff: list[float] = []
+    attempts: list[int] = []
     for seed in range(seeds):
         t0 = time.perf_counter()
         road_map = build_scene_map(sc, seed, duration)
         build_ms.append((time.perf_counter() - t0) * 1e3)
         plain_map = plain_lanes(road_map)
 
-        def new_sim(m: RoadMap, seed: int) -> TrafficSimulation:
-            sim = TrafficSimulation(m, sc.traffic, seed=seed * 1000, dt=DT, n_frames=ticks + 1)
+        def new_sim(m: RoadMap, sim_seed: int) -> TrafficSimulation:
+            sim = TrafficSimulation(m, sc.traffic, seed=sim_seed, dt=DT, n_frames=ticks + 1)
             sim.populate()
             sim.frame = 0
             sim._log()
             return sim
 
-        sim = new_sim(road_map, seed)
-        plain = new_sim(plain_map, seed)
-        plain.road._table = LaneTable(type(plain_map.network)())  # holds no lane
-        bare = bare_highway_env_road(sim, plain_map)  # same vehicles, same starting state
+        # The traffic draw generate_scene would keep: the first attempt (seed * 1000 + attempt)
+        # whose timed ticks run without a collision or an off-road box.
+        for attempt in range(MAX_ATTEMPTS):
+            sim = new_sim(road_map, seed * 1000 + attempt)
+            plain = new_sim(plain_map, seed * 1000 + attempt)
+            plain.road._table = LaneTable(type(plain_map.network)())  # holds no lane
+            bare = bare_highway_env_road(sim, plain_map)  # same vehicles, same starting state
+            t0 = time.perf_counter()
+            for _ in range(ticks):
+                bare.act()
+                bare.step(DT)
+            bare_s = time.perf_counter() - t0
+            # Tick by tick in turn, so that a change of the machine's speed hits both alike.
+            spent = [0.0, 0.0]
+            try:
+                for _ in range(ticks):
+                    for k, s in enumerate((plain, sim)):
+                        t0 = time.perf_counter()
+                        s.tick()
+                        spent[k] += time.perf_counter() - t0
+            except (CollisionError, OffroadError):
+                continue
+            break
+        else:
+            raise RuntimeError(f"{name} seed {seed}: no attempt ran {ticks} ticks cleanly")
         n_vehicles.append(len(bare.vehicles))
-        t0 = time.perf_counter()
-        for _ in range(ticks):
-            bare.act()
-            bare.step(DT)
-        bare_tps.append(ticks / (time.perf_counter() - t0))
-        # Tick by tick in turn, so that a change of the machine's speed hits both alike.
-        spent = [0.0, 0.0]
-        for _ in range(ticks):
-            for k, s in enumerate((plain, sim)):
-                t0 = time.perf_counter()
-                s.tick()
-                spent[k] += time.perf_counter() - t0
+        attempts.append(attempt)
+        bare_tps.append(ticks / bare_s)
         plain_tps.append(ticks / spent[0])
         ours_tps.append(ticks / spent[1])
         # The same traffic either way (to rounding: no decision came out otherwise).
@@ -146,13 +158,14 @@ def bench_scenario(name: str, seeds: int, ticks: int, duration: float) -> dict:
         "plain_max_diff_m": max(max_diff),
         "traffic_s_per_scene": (duration / DT) / ours,
         "scene_s": statistics.median(scene_s),
+        "attempts": attempts,
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--scenarios", default="urban,highway,roundabout,intersection,parking_merge"
+        "--scenarios", default="urban,highway,roundabout,intersection,parking_merge,city"
     )
     parser.add_argument("--seeds", type=int, default=2, help="maps per scenario")
     parser.add_argument("--ticks", type=int, default=60, help="ticks timed per traffic run")
