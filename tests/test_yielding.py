@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import shapely
 
 from scenegym.maps import build_map
 from scenegym.scenario import load_scenario
@@ -29,7 +30,14 @@ def _router(name: str, seed: int = 0, **turns: float) -> tuple[Router, object]:
 
 
 def _entries(road_map) -> list:
-    return [k for k, info in road_map.lanes.items() if info.movement == "entry"]
+    """The entry lanes that lead onto a ring (a two-lane roundabout's inner entry is a straight
+    across the outer lane, then the arc onto the inner ring)."""
+    lanes = road_map.lanes
+    return [
+        k
+        for k, info in lanes.items()
+        if info.movement == "entry" and lanes[info.successors[0]].movement == "ring"
+    ]
 
 
 def _own_exit(road_map, entry) -> object:
@@ -168,3 +176,109 @@ def test_followers_on_a_tight_turn_keep_their_gap_gently() -> None:
         assert front.yield_acc is None
         checked += 1
     assert checked
+
+
+def _two_lane_roundabout():
+    """A map with one two-lane roundabout: its ring lanes by radius and its entry splits."""
+    sc = load_scenario("roundabout")
+    config = dataclasses.replace(sc.map, blocks=("roundabout2",), block_count=(0, 0))
+    road_map = build_map(config, 0)
+    lanes = road_map.lanes
+    radii = sorted({round(i.lane.radius, 6) for i in lanes.values() if i.movement == "ring"})
+    splits = [
+        k
+        for k, info in lanes.items()
+        if len(info.successors) == 2 and all(lanes[s].movement == "entry" for s in info.successors)
+    ]
+    return sc, road_map, radii, splits
+
+
+def test_two_lane_roundabout_has_an_inner_ring_reached_across_the_outer_lane() -> None:
+    sc, road_map, radii, splits = _two_lane_roundabout()
+    lanes = road_map.lanes
+    assert len(radii) == 2, "an outer and an inner ring"
+    inner_r, outer_r = radii
+    assert 4.0 < outer_r - inner_r < 5.0  # a ring lane width apart
+    assert len(splits) >= 3, "every arm's approach parts into the two entries"
+    for k in splits:
+        outer, inner = lanes[k].successors
+        assert lanes[lanes[outer].successors[0]].lane.radius == pytest.approx(outer_r)
+        arc = lanes[inner].successors[0]
+        assert lanes[arc].movement == "entry"
+        assert lanes[lanes[arc].successors[0]].lane.radius == pytest.approx(inner_r)
+        assert outer in road_map.main_lanes or inner not in road_map.main_lanes
+    # Inner exits give way to the outer ring (priority 2 < 3) and join the arms' ways out.
+    inner_exits = [
+        s
+        for k, i in lanes.items()
+        if i.movement == "ring" and i.lane.radius == pytest.approx(inner_r)
+        for s in i.successors
+        if lanes[s].movement == "exit"
+    ]
+    assert len(inner_exits) == len(splits)
+    for x in inner_exits:
+        assert lanes[x].priority == 2 < 3
+        (straight,) = lanes[x].successors
+        (way_out,) = lanes[straight].successors
+        assert lanes[way_out].movement == "road"
+    # Every ring lane lies on the drivable surface, with room for a car's width.
+    drivable = road_map.layers.drivable
+    for info in lanes.values():
+        if info.movement == "ring":
+            ln = info.lane
+            for s_ in np.linspace(0.0, ln.length, 7):
+                for lat in (-1.0, 1.0):
+                    x, y = ln.position(float(s_), lat)
+                    assert shapely.contains_xy(drivable, x, y)
+
+
+def test_two_lane_roundabout_takes_later_exits_from_the_inner_lane() -> None:
+    sc, road_map, radii, splits = _two_lane_roundabout()
+    lanes = road_map.lanes
+    router = Router(road_map, sc.traffic, np.random.default_rng(0), 0.1)
+    for k in splits:
+        outer, inner = lanes[k].successors
+        ring_o = lanes[outer].successors[0]
+        ring_i = lanes[lanes[inner].successors[0]].successors[0]
+        exits_o, exits_i = router._ring_exits(ring_o), router._ring_exits(ring_i)
+        assert len(exits_o) == len(exits_i) >= 3
+        taken = set()
+        for _ in range(60):
+            v = SimpleNamespace(is_ego=False, movement=None, ring_exit=None, LENGTH=4.5)
+            assert router._pick(v, k, [outer, inner], commit=False) is None  # not drawn yet
+            way = router.choose_next(v, k)  # type: ignore[arg-type]
+            n = (exits_o if way == outer else exits_i).index(v.ring_exit)
+            assert (way == inner) == (n >= 2)  # the third exit and beyond from the inner lane
+            taken.add(way)
+            # The plan stands through the entry and onto the ring.
+            assert router._pick(v, k, [outer, inner], commit=False) == way
+            plan = v.ring_exit
+            lane = way
+            while lanes[lane].movement == "entry":
+                lane = router.choose_next(v, lane)  # type: ignore[arg-type]
+            assert v.ring_exit == plan and lanes[lane].movement == "ring"
+        assert taken == {outer, inner}
+        ego = SimpleNamespace(is_ego=True, movement=None, ring_exit=None, LENGTH=4.5)
+        assert router.choose_next(ego, k) == outer  # type: ignore[arg-type]
+
+
+def test_two_lane_roundabout_traffic_uses_the_inner_lane() -> None:
+    """Simulated traffic on the roundabout scenario: vehicles drive the inner ring and leave it
+    by its exits, without a collision or an off-road box (the simulation checks every tick)."""
+    sc = load_scenario("roundabout")
+    road_map = build_scene_map(sc, 1, 20.0)
+    lanes = road_map.lanes
+    radius = {k: round(i.lane.radius, 3) for k, i in lanes.items() if i.movement == "ring"}
+    inner_r = min(radius.values())
+    inner_exit = {k for k, i in lanes.items() if i.movement == "exit" and i.priority == 2}
+    sim = TrafficSimulation(road_map, sc.traffic, seed=1000, dt=0.1, n_frames=200)
+    on_inner, leaving = set(), set()
+    sim.populate()
+    for _ in range(199):
+        sim.tick()
+        for v in sim.road.vehicles:
+            if radius.get(v.lane_index) == inner_r:
+                on_inner.add(v.actor_id)
+            if v.lane_index in inner_exit:
+                leaving.add(v.actor_id)
+    assert len(on_inner) >= 2 and leaving

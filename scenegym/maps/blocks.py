@@ -206,15 +206,85 @@ def _lane_count_segment(b: MapBuilder, s: Socket, n_new: int, length: float) -> 
 def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
     """A single-lane roundabout (counter-clockwise ring, right-hand traffic) with the incoming
     arm, the way on and one or two side arms, the arm angles drawn per map."""
+    return _roundabout(b, s, p, two_lane=False)
+
+
+def roundabout2(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
+    """A two-lane roundabout: :func:`roundabout` with an inner ring lane beside the outer one,
+    turbo-style (no lane changes on the ring). From each arm's approach lane a second entry
+    crosses the outer lane onto the inner one (taken for the third exit and beyond: left turns
+    and U-turns), and from the inner lane an exit crosses the outer lane to each arm's way out,
+    giving way to the outer lane's traffic."""
+    return _roundabout(b, s, p, two_lane=True)
+
+
+def _ring_segments(
+    b: MapBuilder,
+    center: np.ndarray,
+    radius: float,
+    width: float,
+    speed: float,
+    ring_pts: list[tuple[float, str, int, str]],
+    alphas: list[float],
+    delta: float,
+    out_rel: float,
+    main: bool,
+) -> dict[str, LaneIndex]:
+    """The ring lanes (radius ``radius``) between consecutive points of ``ring_pts`` (angle,
+    node, arm, "exit"/"entry"; sorted in driving order), linked into a ring; ``main``: those
+    of the ego's chain (from the incoming arm's entry to the way on's exit) are main lanes."""
+    ring_lanes: dict[str, LaneIndex] = {}
+    m = len(ring_pts)
+    for i in range(m):
+        a1, n1, _, _ = ring_pts[i]
+        a2, n2, _, _ = ring_pts[(i + 1) % m]
+        span = (a2 - a1) % (2 * math.pi)
+        lane = CircularLane(
+            center, radius, a1, a1 + span, clockwise=True, width=width, speed_limit=speed
+        )
+        start_rel = (a1 - alphas[0]) % (2 * math.pi)
+        on_main = main and start_rel >= delta - 1e-6 and start_rel + span <= out_rel - delta + 1e-6
+        ring_lanes[n1] = b.add_lane(
+            n1, n2, lane, movement="ring", junction=True, priority=3, main=on_main
+        )
+    for i in range(m):
+        n1 = ring_pts[i][1]
+        n2 = ring_pts[(i + 1) % m][1]
+        b.link(ring_lanes[n1], ring_lanes[n2])
+    return ring_lanes
+
+
+def _ring_points(
+    b: MapBuilder, arm_ids: list[int], alphas: list[float], delta: float
+) -> list[tuple[float, str, int, str]]:
+    """Exit and entry points (angle, node, arm, kind) of the arms on a ring, in driving order
+    from the incoming arm's exit."""
+    pts: list[tuple[float, str, int, str]] = []
+    for k, a in zip(arm_ids, alphas):
+        pts.append((a - delta, b.node("rx"), k, "exit"))
+        pts.append((a + delta, b.node("re"), k, "entry"))
+    a0 = pts[0][0]
+    pts.sort(key=lambda t: (t[0] - a0) % (2 * math.pi))
+    return pts
+
+
+def _roundabout(b: MapBuilder, s: Socket, p: BlockParams, two_lane: bool) -> Socket:
     sec = b.section
     w = sec.lane_width
     s = _lane_count_segment(b, s, 1, 70.0)
-    radius = float(b.rng.uniform(14.0, 20.0))
-    r_e = float(b.rng.uniform(9.0, 12.0))
+    # (Two lanes: the outer lane's centre line; each ring lane as wide as the single lane, so
+    # that a bus's swept path stays on it.)
+    radius = float(b.rng.uniform(20.0, 26.0) if two_lane else b.rng.uniform(14.0, 20.0))
     w_ring = w + 1.0
+    r_e = float(b.rng.uniform(9.0, 12.0))
     o = sec.median / 2 + w / 2
     t_e = math.sqrt((radius + r_e) ** 2 - (o + r_e) ** 2)
     delta = math.atan2(o + r_e, t_e)
+    # The inner lane's entries and exits: arcs of the same radius tangent to its centre line,
+    # reached from the arm's lane end by a straight across the outer lane.
+    r_in = radius - w_ring
+    t_i = math.sqrt((r_in + r_e) ** 2 - (o + r_e) ** 2) if two_lane else t_e
+    delta_i = math.atan2(o + r_e, t_i) if two_lane else delta
     center = s.pos + t_e * _u(s.heading)
     speed = min(sec.speed_limit, 9.0)
     # Arms at outward angles; arm 0 is the incoming one, arm 2 the way on. The side arms are
@@ -230,36 +300,23 @@ def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
         rel = [base[k] + scale * spread[k] * jitter[k] for k in range(4)]
         angles = sorted(rel[k] % (2 * math.pi) for k in range(4) if keep[k])
         gaps = np.diff(angles + [angles[0] + 2 * math.pi])
-        if gaps.min() >= 2 * delta + math.radians(20.0):
+        if gaps.min() >= 2 * delta_i + math.radians(20.0):
             break
     alphas = [s.heading + rel[k] for k in range(4) if keep[k]]
     arm_ids = [k for k in range(4) if keep[k]]
-    ring_pts: list[tuple[float, str, int, str]] = []  # (angle, node, arm, "exit"/"entry")
     out_rel = (alphas[arm_ids.index(2)] - alphas[0]) % (2 * math.pi)
-    for k, a in zip(arm_ids, alphas):
-        ring_pts.append((a - delta, b.node("rx"), k, "exit"))
-        ring_pts.append((a + delta, b.node("re"), k, "entry"))
-    a0 = ring_pts[0][0]
-    ring_pts.sort(key=lambda t: (t[0] - a0) % (2 * math.pi))
-    ring_lanes: dict[str, LaneIndex] = {}
-    m = len(ring_pts)
-    for i in range(m):
-        a1, n1, k1, kind1 = ring_pts[i]
-        a2, n2, _, _ = ring_pts[(i + 1) % m]
-        span = (a2 - a1) % (2 * math.pi)
-        lane = CircularLane(
-            center, radius, a1, a1 + span, clockwise=True, width=w_ring, speed_limit=speed
+    ring_pts = _ring_points(b, arm_ids, alphas, delta)
+    ring_lanes = _ring_segments(
+        b, center, radius, w_ring, speed, ring_pts, alphas, delta, out_rel, main=True
+    )
+    inner_pts = _ring_points(b, arm_ids, alphas, delta_i) if two_lane else []
+    inner_lanes = (
+        _ring_segments(
+            b, center, r_in, w_ring, speed, inner_pts, alphas, delta_i, out_rel, main=False
         )
-        # The ego's main chain runs from the incoming arm's entry to the opposite arm's exit.
-        start_rel = (a1 - alphas[0]) % (2 * math.pi)
-        on_main = start_rel >= delta - 1e-6 and start_rel + span <= out_rel - delta + 1e-6
-        ring_lanes[n1] = b.add_lane(
-            n1, n2, lane, movement="ring", junction=True, priority=3, main=on_main
-        )
-    for i in range(m):
-        n1 = ring_pts[i][1]
-        n2 = ring_pts[(i + 1) % m][1]
-        b.link(ring_lanes[n1], ring_lanes[n2])
+        if two_lane
+        else {}
+    )
     # Arms.
     out_socket: Socket | None = None
     arm_sockets: list[tuple[int, Socket]] = []
@@ -305,21 +362,37 @@ def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
         for idx in ring_lanes.values():
             if idx[1] == exit_node:
                 b.link(idx, x_idx)
+        ways_in, ways_out = [e_idx], [x_idx]
+        if two_lane:
+            ways_in_inner, x_inner = _inner_arm(
+                b, center, a, t_e, t_i, o, r_e, w, speed, in_node, out_node, inner_pts, k
+            )
+            b.link(ways_in_inner[-1], inner_lanes[ways_in_inner[-1][1]])
+            for idx in inner_lanes.values():
+                if idx[1] == x_inner[0][0]:
+                    b.link(idx, x_inner[0])
+            ways_in.append(ways_in_inner[0])
+            ways_out.append(x_inner[-1])
         if k == 0:
             for pre in s.fwd_in.get(0, []):
-                b.link(pre, e_idx)
+                for way in ways_in:
+                    b.link(pre, way)
             for succ in s.bwd_out.get(0, []):
-                b.link(x_idx, succ)
+                for way in ways_out:
+                    b.link(way, succ)
         else:
             assert seg is not None and dep_lanes is not None
-            b.link(x_idx, dep_lanes[0])
-            b.link(app_lanes[0], e_idx)
+            for way in ways_out:
+                b.link(way, dep_lanes[0])
+            for way in ways_in:
+                b.link(app_lanes[0], way)
             if k == 2:
                 out_socket = seg
         for lane in (entry, ext):
             b.junction_surfaces.append(b.lane_ring(lane, SHOULDER + APRON))
     ring_outer = shapely.Point(*center).buffer(radius + w_ring / 2 + SHOULDER, quad_segs=16)
-    ring_inner = shapely.Point(*center).buffer(radius - w_ring / 2 - 1.0, quad_segs=16)
+    r_island = (r_in if two_lane else radius) - w_ring / 2 - 1.0
+    ring_inner = shapely.Point(*center).buffer(r_island, quad_segs=16)
     b.junction_polygons.append(ring_outer.difference(ring_inner))
     for k, seg in arm_sockets:
         if k != 2:
@@ -327,6 +400,59 @@ def roundabout(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
     assert out_socket is not None
     out_socket.main_length = s.main_length + 2 * t_e + out_socket.main_length
     return out_socket
+
+
+def _inner_arm(
+    b: MapBuilder,
+    center: np.ndarray,
+    a: float,
+    t_e: float,
+    t_i: float,
+    o: float,
+    r_e: float,
+    w: float,
+    speed: float,
+    in_node: str,
+    out_node: str,
+    inner_pts: list[tuple[float, str, int, str]],
+    k: int,
+) -> tuple[list[LaneIndex], list[LaneIndex]]:
+    """The inner lane's way in and way out at arm ``k`` (outward angle ``a``): a straight from
+    the arm's lane end (at ``t_e`` along the arm) across the outer lane to ``t_i``, then an arc
+    of radius ``r_e`` onto the inner ring (priority 0, as the outer entry); and the mirror
+    image out (priority 2: it gives way to the outer ring's 3). Returns their lanes in driving
+    order."""
+    ua, na = _u(a), _u(a + math.pi / 2)
+    entry_node = next(t[1] for t in inner_pts if t[2] == k and t[3] == "entry")
+    exit_node = next(t[1] for t in inner_pts if t[2] == k and t[3] == "exit")
+    mid_in, mid_out = b.node("rq"), b.node("rp")
+    p_in, q_in = center + t_e * ua + o * na, center + t_i * ua + o * na
+    straight_in = StraightLane(p_in, q_in, width=w, speed_limit=speed)
+    e_c = center + t_i * ua + (o + r_e) * na
+    ph_start = a - math.pi / 2
+    ph_end_raw = math.atan2(*(center - e_c)[::-1])
+    d = (ph_start - ph_end_raw) % (2 * math.pi)
+    arc_in = CircularLane(
+        e_c, r_e, ph_start, ph_start - d, clockwise=False, width=w, speed_limit=speed
+    )
+    s_idx = b.add_lane(in_node, mid_in, straight_in, movement="entry", junction=True, priority=0)
+    a_idx = b.add_lane(mid_in, entry_node, arc_in, movement="entry", junction=True, priority=0)
+    b.link(s_idx, a_idx)
+    x_c = center + t_i * ua - (o + r_e) * na
+    ph2_end = a + math.pi / 2
+    ph2_start_raw = math.atan2(*(center - x_c)[::-1])
+    d2 = (ph2_start_raw - ph2_end) % (2 * math.pi)
+    arc_out = CircularLane(
+        x_c, r_e, ph2_end + d2, ph2_end, clockwise=False, width=w, speed_limit=speed
+    )
+    q_out, p_out = center + t_i * ua - o * na, center + t_e * ua - o * na
+    straight_out = StraightLane(q_out, p_out, width=w, speed_limit=speed)
+    x_idx = b.add_lane(exit_node, mid_out, arc_out, movement="exit", junction=True, priority=2)
+    y_idx = b.add_lane(mid_out, out_node, straight_out, movement="exit", junction=True, priority=2)
+    b.link(x_idx, y_idx)
+    for lane in (straight_in, arc_in, arc_out, straight_out):
+        b.junction_surfaces.append(b.lane_ring(lane, SHOULDER + APRON))
+    return [s_idx, a_idx], [x_idx, y_idx]
 
 
 def on_ramp(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
@@ -454,6 +580,7 @@ BLOCKS: dict[str, Block] = {
     "intersection": intersection,
     "t_junction": t_junction,
     "roundabout": roundabout,
+    "roundabout2": roundabout2,
     "on_ramp": on_ramp,
     "u_turn": u_turn,
 }
@@ -464,4 +591,6 @@ TERMINAL_BLOCKS: frozenset[str] = frozenset({"u_turn"})
 BLOCK_NAMES: tuple[str, ...] = tuple(BLOCKS)
 
 #: Blocks with a junction (drawn sequences keep two of the same kind apart where they can).
-JUNCTION_BLOCKS: frozenset[str] = frozenset({"intersection", "t_junction", "roundabout"})
+JUNCTION_BLOCKS: frozenset[str] = frozenset(
+    {"intersection", "t_junction", "roundabout", "roundabout2"}
+)

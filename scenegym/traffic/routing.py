@@ -91,6 +91,10 @@ def sdv_next(road_map: RoadMap, succ: list[LaneIndex]) -> LaneIndex:
     lanes first on a tie), never a U-turn where there is another way."""
     lanes = road_map.lanes
     ahead = [k for k in succ if lanes[k].movement != "uturn"] or succ
+    entries = [k for k in ahead if lanes[k].movement == "entry"]
+    if len(entries) > 1:
+        # A two-lane roundabout's entries (the outer one first): the SDV keeps to the outer lane.
+        ahead = [k for k in ahead if k not in entries[1:]]
     dist = road_map.exit_distance
     return max(ahead, key=lambda k: (dist[k], k in road_map.main_lanes))
 
@@ -155,7 +159,14 @@ class Router:
             v.movement = None
         if not succ:
             return None
-        if info.movement == "entry" and not v.is_ego:
+        if (
+            info.movement == "entry"
+            and not v.is_ego
+            and v.ring_exit is None
+            and self.map.lanes[succ[0]].movement == "ring"
+        ):
+            # Onto the ring. (A two-lane roundabout's exit is planned where its entries part,
+            # :meth:`_pick_entry`; the inner entry's first part leads to its second.)
             v.ring_exit = self._plan_ring_exit(succ[0])
         if len(succ) == 1:
             return succ[0]
@@ -177,6 +188,8 @@ class Router:
                 v.movement = lanes[best].movement
             return best
         moves = [lanes[k].movement for k in succ]
+        if all(m == "entry" for m in moves):  # a two-lane roundabout's outer and inner entries
+            return self._pick_entry(v, succ, commit=commit)
         if "ring" in moves:  # roundabout: leave at the planned exit, else draw
             planned = ring_next(self.map, v, succ)
             if planned is not None or not commit:
@@ -194,11 +207,8 @@ class Router:
             return succ[moves.index(v.movement)]
         return default_next(self.map, succ)
 
-    def _plan_ring_exit(self, ring0: LaneIndex) -> LaneIndex | None:
-        """The exit a vehicle entering a roundabout on ring lane ``ring0`` leaves by: the
-        exits in driving order get the scenario's turn weights (the first ``right``, the last
-        before the vehicle's own arm ``left``, those between ``straight``); its own arm's
-        exit, a U-turn, gets the ``uturn`` weight (0 where the scenario has none)."""
+    def _ring_exits(self, ring0: LaneIndex) -> list[LaneIndex]:
+        """The exits of the ring that ring lane ``ring0`` is on, in driving order from it."""
         lanes = self.map.lanes
         exits: list[LaneIndex] = []
         lane = ring0
@@ -209,6 +219,52 @@ class Router:
             if not ring or ring[0] == ring0:
                 break
             lane = ring[0]
+        return exits
+
+    def _ring_of_entry(self, entry: LaneIndex) -> LaneIndex | None:
+        """The ring lane an entry (a chain of ``entry`` lanes) leads onto."""
+        lanes = self.map.lanes
+        lane = entry
+        for _ in range(8):
+            succ = lanes[lane].successors
+            if not succ:
+                return None
+            if lanes[succ[0]].movement == "ring":
+                return succ[0]
+            lane = succ[0]
+        return None
+
+    def _pick_entry(
+        self, v: RoutedVehicle, succ: list[LaneIndex], *, commit: bool
+    ) -> LaneIndex | None:
+        """Where a two-lane roundabout's entries part (``succ``: the outer one first): the
+        exit is drawn here, as on a single-lane ring (:meth:`_plan_ring_exit`, from the outer
+        ring), and the first two exits are taken from the outer lane, later ones (left turns,
+        U-turns) from the inner one, at the same arm. Without ``commit``: the entry of a plan
+        already drawn, else None."""
+        rings = [self._ring_of_entry(k) for k in succ]
+        exits = [self._ring_exits(r) if r is not None else [] for r in rings]
+        if v.ring_exit is not None:
+            for k, ex in zip(succ, exits):
+                if v.ring_exit in ex:
+                    return k
+        if not commit:
+            return None
+        outer = exits[0]
+        planned = self._plan_ring_exit(rings[0]) if rings[0] is not None else None
+        if planned is None or planned not in outer:
+            return succ[0]
+        n = outer.index(planned)
+        lane = 0 if n < 2 or len(succ) < 2 or len(exits[1]) != len(outer) else 1
+        v.ring_exit = exits[lane][n]
+        return succ[lane]
+
+    def _plan_ring_exit(self, ring0: LaneIndex) -> LaneIndex | None:
+        """The exit a vehicle entering a roundabout on ring lane ``ring0`` leaves by: the
+        exits in driving order get the scenario's turn weights (the first ``right``, the last
+        before the vehicle's own arm ``left``, those between ``straight``); its own arm's
+        exit, a U-turn, gets the ``uturn`` weight (0 where the scenario has none)."""
+        exits = self._ring_exits(ring0)
         if len(exits) < 2:
             return exits[0] if exits else None
         turns = self.config.turns
