@@ -38,34 +38,77 @@ HIT_MARGIN = 0.3  # [m] ... or short of the last predicted box clear of the othe
 COMMIT_BRAKE = 3.0  # [m/s^2] a vehicle that would brake harder to give way goes first instead
 
 
+@numba.njit(cache=True, inline="always")
+def _sat_one(ca, cb, axes, tol):  # pragma: no cover
+    """Whether no axis of ``axes`` (``[4, 2]``) separates the corners ``ca`` and ``cb``
+    (``[4, 2]``) by more than ``-tol``. Each projection is ``x * ax + y * ay`` and each test
+    ``max <= min + tol``, as in the numpy references, so the results are the same bit for
+    bit."""
+    for k in range(4):
+        ax = axes[k, 0]
+        ay = axes[k, 1]
+        a_lo = a_hi = ca[0, 0] * ax + ca[0, 1] * ay
+        b_lo = b_hi = cb[0, 0] * ax + cb[0, 1] * ay
+        nan = math.isnan(a_lo) or math.isnan(b_lo)
+        for c in range(1, 4):
+            pa = ca[c, 0] * ax + ca[c, 1] * ay
+            pb = cb[c, 0] * ax + cb[c, 1] * ay
+            nan = nan or math.isnan(pa) or math.isnan(pb)
+            a_lo = min(a_lo, pa)
+            a_hi = max(a_hi, pa)
+            b_lo = min(b_lo, pb)
+            b_hi = max(b_hi, pb)
+        if nan:
+            continue  # numpy's NaN extremes compare False: the axis does not separate
+        if a_hi <= b_lo + tol or b_hi <= a_lo + tol:
+            return False
+    return True
+
+
 @numba.njit(cache=True)
 def _sat_kernel(ca, cb, axes, tol, out):  # pragma: no cover
     """Separating axes: ``out[i]`` = no axis of ``axes[i]`` (``[N, 4, 2]``) separates the
-    corners ``ca[i]`` and ``cb[i]`` (``[N, 4, 2]``) by more than ``-tol``. Each projection is
-    ``x * ax + y * ay`` and each test ``max <= min + tol``, as in the numpy references, so the
-    results are the same bit for bit."""
+    corners ``ca[i]`` and ``cb[i]`` (``[N, 4, 2]``) by more than ``-tol`` (``_sat_one``)."""
     for i in range(ca.shape[0]):
-        hit = True
-        for k in range(4):
-            ax = axes[i, k, 0]
-            ay = axes[i, k, 1]
-            a_lo = a_hi = ca[i, 0, 0] * ax + ca[i, 0, 1] * ay
-            b_lo = b_hi = cb[i, 0, 0] * ax + cb[i, 0, 1] * ay
-            nan = math.isnan(a_lo) or math.isnan(b_lo)
-            for c in range(1, 4):
-                pa = ca[i, c, 0] * ax + ca[i, c, 1] * ay
-                pb = cb[i, c, 0] * ax + cb[i, c, 1] * ay
-                nan = nan or math.isnan(pa) or math.isnan(pb)
-                a_lo = min(a_lo, pa)
-                a_hi = max(a_hi, pa)
-                b_lo = min(b_lo, pb)
-                b_hi = max(b_hi, pb)
-            if nan:
-                continue  # numpy's NaN extremes compare False: the axis does not separate
-            if a_hi <= b_lo + tol or b_hi <= a_lo + tol:
-                hit = False
-                break
-        out[i] = hit
+        out[i] = _sat_one(ca[i], cb[i], axes[i], tol)
+
+
+# Corner signs of ``geometry.box_corners``: front-left, rear-left, rear-right, front-right.
+_SX = np.array([0.5, -0.5, -0.5, 0.5])
+_SY = np.array([0.5, 0.5, -0.5, -0.5])
+
+
+@numba.njit(cache=True, inline="always")
+def _box_frame(box, corners, axes, k0):  # pragma: no cover
+    """``box``'s corners into ``corners [4, 2]`` and its two edge directions into
+    ``axes[k0], axes[k0 + 1]``, with ``box_corners``'s and ``boxes_overlap_numpy``'s
+    operations in their order (the same bits)."""
+    x, y, length, width, theta = box[0], box[1], box[2], box[3], box[4]
+    c = math.cos(theta)
+    s = math.sin(theta)
+    for j in range(4):
+        dx = length * _SX[j]
+        dy = width * _SY[j]
+        corners[j, 0] = x + c * dx - s * dy
+        corners[j, 1] = y + s * dx + c * dy
+    axes[k0, 0] = c
+    axes[k0, 1] = s
+    quarter = theta + np.pi / 2
+    axes[k0 + 1, 0] = math.cos(quarter)
+    axes[k0 + 1, 1] = math.sin(quarter)
+
+
+@numba.njit(cache=True)
+def _boxes_sat_kernel(a, b, tol, out):  # pragma: no cover
+    """``out[i]``: boxes ``a[i]`` and ``b[i]`` (``[N, 5]``) overlap (``_sat_one`` on their
+    corners and edge directions, computed here instead of in numpy)."""
+    ca = np.empty((4, 2))
+    cb = np.empty((4, 2))
+    axes = np.empty((4, 2))
+    for i in range(a.shape[0]):
+        _box_frame(a[i], ca, axes, 0)
+        _box_frame(b[i], cb, axes, 2)
+        out[i] = _sat_one(ca, cb, axes, tol)
 
 
 def _sat(ca: np.ndarray, cb: np.ndarray, axes: np.ndarray, tol: float) -> np.ndarray:
@@ -96,9 +139,15 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     a, b = np.broadcast_arrays(a, b)
-    angles = [ang for theta in (a[..., 4], b[..., 4]) for ang in (theta, theta + np.pi / 2)]
-    axes = np.stack([np.stack([np.cos(g), np.sin(g)], axis=-1) for g in angles], axis=-2)
-    return _sat(box_corners(a), box_corners(b), axes, tol)
+    if a.shape[-1:] != (5,):
+        raise ValueError(f"boxes must have shape [..., 5], got {a.shape}")
+    shape = a.shape[:-1]
+    out = np.empty(int(np.prod(shape)), dtype=np.bool_)
+    if out.size:
+        flat_a = np.ascontiguousarray(a).reshape(-1, 5)
+        flat_b = np.ascontiguousarray(b).reshape(-1, 5)
+        _boxes_sat_kernel(flat_a, flat_b, float(tol), out)
+    return out.reshape(shape)
 
 
 def boxes_overlap_numpy(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
