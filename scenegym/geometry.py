@@ -19,6 +19,7 @@ __all__ = [
     "box_corners",
     "box_iou_rotated",
     "wrap_angle",
+    "wrap_angle_float",
     "world_to_frame",
     "frame_to_world",
     "boxes_world_to_frame",
@@ -160,6 +161,13 @@ def wrap_angle(theta: Any) -> Any:
     t = np.asarray(theta, dtype=np.float64)
     w = np.remainder(t + np.pi, 2 * np.pi) - np.pi
     return np.where(w <= -np.pi, w + 2 * np.pi, w)
+
+
+def wrap_angle_float(theta: float) -> float:
+    """:func:`wrap_angle` of one angle [rad], in plain float arithmetic (Python's float ``%`` is
+    numpy's ``remainder``: the same result bit for bit, without numpy's per-call cost)."""
+    w = (float(theta) + math.pi) % (2 * math.pi) - math.pi
+    return w + 2 * math.pi if w <= -math.pi else w
 
 
 def world_to_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from scenegym.geometry import (
     boxes_world_to_frame,
     frame_to_world,
     wrap_angle,
+    wrap_angle_float,
 )
 from scenegym.presets import PRESETS, LidarConfig, get_preset
 
@@ -65,6 +66,23 @@ def test_wrap_angle_range():
     assert np.all(w > -math.pi) and np.all(w <= math.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(t), atol=1e-12)
     np.testing.assert_allclose(wrap_angle(torch.tensor(t)).numpy(), w)
+
+
+def test_wrap_angle_float_is_wrap_angle_bit_for_bit():
+    rng = np.random.default_rng(0)
+    t = np.concatenate(
+        [
+            rng.uniform(-40.0, 40.0, 2000),
+            np.arange(-8, 9) * math.pi,
+            np.arange(-8, 9) * math.pi / 2,
+            np.nextafter(np.arange(-4, 5) * math.pi, np.inf),
+            np.nextafter(np.arange(-4, 5) * math.pi, -np.inf),
+            [0.0, -0.0, 1e-300, -1e-300],
+        ]
+    )
+    got = np.array([wrap_angle_float(x) for x in t])
+    np.testing.assert_array_equal(got.view(np.int64), wrap_angle(t).view(np.int64))
+    assert isinstance(wrap_angle_float(np.float64(4.0)), float)
 
 
 def test_frame_round_trip():

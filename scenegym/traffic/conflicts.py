@@ -231,7 +231,9 @@ def overlapping_pairs(boxes: np.ndarray, valid: np.ndarray | None = None) -> np.
         return np.zeros((0, 2), dtype=np.int64)
     bx = boxes[idx]
     rad = 0.5 * np.hypot(bx[:, 2], bx[:, 3])
-    d = np.linalg.norm(bx[:, None, :2] - bx[None, :, :2], axis=-1)
+    dx = bx[:, None, 0] - bx[None, :, 0]
+    dy = bx[:, None, 1] - bx[None, :, 1]
+    d = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm's operations, without its [A, A, 2] copy
     near = d < rad[:, None] + rad[None, :]
     ii, jj = np.nonzero(np.triu(near, 1))
     if len(ii) == 0:

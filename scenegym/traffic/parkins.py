@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from scenegym.geometry import wrap_angle
+from scenegym.geometry import wrap_angle, wrap_angle_float
 from scenegym.maps.builder import ParkingSpot
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.actors import Actor
@@ -222,7 +222,7 @@ class ParkInScheduler:
             if isinstance(v, ParkInVehicle) and v.done:
                 actor = self.actors[aid]
                 actor.parked_box = np.array(
-                    [v.position[0], v.position[1], v.LENGTH, v.WIDTH, float(wrap_angle(v.heading))]
+                    [v.position[0], v.position[1], v.LENGTH, v.WIDTH, wrap_angle_float(v.heading)]
                 )
                 self.road.vehicles.remove(v)
                 del self.vehicles[aid]

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from scenegym.geometry import box_corners, wrap_angle
+from scenegym.geometry import box_corners, wrap_angle, wrap_angle_float
 from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.actors import sample_size
@@ -429,7 +429,7 @@ class PedestrianCrowd:
                 if not self._free(box, np.array(boxes) if boxes else np.zeros((0, 5))):
                     continue
                 aid = new_id(size)
-                p = self._new(aid, size, pos, float(wrap_angle(h)))
+                p = self._new(aid, size, pos, wrap_angle_float(h))
                 p.line, p.direction = i, d
                 self._walk_leg(p, i, s, d, take=1.0 if near else TAKE_CROSSWALK)
                 self.peds[aid] = p
@@ -451,7 +451,7 @@ class PedestrianCrowd:
                 along = (g - (group - 1) / 2) * 1.3 + float(rng.uniform(-0.15, 0.15))
                 pos = stop.centre + along * u + float(rng.uniform(-0.25, 0.25)) * n
                 # Facing the road (the curb lane's right-hand side is toward the platform).
-                h = float(wrap_angle(stop.heading + math.pi / 2 + rng.uniform(-0.6, 0.6)))
+                h = wrap_angle_float(stop.heading + math.pi / 2 + rng.uniform(-0.6, 0.6))
                 box = np.array([pos[0], pos[1], size[0], size[1], h])
                 if not self._free(box, np.array(boxes) if boxes else np.zeros((0, 5)), 0.1):
                     continue
@@ -619,8 +619,8 @@ class PedestrianCrowd:
                 continue
             u_new[k] = min(p.u + p.speed * dt, float(p.cum[-1]))
             pos, direction = p.point_at(u_new[k])
-            dh = float(wrap_angle(direction - p.heading))
-            h = float(wrap_angle(p.heading + max(-HEADING_RATE * dt, min(HEADING_RATE * dt, dh))))
+            dh = wrap_angle_float(direction - p.heading)
+            h = wrap_angle_float(p.heading + max(-HEADING_RATE * dt, min(HEADING_RATE * dt, dh)))
             prop[k] = p.box(pos, h)
             mover[k] = True
         blocked = np.zeros(len(peds), dtype=bool)

@@ -19,7 +19,7 @@ import math
 import numpy as np
 import shapely
 
-from scenegym.geometry import box_corners, wrap_angle
+from scenegym.geometry import box_corners, wrap_angle_float
 from scenegym.maps.generate import RoadMap
 from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.scenario import TrafficConfig
@@ -211,7 +211,7 @@ class TrafficSimulation:
     @staticmethod
     def _box_of(v: SceneVehicle) -> np.ndarray:
         return np.array(
-            [v.position[0], v.position[1], v.LENGTH, v.WIDTH, float(wrap_angle(v.heading))]
+            [v.position[0], v.position[1], v.LENGTH, v.WIDTH, wrap_angle_float(v.heading)]
         )
 
     def _parked_box(self, aid: int) -> np.ndarray:
@@ -258,7 +258,7 @@ class TrafficSimulation:
                     spot.y + jitter * math.sin(spot.heading),
                     size[0],
                     size[1],
-                    float(wrap_angle(heading)),
+                    wrap_angle_float(heading),
                 ]
             )
             if not self._clear(box, 0.3, 0.1):
@@ -302,7 +302,7 @@ class TrafficSimulation:
         lane = info.lane
         speed = lane.speed_limit * float(rng.uniform(0.5, 0.8))
         p = lane.position(s, 0.0)
-        box = np.array([p[0], p[1], size[0], size[1], float(wrap_angle(lane.heading_at(s)))])
+        box = np.array([p[0], p[1], size[0], size[1], wrap_angle_float(lane.heading_at(s))])
         if self._clear(box, *placement_margins(speed)):
             actor = self._new_actor(cls, "vehicle", size)
             self._make_vehicle(actor, idx, s, speed)
@@ -323,7 +323,7 @@ class TrafficSimulation:
             s = size[0] / 2 + 0.5
             speed = lane.speed_limit * float(self.rng.uniform(0.6, 0.8))
             p = lane.position(s, 0.0)
-            box = np.array([p[0], p[1], size[0], size[1], float(wrap_angle(lane.heading_at(s)))])
+            box = np.array([p[0], p[1], size[0], size[1], wrap_angle_float(lane.heading_at(s))])
             # Room ahead for the vehicle to brake behind whatever is there.
             probe = box.copy()
             ahead = 4.0 + speed * 1.2
