@@ -553,3 +553,60 @@ def test_conflict_prediction_follows_the_planned_movement():
     # No next lane: the target lane alone.
     v = SimpleNamespace(target_lane_index=cases[0][0], next_lane=None, movement=None, is_ego=False)
     assert resolver._lanes_ahead(v) == [cases[0][0]]  # type: ignore[arg-type]
+
+
+def _predict_lanes_reference(resolver, v, d):
+    """``ConflictResolver._predict_lanes`` with ``sample_lane`` and ``lane_headings`` on every
+    lane (the plain version of its inlined straight and circular formulas)."""
+    from scenegym.maps.lanes import lane_headings, sample_lane
+
+    net = resolver.map.network
+    lane = net.get_lane(v.target_lane_index)
+    s0, lat0 = lane.local_coordinates(v.position)
+    planned = v.predicted_lateral(d)
+    lat = np.full(len(d), float(lat0)) if planned is None else planned
+    s_rel = max(float(s0), 0.0) + d
+    pos, hdg = np.empty((len(d), 2)), np.empty(len(d))
+    chain = resolver._lanes_ahead(v)
+    start = 0
+    for k, li in enumerate(chain):
+        ln = net.get_lane(li)
+        end = len(d) if k == len(chain) - 1 else int(np.searchsorted(s_rel, ln.length, "right"))
+        if end > start:
+            pos[start:end] = sample_lane(ln, s_rel[start:end], lat[start:end])
+            hdg[start:end] = lane_headings(ln, s_rel[start:end])
+        start = end
+        if start >= len(d):
+            break
+        s_rel = s_rel - ln.length
+    pos[0], hdg[0] = v.position, v.heading
+    return pos, hdg
+
+
+@pytest.mark.parametrize("name", ["roundabout", "city"])
+def test_conflict_path_prediction_matches_the_plain_lane_sampling(name):
+    """The resolver's predicted paths (straight and circular lanes inlined) are the plain
+    sampling's bit for bit, for every vehicle of a simulated scene (lane changes, ring lanes,
+    junction arcs)."""
+    from scenegym.traffic.conflicts import HORIZON
+
+    sc = load_scenario(name)
+    sim = TrafficSimulation(build_scene_map(sc, 1, 6.0), sc.traffic, seed=1, dt=0.1, n_frames=60)
+    sim.populate()
+    checked = curved = 0
+    for _ in range(40):
+        sim.tick()
+        for v in sim.road.vehicles:
+            if isinstance(v, PullOutVehicle):
+                continue
+            d = max(v.speed, 3.0) * HORIZON
+            pos, hdg = sim.conflicts._predict_lanes(v, d)
+            ref_pos, ref_hdg = _predict_lanes_reference(sim.conflicts, v, d)
+            np.testing.assert_array_equal(pos, ref_pos)
+            np.testing.assert_array_equal(hdg, ref_hdg)
+            checked += 1
+            curved += any(
+                type(sim.road.network.get_lane(li)).__name__ == "CircularLane"
+                for li in sim.conflicts._lanes_ahead(v)
+            )
+    assert checked > 200 and curved > 50

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 import shapely
-from highway_env.road.lane import StraightLane
+from highway_env.road.lane import CircularLane, StraightLane
 
 from scenegym.geometry import box_corners, wrap_angle
 from scenegym.maps.generate import RoadMap
@@ -346,6 +346,12 @@ class ConflictResolver:
                         + lat[start:end, None] * ln.direction_lateral
                     )
                     hdg[start:end] = float(ln.heading)
+                elif type(ln) is CircularLane:  # sample_lane's and lane_headings' formulas
+                    phi = ln.direction * ss / ln.radius + ln.start_phase
+                    rad = ln.radius - lat[start:end] * ln.direction
+                    pos[start:end, 0] = ln.center[0] + rad * np.cos(phi)
+                    pos[start:end, 1] = ln.center[1] + rad * np.sin(phi)
+                    hdg[start:end] = phi + np.pi / 2 * ln.direction
                 else:
                     pos[start:end] = sample_lane(ln, ss, lat[start:end])
                     hdg[start:end] = lane_headings(ln, ss)
