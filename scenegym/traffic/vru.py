@@ -303,10 +303,14 @@ class RoadUsers:
             self._keep_clear_decided = {}
             return
         depth = CROSSWALK_WIDTH + 2 * VEHICLE_REACH
-        pos = np.array([v.position for v in vehicles])
-        length = np.array([v.LENGTH for v in vehicles])
-        slow = np.array([float(v.speed) <= 1.5 for v in vehicles])
+        # Only slow vehicles can hold one up: the tests below run on them alone.
+        slow_idx = np.flatnonzero([float(v.speed) <= 1.5 for v in vehicles])
         waiting: dict[tuple[int, LaneIndex, float], bool] = {}
+        if not len(slow_idx):
+            self._keep_clear_decided = waiting
+            return
+        pos = np.array([vehicles[i].position for i in slow_idx.tolist()])
+        length = np.array([vehicles[i].LENGTH for i in slow_idx.tolist()])
         for k, v in enumerate(vehicles):
             d = None
             where: tuple[LaneIndex, float] | None = None
@@ -318,12 +322,12 @@ class RoadUsers:
             if d is None or where is None:
                 continue
             u = np.array([math.cos(v.heading), math.sin(v.heading)])
-            rel = pos - pos[k]
+            rel = pos - v.position
             lon = rel @ u
             lat = rel[:, 1] * u[0] - rel[:, 0] * u[1]
             gap = lon - (length + v.LENGTH) / 2
-            ahead = slow & (lon > 0) & (np.abs(lat) < 1.6) & (gap < d + depth + v.LENGTH + 8.0)
-            ahead[k] = False
+            ahead = (lon > 0) & (np.abs(lat) < 1.6) & (gap < d + depth + v.LENGTH + 8.0)
+            ahead &= slow_idx != k
             if not ahead.any():
                 continue
             g = float(gap[ahead].min())
