@@ -218,6 +218,37 @@ def roundabout2(b: MapBuilder, s: Socket, p: BlockParams) -> Socket:
     return _roundabout(b, s, p, two_lane=True)
 
 
+def _entry_arc(
+    center: np.ndarray, a: float, t: float, o: float, r_e: float, w: float, speed: float
+) -> CircularLane:
+    """A roundabout entry: the arc of radius ``r_e`` from the arm's inbound lane (offset ``o``
+    left of the arm's axis at outward angle ``a``, ``t`` from the centre along it) turning
+    right onto the ring it is tangent to."""
+    ua, na = _u(a), _u(a + math.pi / 2)
+    e_c = center + t * ua + (o + r_e) * na
+    ph_start = a - math.pi / 2
+    ph_end_raw = math.atan2(*(center - e_c)[::-1])
+    d = (ph_start - ph_end_raw) % (2 * math.pi)
+    return CircularLane(
+        e_c, r_e, ph_start, ph_start - d, clockwise=False, width=w, speed_limit=speed
+    )
+
+
+def _exit_arc(
+    center: np.ndarray, a: float, t: float, o: float, r_e: float, w: float, speed: float
+) -> CircularLane:
+    """A roundabout exit: :func:`_entry_arc`'s mirror image, from the ring onto the arm's
+    outbound lane (offset ``o`` right of its axis), ending ``t`` from the centre."""
+    ua, na = _u(a), _u(a + math.pi / 2)
+    x_c = center + t * ua - (o + r_e) * na
+    ph2_end = a + math.pi / 2
+    ph2_start_raw = math.atan2(*(center - x_c)[::-1])
+    d2 = (ph2_start_raw - ph2_end) % (2 * math.pi)
+    return CircularLane(
+        x_c, r_e, ph2_end + d2, ph2_end, clockwise=False, width=w, speed_limit=speed
+    )
+
+
 def _ring_segments(
     b: MapBuilder,
     center: np.ndarray,
@@ -321,8 +352,7 @@ def _roundabout(b: MapBuilder, s: Socket, p: BlockParams, two_lane: bool) -> Soc
     out_socket: Socket | None = None
     arm_sockets: list[tuple[int, Socket]] = []
     for k, a in zip(arm_ids, alphas):
-        ua, na = _u(a), _u(a + math.pi / 2)
-        edge = center + t_e * ua
+        edge = center + t_e * _u(a)
         if k == 0:
             app_lanes, dep_lanes, seg = s.fwd_in.get(0, []), None, None
             in_node, out_node = s.fwd_node, s.bwd_node
@@ -334,27 +364,14 @@ def _roundabout(b: MapBuilder, s: Socket, p: BlockParams, two_lane: bool) -> Soc
             in_node, out_node = sock.bwd_node, sock.fwd_node
             app_lanes, dep_lanes = seg.bwd_lanes, seg.fwd_lanes
             arm_sockets.append((k, seg))
-        # Entry arc (turning right onto the ring).
-        e_c = center + t_e * ua + (o + r_e) * na
-        ph_start = a - math.pi / 2
-        ph_end_raw = math.atan2(*(center - e_c)[::-1])
-        d = (ph_start - ph_end_raw) % (2 * math.pi)
-        entry = CircularLane(
-            e_c, r_e, ph_start, ph_start - d, clockwise=False, width=w, speed_limit=speed
-        )
+        entry = _entry_arc(center, a, t_e, o, r_e, w, speed)  # turning right onto the ring
         entry_node = next(t[1] for t in ring_pts if t[2] == k and t[3] == "entry")
         exit_node = next(t[1] for t in ring_pts if t[2] == k and t[3] == "exit")
         e_idx = b.add_lane(
             in_node, entry_node, entry, movement="entry", junction=True, priority=0, main=k == 0
         )
         b.link(e_idx, ring_lanes[entry_node])
-        x_c = center + t_e * ua - (o + r_e) * na
-        ph2_end = a + math.pi / 2
-        ph2_start_raw = math.atan2(*(center - x_c)[::-1])
-        d2 = (ph2_start_raw - ph2_end) % (2 * math.pi)
-        ext = CircularLane(
-            x_c, r_e, ph2_end + d2, ph2_end, clockwise=False, width=w, speed_limit=speed
-        )
+        ext = _exit_arc(center, a, t_e, o, r_e, w, speed)
         x_idx = b.add_lane(
             exit_node, out_node, ext, movement="exit", junction=True, priority=3, main=k == 2
         )
@@ -428,23 +445,11 @@ def _inner_arm(
     mid_in, mid_out = b.node("rq"), b.node("rp")
     p_in, q_in = center + t_e * ua + o * na, center + t_i * ua + o * na
     straight_in = StraightLane(p_in, q_in, width=w, speed_limit=speed)
-    e_c = center + t_i * ua + (o + r_e) * na
-    ph_start = a - math.pi / 2
-    ph_end_raw = math.atan2(*(center - e_c)[::-1])
-    d = (ph_start - ph_end_raw) % (2 * math.pi)
-    arc_in = CircularLane(
-        e_c, r_e, ph_start, ph_start - d, clockwise=False, width=w, speed_limit=speed
-    )
+    arc_in = _entry_arc(center, a, t_i, o, r_e, w, speed)
     s_idx = b.add_lane(in_node, mid_in, straight_in, movement="entry", junction=True, priority=0)
     a_idx = b.add_lane(mid_in, entry_node, arc_in, movement="entry", junction=True, priority=0)
     b.link(s_idx, a_idx)
-    x_c = center + t_i * ua - (o + r_e) * na
-    ph2_end = a + math.pi / 2
-    ph2_start_raw = math.atan2(*(center - x_c)[::-1])
-    d2 = (ph2_start_raw - ph2_end) % (2 * math.pi)
-    arc_out = CircularLane(
-        x_c, r_e, ph2_end + d2, ph2_end, clockwise=False, width=w, speed_limit=speed
-    )
+    arc_out = _exit_arc(center, a, t_i, o, r_e, w, speed)
     q_out, p_out = center + t_i * ua - o * na, center + t_e * ua - o * na
     straight_out = StraightLane(q_out, p_out, width=w, speed_limit=speed)
     x_idx = b.add_lane(exit_node, mid_out, arc_out, movement="exit", junction=True, priority=2)
