@@ -25,7 +25,7 @@ from scenegym.realism import FIGURES, aggregate, in_range, map_figures, scene_sa
 from scenegym.scenario import load_scenario
 from scenegym.world import build_scene_map, generate_scene
 
-DEFAULT_SCENARIOS = "urban,highway,roundabout,intersection,parking_merge"
+DEFAULT_SCENARIOS = "urban,highway,roundabout,intersection,parking_merge,city"
 
 
 def bench_scenario(name: str, scenes: int, seed: int, duration: float) -> dict:

@@ -471,6 +471,35 @@ def test_dataset_from_a_relative_scenario_file(
         env.reset(options={"scenario": "urban"})
 
 
+def test_prefetch_replaces_a_worker_that_died_unnoticed(monkeypatch):
+    """A prefetch worker killed before its results thread noticed (still marked alive, its
+    pipe broken): the next prefetch starts another worker at once and asks it instead."""
+    import time
+
+    monkeypatch.setattr(scenes, "_WORKER", None)
+    clear_scene_cache()
+    key = ("roundabout", 3, "cpu", SHORT_S)
+    scenes.prefetch([key], set())
+    dead = scenes._WORKER
+    assert dead is not None and dead.process is not None
+    assert isinstance(scenes._PENDING[key].result(timeout=120), Scene)
+    scenes._PENDING.pop(key)
+    dead.process.kill()
+    dead.process.join(timeout=30)
+    for _ in range(100):  # the results thread sees the end of the pipe ...
+        if not dead.alive:
+            break
+        time.sleep(0.05)
+    dead.alive = True  # ... but as if the prefetch came first
+    other = ("roundabout", 4, "cpu", SHORT_S)
+    scenes.prefetch([other], set())
+    assert scenes._WORKER is not None and scenes._WORKER is not dead
+    assert scenes._WORKER.process.is_alive()
+    assert isinstance(scenes._PENDING[other].result(timeout=120), Scene)
+    clear_scene_cache()
+    scenes._WORKER.tasks.close()
+
+
 @pytest.mark.parametrize("worker", ["process", "thread"])
 def test_prefetch_changes_nothing_but_the_time(
     worker: str, monkeypatch: pytest.MonkeyPatch

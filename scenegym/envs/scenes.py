@@ -181,13 +181,20 @@ def prefetch(keys: list[tuple[Any, ...]], stale: set[tuple[Any, ...]]) -> None:
         scenario, seed, preset, duration_s = key
         if scenario.endswith(".toml") or os.path.isfile(scenario):
             scenario = os.path.abspath(scenario)  # the worker's directory may differ
+        args = (scenario, seed, preset, duration_s)
         try:
             if _WORKER is None or not _WORKER.alive:
                 _WORKER = _SceneWorker()
-            pending[key] = _WORKER.submit(key, (scenario, seed, preset, duration_s))
-        except OSError:  # a dead worker: the next prefetch starts another one
-            _WORKER = None
-            return
+            pending[key] = _WORKER.submit(key, args)
+        except OSError:
+            # The worker died before its results thread noticed (its pipe is broken): another
+            # one takes over now. If that fails too, the next prefetch tries again.
+            try:
+                _WORKER = _SceneWorker()
+                pending[key] = _WORKER.submit(key, args)
+            except OSError:
+                _WORKER = None
+                return
 
 
 def generated_scene(scenario: str, seed: int, preset: str, duration_s: float) -> Scene:
