@@ -181,20 +181,18 @@ def prefetch(keys: list[tuple[Any, ...]], stale: set[tuple[Any, ...]]) -> None:
         scenario, seed, preset, duration_s = key
         if scenario.endswith(".toml") or os.path.isfile(scenario):
             scenario = os.path.abspath(scenario)  # the worker's directory may differ
-        args = (scenario, seed, preset, duration_s)
-        try:
-            if _WORKER is None or not _WORKER.alive:
-                _WORKER = _SceneWorker()
-            pending[key] = _WORKER.submit(key, args)
-        except OSError:
-            # The worker died before its results thread noticed (its pipe is broken): another
-            # one takes over now. If that fails too, the next prefetch tries again.
+        # A worker that died before its results thread noticed (its pipe is broken) is
+        # replaced at once; if the new one fails too, the next prefetch tries again.
+        for _ in range(2):
             try:
-                _WORKER = _SceneWorker()
-                pending[key] = _WORKER.submit(key, args)
+                if _WORKER is None or not _WORKER.alive:
+                    _WORKER = _SceneWorker()
+                pending[key] = _WORKER.submit(key, (scenario, seed, preset, duration_s))
+                break
             except OSError:
                 _WORKER = None
-                return
+        else:
+            return
 
 
 def generated_scene(scenario: str, seed: int, preset: str, duration_s: float) -> Scene:

@@ -142,6 +142,9 @@ class Router:
         self.dt = float(dt)
         self.lane_changes = bool(config.lane_changes)
         self._movements: dict[LaneIndex, list[str]] = {}
+        # The map's ring exits by ring lane and the ring an entry leads onto (static).
+        self._exits: dict[LaneIndex, list[LaneIndex]] = {}
+        self._entry_ring: dict[LaneIndex, LaneIndex | None] = {}
 
     def lane_info(self, idx: LaneIndex) -> LaneInfo:
         """The map's metadata of lane ``idx``."""
@@ -208,7 +211,14 @@ class Router:
         return default_next(self.map, succ)
 
     def _ring_exits(self, ring0: LaneIndex) -> list[LaneIndex]:
-        """The exits of the ring that ring lane ``ring0`` is on, in driving order from it."""
+        """The exits of the ring that ring lane ``ring0`` is on, in driving order from it
+        (cached: the map does not change)."""
+        exits = self._exits.get(ring0)
+        if exits is None:
+            exits = self._exits[ring0] = self._ring_exits_uncached(ring0)
+        return exits
+
+    def _ring_exits_uncached(self, ring0: LaneIndex) -> list[LaneIndex]:
         lanes = self.map.lanes
         exits: list[LaneIndex] = []
         lane = ring0
@@ -222,17 +232,21 @@ class Router:
         return exits
 
     def _ring_of_entry(self, entry: LaneIndex) -> LaneIndex | None:
-        """The ring lane an entry (a chain of ``entry`` lanes) leads onto."""
+        """The ring lane an entry (a chain of ``entry`` lanes) leads onto (cached)."""
+        if entry in self._entry_ring:
+            return self._entry_ring[entry]
         lanes = self.map.lanes
-        lane = entry
+        lane, ring = entry, None
         for _ in range(8):
             succ = lanes[lane].successors
             if not succ:
-                return None
+                break
             if lanes[succ[0]].movement == "ring":
-                return succ[0]
+                ring = succ[0]
+                break
             lane = succ[0]
-        return None
+        self._entry_ring[entry] = ring
+        return ring
 
     def _pick_entry(
         self, v: RoutedVehicle, succ: list[LaneIndex], *, commit: bool
@@ -242,14 +256,16 @@ class Router:
         ring), and the first two exits are taken from the outer lane, later ones (left turns,
         U-turns) from the inner one, at the same arm. Without ``commit``: the entry of a plan
         already drawn, else None."""
+        if v.ring_exit is None and not commit:
+            return None
         rings = [self._ring_of_entry(k) for k in succ]
         exits = [self._ring_exits(r) if r is not None else [] for r in rings]
         if v.ring_exit is not None:
             for k, ex in zip(succ, exits):
                 if v.ring_exit in ex:
                     return k
-        if not commit:
-            return None
+            if not commit:
+                return None
         outer = exits[0]
         planned = self._plan_ring_exit(rings[0]) if rings[0] is not None else None
         if planned is None or planned not in outer:
