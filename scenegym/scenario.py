@@ -96,6 +96,12 @@ class MapConfig:
         curve_radius: ``[min, max]`` radius of curves [m], in [15, 600].
         curve_angle_deg: ``[min, max]`` angle of curves [deg], in [10, 120].
         parking_prob: probability that a side of a straight block has a parking strip, [0, 1].
+        driveway_spacing: ``[min, max]`` spacing of the driveways along an urban sidewalk [m]
+            (drawn per side of a straight), in [10, 500].
+        lot_prob: probability that a side of an urban straight with a sidewalk has an
+            off-street parking lot behind it (an entrance across the sidewalk, an aisle and a
+            row of bays; not drivable: the ``parking`` layer), in [0, 1]; drawn only where one
+            fits, from its own random stream (0 leaves the maps as they were).
         urban: urban roadside (buildings, street lights) rather than highway roadside.
         structure_density: multiplier on the number of roadside structures, in [0, 4].
         block_count: ``[min, max]`` body blocks per map, in [0, 12]. ``[0, 0]`` (the default)
@@ -126,6 +132,8 @@ class MapConfig:
     curve_radius: tuple[float, float] = (30.0, 80.0)
     curve_angle_deg: tuple[float, float] = (30.0, 90.0)
     parking_prob: float = 0.5
+    driveway_spacing: tuple[float, float] = (28.0, 45.0)
+    lot_prob: float = 0.0
     urban: bool = True
     structure_density: float = 1.0
     block_count: tuple[int, int] = (0, 0)
@@ -179,6 +187,12 @@ class MapConfig:
             _range("map.curve_angle_deg", self.curve_angle_deg, 10.0, 120.0),
         )
         _number("map.parking_prob", self.parking_prob, 0.0, 1.0)
+        set_(
+            self,
+            "driveway_spacing",
+            _range("map.driveway_spacing", self.driveway_spacing, 10.0, 500.0),
+        )
+        _number("map.lot_prob", self.lot_prob, 0.0, 1.0)
         _bool("map.urban", self.urban)
         _number("map.structure_density", self.structure_density, 0.0, 4.0)
         set_(self, "block_count", _range("map.block_count", self.block_count, 0, 12, True))
@@ -232,6 +246,10 @@ class TrafficConfig:
         pullouts: number of parked vehicles that pull out into traffic per scene, in [0, 10].
         parkins: number of moving vehicles that park in a free roadside slot per scene (at
             most; when one passes by), in [0, 10].
+        lot_pullouts: number of vehicles that drive out of an off-street lot (``map.lot_prob``)
+            into traffic per scene (at most: backed-in ones, one at a time per lot), in [0, 10].
+        lot_parkins: number of moving vehicles that drive into a free bay of an off-street lot
+            per scene (at most; when one passes by), in [0, 10].
         lane_changes: vehicles change lanes (MOBIL).
         pedestrians: pedestrians per 100 m of sidewalk at the start, in [0, 20].
         pedestrian_standing: fraction of the pedestrians that stand (in groups, at bus stops),
@@ -262,6 +280,8 @@ class TrafficConfig:
     parked_fraction: float = 0.5
     pullouts: int = 1
     parkins: int = 1
+    lot_pullouts: int = 0
+    lot_parkins: int = 0
     lane_changes: bool = True
     pedestrians: float = 0.0
     pedestrian_standing: float = 0.25
@@ -295,6 +315,8 @@ class TrafficConfig:
         _number("traffic.parked_fraction", self.parked_fraction, 0.0, 1.0)
         _number("traffic.pullouts", self.pullouts, 0, 10, integer=True)
         _number("traffic.parkins", self.parkins, 0, 10, integer=True)
+        _number("traffic.lot_pullouts", self.lot_pullouts, 0, 10, integer=True)
+        _number("traffic.lot_parkins", self.lot_parkins, 0, 10, integer=True)
         _bool("traffic.lane_changes", self.lane_changes)
         _number("traffic.pedestrians", self.pedestrians, 0.0, 20.0)
         _number("traffic.pedestrian_standing", self.pedestrian_standing, 0.0, 1.0)

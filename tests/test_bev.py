@@ -525,7 +525,18 @@ def check_scene_bev(scene: Scene, frame: int) -> None:
             z = z - (terrain.height(world[:, 0], world[:, 1]) - terrain.height(*then[:2]))
         expected = voxelize(np.column_stack([cur, z]), pr)
         block = s.lidar[t * v : (t + 1) * v]
-        assert (block != expected).sum() <= 1e-3 * expected.sum() + 2
+        bad = np.argwhere(block != expected)
+        if terrain is None:
+            assert len(bad) <= 1e-3 * expected.sum() + 2
+        else:
+            # On a slope the BEV takes the ground at the cell's centre (GroundWave), not at
+            # the point: a point within a few centimetres of a height bin's edge may move to
+            # the neighbouring bin of its cell (or out of the lowest or highest), nowhere else.
+            assert len(bad) <= 3e-3 * expected.sum() + 2
+            for k, i, j in bad:
+                lo, hi = max(k - 1, 0), min(k + 2, v)
+                other = expected if block[k, i, j] else block
+                assert k in (0, v - 1) or other[lo:hi, i, j].any(), (t, k, i, j)
     # Static structures: above-ground cells on building footprints seen in the oldest sweep
     # coincide (within one cell) with those of the current sweep.
     st = scene.map.structures

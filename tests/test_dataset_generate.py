@@ -180,9 +180,18 @@ def test_training_samples_from_generated(clean: Path) -> None:
     assert batch["lidar"].shape == (3, 40, 200, 200) and batch["lidar"].sum() > 0
     assert batch["gt_valid"].any() and batch["drivable"].sum() > 0
     valid = batch["gt_future_valid"]
+    # I* = 1 exactly where every corner of the future box lies on a drivable cell.
+    from scenegym.geometry import box_corners
+    from scenegym.presets import get_preset
+
+    grid = get_preset("cpu").grid
+    b, a, t = np.nonzero(valid.numpy())
+    corners = box_corners(batch["gt_future"].numpy()[b, a, t].astype(np.float64))
+    ci, cj, cin = grid.cell_index(corners[..., 0], corners[..., 1])
+    on = (batch["drivable"].numpy()[b[:, None], ci, cj] > 0) & cin
+    np.testing.assert_array_equal(batch["gt_inside"].numpy()[b, a, t], on.all(-1))
+    assert 0 < on.all(-1).mean() < 1
     parked = batch["gt_parked"][:, :, None].expand_as(valid)
-    # moving traffic mostly stays on the road (I* = 1); parked cars are off-road by design
-    assert float(batch["gt_inside"][valid & ~parked].mean()) > 0.5
     if (valid & parked).any():
         assert float(batch["gt_inside"][valid & parked].mean()) < 0.5
 

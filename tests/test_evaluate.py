@@ -85,8 +85,10 @@ def test_per_class_evaluation_matches_detections_to_their_class(data_dir):
 
 
 def test_oracle_gets_perfect_scores(data_dir):
+    # Labelled with the true classes: an unlabelled oracle's pedestrians and cyclists would
+    # be false vehicle detections.
     ds = open_dataset(data_dir, "all")
-    r = evaluate_model(Oracle(), ds, progress=False)
+    r = evaluate_model(Oracle(label=-1), ds, progress=False)
     assert r["num_gt"] > 0 and r["reached_recall"]
     assert r["ap"] == pytest.approx(1.0)
     assert r["l2_avg"] == pytest.approx(0.0, abs=1e-5) and r["l2_3s"] == pytest.approx(
@@ -106,7 +108,7 @@ def test_oracle_gets_perfect_scores(data_dir):
     if moving["num_tp"]:  # the tiny scenes' 4 s may hold no moving vehicle near the SDV
         assert moving["model"]["l2_3s"] == pytest.approx(0.0, abs=1e-4)
         assert 0.0 < cv["l2_3s"] and moving["constant_velocity"]["l2_3s"] >= cv["l2_3s"] * 0.5
-    shifted = evaluate_model(Oracle(shift=2.0), ds, progress=False)
+    shifted = evaluate_model(Oracle(shift=2.0, label=-1), ds, progress=False)
     assert shifted["l2_avg"] == pytest.approx(2.0, abs=1e-4)
 
 

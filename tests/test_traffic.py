@@ -362,7 +362,8 @@ def test_warmup_settles_the_traffic_before_the_first_frame():
 
     def vehicles(log):
         v = np.isin(log.classes, [ACTOR_CLASSES.index(c) for c in VEHICLE_CLASSES])
-        out = v & ~log.parked & log.valid[0]
+        # Not the parked ones, nor those standing in a slot or lot bay before leaving it.
+        out = v & ~log.parked & log.valid[0] & ~log.maneuver[0]
         out[0] = False
         return out
 

@@ -23,6 +23,7 @@ import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
+from scenegym.geometry import wrap_angle_float
 from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_polygon_ring
 
 __all__ = [
@@ -47,6 +48,28 @@ LATERAL_ACC = 2.5  # [m/s^2] comfortable lateral acceleration: caps the speed li
 BUS_STOP_PROB = 0.3  # probability that an urban straight sidewalk gets a bus-stop platform
 BUS_STOP_LENGTH = 8.0  # [m] platform length along the road
 BUS_STOP_DEPTH = 2.0  # [m] platform depth behind the sidewalk
+# Off-street parking lots behind the sidewalk (``MapConfig.lot_prob``): an entrance across the
+# sidewalk at the lot's upstream end (in the curb lane's direction), an aisle along the road and
+# one row of bays perpendicular to it on the far side.
+LOT_ENTRANCE = 6.0  # [m] entrance width along the road
+LOT_AISLE = 6.5  # [m] aisle depth (across the road)
+LOT_BAY_LENGTH = 5.5  # [m] bay depth
+LOT_BAY_WIDTH = 2.8  # [m] bay width along the road
+LOT_BAYS = (6, 12)  # bays per lot, drawn per lot
+LOT_TURN = 5.5  # [m] a car turns from the aisle into a bay over this distance along the aisle
+LOT_MARGIN = 8.0  # [m] a lot keeps this far from the ends of its straight
+
+
+def _lot_x(sidewalk: float, i: int) -> float:
+    """Distance [m] of bay ``i``'s centre from a lot's upstream end: past the entrance
+    (0.5 m in, ``LOT_ENTRANCE`` wide), the quarter-circle turn into the aisle (radius: the
+    sidewalk and half the aisle) and ``LOT_TURN`` plus 0.5 m of straight aisle."""
+    return 0.5 + LOT_ENTRANCE / 2 + sidewalk + LOT_AISLE / 2 + 0.5 + LOT_TURN + i * LOT_BAY_WIDTH
+
+
+def _overlaps(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    """Whether the station ranges ``a`` and ``b`` (each ``(lo, hi)`` [m]) overlap."""
+    return a[0] < b[1] and b[0] < a[1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,7 +373,14 @@ class ParkingSpot:
         lane: index of the adjacent curb lane (the lane pull-outs join and park-ins leave; a
             driveway's is the curb lane of its side of the road), or None.
         s: station of the slot centre (projected) on that lane [m].
-        kind: ``"strip"`` (parallel parking beside the road) or ``"driveway"``.
+        kind: ``"strip"`` (parallel parking beside the road), ``"driveway"`` or ``"lot"`` (a
+            bay of an off-street parking lot).
+        lot: the lot's id (``"lot"`` bays; -1 otherwise).
+        via: a lot bay's way in from the curb lane, poses ``(x, y, heading)`` [m, m, rad]:
+            the entrance at the road's edge (heading into the lot), the aisle at the entrance
+            and the aisle in front of the bay (both heading along the aisle, away from the
+            entrance); the bay itself (``x, y, heading``) follows. Empty for the other kinds.
+            The way out is the same poses backwards.
     """
 
     x: float
@@ -361,6 +391,8 @@ class ParkingSpot:
     lane: LaneIndex | None
     s: float
     kind: str
+    lot: int = -1
+    via: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -401,10 +433,19 @@ class RoadsideLine:
 class MapBuilder:
     """Accumulates lanes, surfaces and roadside features while blocks are composed."""
 
-    def __init__(self, section: CrossSection, rng: np.random.Generator, urban: bool) -> None:
+    def __init__(
+        self,
+        section: CrossSection,
+        rng: np.random.Generator,
+        urban: bool,
+        lot_prob: float = 0.0,
+        driveway_spacing: tuple[float, float] = (28.0, 45.0),
+    ) -> None:
         self.section = section
         self.rng = rng
         self.urban = urban
+        self.lot_prob = float(lot_prob)
+        self.driveway_spacing = (float(driveway_spacing[0]), float(driveway_spacing[1]))
         self.network = RoadNetwork()
         self.lanes: dict[LaneIndex, LaneInfo] = {}
         self.road_surfaces: list[np.ndarray] = []  # rings [N, 2] (drivable)
@@ -424,10 +465,27 @@ class MapBuilder:
         self.vru_rng = np.random.default_rng(
             np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 0x767275))  # type: ignore[attr-defined]
         )
+        self.lot_rng = np.random.default_rng(
+            np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, 0x6C6F74))  # type: ignore[attr-defined]
+        )
+        # Off-street lots: (lot id, its surface rings [lot, entrance]); see ``drop_lots``.
+        self.lots: list[tuple[int, list[np.ndarray]]] = []
         self.main_lanes: set[LaneIndex] = set()  # forward main chain, for the ego's route
         self.entries: list[LaneIndex] = []
         self.exits: list[LaneIndex] = []
         self._nodes = 0
+
+    @classmethod
+    def for_config(cls, section: CrossSection, rng: np.random.Generator, config: Any) -> MapBuilder:
+        """A builder with a scenario's map knobs (``scenegym.scenario.MapConfig``: ``urban``,
+        ``lot_prob``, ``driveway_spacing``)."""
+        return cls(
+            section,
+            rng,
+            urban=bool(config.urban),
+            lot_prob=float(config.lot_prob),
+            driveway_spacing=config.driveway_spacing,
+        )
 
     def node(self, tag: str = "n") -> str:
         self._nodes += 1
@@ -625,6 +683,15 @@ class MapBuilder:
         Argoverse 2); the driveways to the plots behind the sidewalk are their own layer.
         """
         off = edge
+        lot = self._draw_lot(path, sidewalk, curb_lane)
+        # Stations [lo, hi] the lot and its entrance take along the road (no strip slot in front
+        # of the entrance, no driveway into the lot).
+        lot_span = entrance_span = None
+        if lot is not None:
+            s_lo, length, _ = lot
+            lot_span = (s_lo, s_lo + length)
+            e0 = s_lo + 0.5 if forward else s_lo + length - 0.5 - LOT_ENTRANCE
+            entrance_span = (e0, e0 + LOT_ENTRANCE)
         if (
             parking
             and curb_lane is not None
@@ -640,6 +707,10 @@ class MapBuilder:
             heading = path.heading if forward else path.heading + math.pi
             for k in range(n_slots):
                 s = margin + (k + 0.5) * PARKING_SLOT
+                if entrance_span is not None and _overlaps(
+                    (s - PARKING_SLOT / 2, s + PARKING_SLOT / 2), entrance_span
+                ):
+                    continue
                 c = path.points(np.array([s]), off + side * PARKING_WIDTH / 2)[0]
                 s_lane, _ = lane.local_coordinates(c)
                 self.parking_spots.append(
@@ -662,7 +733,11 @@ class MapBuilder:
             if self.urban and isinstance(path, StraightPath) and path.length > 30:
                 heading = path.heading + side * math.pi / 2
                 curb = None if curb_lane is None else self.lanes[curb_lane].lane
-                for s in np.arange(12.0, path.length - 8.0, float(self.rng.uniform(28, 45))):
+                for s in np.arange(
+                    12.0, path.length - 8.0, float(self.rng.uniform(*self.driveway_spacing))
+                ):
+                    if lot_span is not None and _overlaps((s - 4.0, s + 4.0), lot_span):
+                        continue
                     c = path.points(np.array([s]), off + side * (self.section.sidewalk + 3.0))[0]
                     u = np.array([math.cos(heading), math.sin(heading)])
                     n = np.array([-u[1], u[0]])
@@ -682,7 +757,9 @@ class MapBuilder:
                             "driveway",
                         )
                     )
-            self._sidewalk_features(path, lo, hi, side, forward)
+            if lot is not None and curb_lane is not None:
+                self._add_lot(path, lot, off, side, forward, curb_lane)
+            self._sidewalk_features(path, lo, hi, side, forward, lot_span)
             off += side * self.section.sidewalk
         stations = np.asarray(path.stations(4.0))
         if isinstance(path, StraightPath):
@@ -691,9 +768,111 @@ class MapBuilder:
         nrm = path.points(stations, off + side) - pts
         self.roadside.append(RoadsideLine(pts, nrm, self.urban))
 
-    def _sidewalk_features(self, path, lo: float, hi: float, side: int, forward: bool) -> None:
+    def _draw_lot(
+        self, path, sidewalk: bool, curb_lane: LaneIndex | None
+    ) -> tuple[float, float, int] | None:
+        """Whether this side of ``path`` gets an off-street lot (drawn from ``lot_rng`` only
+        where one can go: an urban straight with a sidewalk and a curb lane, long enough);
+        ``(first station, length [m], bays)`` or None."""
+        if (
+            self.lot_prob <= 0.0
+            or not (self.urban and sidewalk and self.section.sidewalk > 0)
+            or curb_lane is None
+            or not isinstance(path, StraightPath)
+        ):
+            return None
+        fixed = _lot_x(self.section.sidewalk, 0) - LOT_BAY_WIDTH / 2 + 1.0
+        room = path.length - 2 * LOT_MARGIN - fixed
+        if room < 3 * LOT_BAY_WIDTH:
+            return None
+        rng = self.lot_rng
+        if rng.random() >= self.lot_prob:
+            return None
+        bays = min(int(rng.integers(LOT_BAYS[0], LOT_BAYS[1] + 1)), int(room // LOT_BAY_WIDTH))
+        length = fixed + bays * LOT_BAY_WIDTH
+        s_lo = float(rng.uniform(LOT_MARGIN, path.length - LOT_MARGIN - length))
+        return s_lo, length, bays
+
+    def _add_lot(
+        self,
+        path: StraightPath,
+        lot: tuple[float, float, int],
+        inner: float,
+        side: int,
+        forward: bool,
+        curb_lane: LaneIndex,
+    ) -> None:
+        """An off-street lot behind the sidewalk that starts at offset ``inner`` (the road's
+        edge) on ``side`` of ``path``: its surface and entrance (the parking layer) and its
+        bays (``ParkingSpot`` of kind ``"lot"`` with their way in, ``via``)."""
+        s_lo, length, bays = lot
+        outer = inner + side * self.section.sidewalk  # the sidewalk's far edge
+        dirn = 1.0 if forward else -1.0
+        s_up = s_lo if forward else s_lo + length  # the upstream end, in the curb lane's sense
+
+        def station(x: float) -> float:
+            return s_up + dirn * x
+
+        rings: list[np.ndarray] = []
+        seg = StraightPath(path.points(np.array([s_lo]), 0.0)[0], path.heading, length)
+        a, b = sorted((outer - side * JOIN_OVERLAP, outer + side * (LOT_AISLE + LOT_BAY_LENGTH)))
+        self.add_strip(rings, seg, a, b)
+        e_lo = min(station(0.5), station(0.5 + LOT_ENTRANCE))
+        seg = StraightPath(path.points(np.array([e_lo]), 0.0)[0], path.heading, LOT_ENTRANCE)
+        a, b = sorted((inner - side * JOIN_OVERLAP, outer + side * 0.5))
+        self.add_strip(rings, seg, a, b)
+        self.parking_surfaces.extend(rings)
+        lot_id = len(self.lots)
+        self.lots.append((lot_id, rings))
+
+        def at(x: float, offset: float) -> np.ndarray:
+            return path.points(np.array([station(x)]), offset)[0]
+
+        into = wrap_angle_float(path.heading + side * math.pi / 2)  # away from the road
+        along = wrap_angle_float(path.heading if forward else path.heading + math.pi)
+        aisle = outer + side * LOT_AISLE / 2
+        x_e = 0.5 + LOT_ENTRANCE / 2
+        # The turn from the entrance into the aisle: a quarter circle from the road's edge.
+        radius = self.section.sidewalk + LOT_AISLE / 2
+        edge_p, aisle_p = at(x_e, inner), at(x_e + radius, aisle)
+        curb = self.lanes[curb_lane].lane
+        s_edge = float(curb.local_coordinates(edge_p)[0])
+        for i in range(bays):
+            x_i = _lot_x(self.section.sidewalk, i)
+            c = at(x_i, outer + side * (LOT_AISLE + LOT_BAY_LENGTH / 2))
+            pre = at(x_i - LOT_TURN, aisle)
+            via = (
+                (float(edge_p[0]), float(edge_p[1]), into),
+                (float(aisle_p[0]), float(aisle_p[1]), along),
+                (float(pre[0]), float(pre[1]), along),
+            )
+            self.parking_spots.append(
+                ParkingSpot(
+                    float(c[0]),
+                    float(c[1]),
+                    into,
+                    LOT_BAY_LENGTH,
+                    LOT_BAY_WIDTH,
+                    curb_lane,
+                    s_edge,
+                    "lot",
+                    lot_id,
+                    via,
+                )
+            )
+
+    def _sidewalk_features(
+        self,
+        path,
+        lo: float,
+        hi: float,
+        side: int,
+        forward: bool,
+        lot_span: tuple[float, float] | None = None,
+    ) -> None:
         """The centre line of a sidewalk strip between offsets ``lo`` and ``hi`` (on ``side``
-        of ``path``) and, now and then on urban straights, a bus-stop platform behind it."""
+        of ``path``) and, now and then on urban straights, a bus-stop platform behind it (not
+        where a lot is, stations ``lot_span``)."""
         stations = np.asarray(path.stations(2.0), dtype=np.float64)
         mid = 0.5 * (lo + hi)
         self.sidewalk_lines.append(
@@ -704,6 +883,10 @@ class MapBuilder:
         if self.vru_rng.random() >= BUS_STOP_PROB:
             return
         s = float(self.vru_rng.uniform(15.0, path.length - 15.0))
+        if lot_span is not None and _overlaps(
+            (s - BUS_STOP_LENGTH / 2 - 1.0, s + BUS_STOP_LENGTH / 2 + 1.0), lot_span
+        ):
+            return
         outer = hi if side > 0 else lo
         a, b = sorted((outer - side * JOIN_OVERLAP, outer + side * BUS_STOP_DEPTH))
         seg = StraightPath(

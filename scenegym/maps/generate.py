@@ -34,7 +34,7 @@ from scenegym.maps.crosswalks import (
     place_crosswalks,
 )
 from scenegym.maps.lanes import LaneIndex, LaneInfo, accelerate_lanes
-from scenegym.maps.layers import build_layers, build_structures
+from scenegym.maps.layers import build_layers, build_structures, drop_blocked_lots
 from scenegym.maps.network import build_grid
 from scenegym.scene import MapLayers
 
@@ -185,7 +185,7 @@ def _chain(
 ) -> tuple[MapBuilder, list[str], tuple[LaneIndex, ...]]:
     """A chain of blocks from the origin along +x; returns the builder, the placed block names
     and the ego's start lanes."""
-    b = MapBuilder(section, rng, urban=bool(config.urban))
+    b = MapBuilder.for_config(section, rng, config)
     start = Socket(np.zeros(2), 0.0, n, n, b.node("start_f"), b.node("start_b"))
     sock = b.road_segment(start, StraightPath(start.pos, 0.0, float(rng.uniform(40.0, 60.0))))
     for idx in sock.fwd_lanes:
@@ -278,6 +278,7 @@ def build_map(config: MapConfig, seed: int, min_length: float = 0.0) -> RoadMap:
             except _Overlap:
                 continue
     accelerate_lanes(b.network)
+    drop_blocked_lots(b)
     layers = build_layers(b)
     crosswalks, junctions = place_crosswalks(b, layers)
     layers["crosswalks"] = crosswalk_surface(crosswalks, layers["drivable"])

@@ -13,6 +13,7 @@ from scenegym.maps.lanes import LaneIndex, LaneInfo, lane_stations, sample_lane
 from scenegym.scene import MAP_LAYERS, MATERIALS, Structures
 
 __all__ = [
+    "drop_blocked_lots",
     "LANE_DECIMALS",
     "LANE_SLIVER_AREA",
     "SLIVER_AREA",
@@ -112,6 +113,37 @@ def lane_union(rings: list[np.ndarray], probes: np.ndarray):
     if len(probes) and not shapely.contains_xy(union, probes[:, 0], probes[:, 1]).all():
         union = shapely.union_all(polys, grid_size=10.0**-LANE_DECIMALS)
     return fill_small_holes(_polygonal(union), LANE_SLIVER_AREA)
+
+
+def drop_blocked_lots(b: MapBuilder) -> None:
+    """Take out of ``b`` every off-street lot that runs into another road, sidewalk, driveway
+    or an earlier lot (a grid's cross street behind it, a curve's outside): its surfaces and
+    its bays. A lot is tested without its entrance, shrunk by 0.1 m (it meets its own
+    sidewalk)."""
+    if not b.lots:
+        return
+    lot_rings = {id(r) for _, rings in b.lots for r in rings}
+    others = _polys(
+        b.road_surfaces
+        + b.junction_surfaces
+        + b.sidewalk_surfaces
+        + [r for r in b.parking_surfaces if id(r) not in lot_rings]
+    ) + list(b.junction_polygons)
+    tree = shapely.STRtree(others)
+    kept: list = []
+    dropped: set[int] = set()
+    for lot_id, rings in b.lots:
+        poly = _polys([rings[0]])[0].buffer(-0.1, join_style="mitre")
+        if len(tree.query(poly, predicate="intersects")) or any(poly.intersects(k) for k in kept):
+            dropped.add(lot_id)
+        else:
+            kept.append(poly)
+    if not dropped:
+        return
+    gone = {id(r) for lot_id, rings in b.lots if lot_id in dropped for r in rings}
+    b.parking_surfaces[:] = [r for r in b.parking_surfaces if id(r) not in gone]
+    b.parking_spots[:] = [sp for sp in b.parking_spots if sp.lot not in dropped]
+    b.lots[:] = [(i, rings) for i, rings in b.lots if i not in dropped]
 
 
 def build_layers(b: MapBuilder) -> dict:

@@ -321,7 +321,7 @@ def build_grid(
         plan = draw_grid(config, rng, scale)
         if not _plan_ok(plan, lo, hi):
             continue
-        b = MapBuilder(section, rng, urban=bool(config.urban))
+        b = MapBuilder.for_config(section, rng, config)
         try:
             start_lanes = _build(b, plan, n, params, pockets_ok)
         except _Short:

@@ -13,19 +13,20 @@ import numpy as np
 
 from scenegym.geometry import wrap_angle, wrap_angle_float
 from scenegym.maps.builder import ParkingSpot
-from scenegym.maps.lanes import LaneIndex
+from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.traffic.actors import Actor
 from scenegym.traffic.conflicts import boxes_overlap
-from scenegym.traffic.pullouts import JOIN_AHEAD, PullOutPlan
+from scenegym.traffic.pullouts import JOIN_AHEAD, LOT_SPEED, PullOutPlan, lot_busy
 from scenegym.traffic.routing import RouteProvider
 from scenegym.traffic.vehicles import ParkInVehicle, SceneRoad, SceneVehicle
 
-__all__ = ["PARK_BACK", "PARK_SPEED", "ParkInPlan", "ParkInScheduler"]
+__all__ = ["LOT_BACK", "PARK_BACK", "PARK_SPEED", "ParkInPlan", "ParkInScheduler"]
 
 PARK_BACK = 16.0  # [m] the manoeuvre starts this far before the slot centre, along the lane
 PARK_SPEED = 3.5  # [m/s] speed at the start of the manoeuvre
 APPROACH_BRAKE = 1.5  # [m/s^2] braking of the approach on the lane
 PARK_CLASSES = ("car", "suv")
+LOT_BACK = 8.0  # [m] the way into a lot starts this far before its entrance, along the lane
 
 
 @dataclasses.dataclass(eq=False)
@@ -48,6 +49,15 @@ class ParkInPlan:
     def lane(self) -> LaneIndex:
         assert self.spot.lane is not None
         return self.spot.lane
+
+
+def _feeders(lanes: dict[LaneIndex, LaneInfo]) -> dict[LaneIndex, tuple[LaneIndex, ...]]:
+    """For each lane, the lanes that lead into it (its predecessors)."""
+    out: dict[LaneIndex, list[LaneIndex]] = {}
+    for idx, info in lanes.items():
+        for nxt in info.successors:
+            out.setdefault(nxt, []).append(idx)
+    return {k: tuple(v) for k, v in out.items()}
 
 
 class ParkInScheduler:
@@ -77,6 +87,9 @@ class ParkInScheduler:
         self.plans: list[ParkInPlan] = []
         self.limit = 0
         self.n_started = 0
+        self.lot_limit = 0
+        self.n_lot_started = 0
+        self._feeders: dict[LaneIndex, tuple[LaneIndex, ...]] = {}
 
     def _path_boxes(
         self, p0: np.ndarray, h0: float, spot: ParkingSpot, length: float, width: float
@@ -116,8 +129,10 @@ class ParkInScheduler:
             (p.lane, self.road.network.get_lane(p.lane).local_coordinates(p.p0)[0])
             for p in pullouts
         ]
-        # Strip slots and driveways alike: every spot with a curb lane.
-        free = [sp for sp in spots if sp.lane is not None and id(sp) not in taken]
+        # Strip slots and driveways alike: every spot with a curb lane (lots: schedule_lots).
+        free = [
+            sp for sp in spots if sp.lane is not None and sp.kind != "lot" and id(sp) not in taken
+        ]
         for k in rng.permutation(len(free)):
             if len(self.plans) >= 3 * limit:
                 break
@@ -139,21 +154,105 @@ class ParkInScheduler:
                 del self.actors[i]
             self.plans.append(ParkInPlan(sp, s_start))
 
-    def _candidate(self, plan: ParkInPlan) -> SceneVehicle | None:
-        """The nearest vehicle on the plan's lane that fits the slot and can slow down to
-        ``PARK_SPEED`` before the start."""
-        lane = self.road.network.get_lane(plan.lane)
+    def _lot_poses(
+        self, p0: np.ndarray, h0: float, spot: ParkingSpot
+    ) -> list[tuple[np.ndarray, float]]:
+        """Poses of the way from ``(p0, h0)`` on the curb lane into lot bay ``spot``."""
+        mid = [(np.array(v[:2]), float(v[2])) for v in spot.via]
+        return [(p0, h0), *mid, (np.array([spot.x, spot.y]), spot.heading)]
+
+    def _lot_boxes(
+        self, p0: np.ndarray, h0: float, spot: ParkingSpot, length: float, width: float
+    ) -> np.ndarray:
+        """Boxes ``[K, 5]`` every 0.5 m along the way from ``(p0, h0)`` into lot bay ``spot``."""
+        v = ParkInVehicle.__new__(ParkInVehicle)
+        ParkInVehicle.setup_poses(v, self._lot_poses(p0, h0, spot), LOT_SPEED)
+        pos, hh = v.pose_at(np.arange(0.0, v.path_len + 0.25, 0.5))
+        n = len(hh)
+        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
+
+    def schedule_lots(
+        self,
+        rng: np.random.Generator,
+        spots: list[ParkingSpot],
+        limit: int,
+        lanes: dict[LaneIndex, LaneInfo],
+    ) -> None:
+        """Plan up to ``limit`` ways into free lot bays (nose first), three times as many
+        waiting for a vehicle as may be used, in random order; a bay whose way in touches a
+        parked actor is left out. ``lanes``: the map's lanes (a vehicle may be chosen on a
+        lane into the bay's curb lane)."""
+        self.lot_limit = int(limit)
+        if limit <= 0:
+            return
+        taken = {id(a.spot) for a in self.actors.values() if a.spot is not None}
+        free = [sp for sp in spots if sp.kind == "lot" and id(sp) not in taken]
+        if not free:
+            return
+        self._feeders = _feeders(lanes)
+        n = 0
+        for k in rng.permutation(len(free)):
+            if n >= 3 * limit:
+                break
+            sp = free[int(k)]
+            assert sp.lane is not None
+            lane = self.road.network.get_lane(sp.lane)
+            s_start = sp.s - LOT_BACK
+            if s_start < 2.0 or sp.s > lane.length - 3.0:
+                continue
+            p0 = lane.position(s_start, 0.0)
+            boxes = self._lot_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
+            if self._blockers(boxes):
+                continue
+            self.plans.append(ParkInPlan(sp, s_start))
+            n += 1
+
+    def _coming(self, plan: ParkInPlan, v: SceneVehicle) -> bool:
+        """Whether ``v`` drives on a lane into a lot plan's lane, routed onto it."""
+        if plan.spot.kind != "lot" or v.lane_index not in self._feeders.get(plan.lane, ()):
+            return False
+        # Near the feeder's end the target is already the next lane (highway-env's follow_road).
+        if v.target_lane_index == plan.lane:
+            return True
+        return v.target_lane_index == v.lane_index and v.next_lane == plan.lane
+
+    def _distance(self, plan: ParkInPlan, v: SceneVehicle) -> float:
+        """Distance [m] along the lanes from ``v`` to the start of the plan's manoeuvre."""
+        if v.lane_index == plan.lane:
+            lane = self.road.network.get_lane(plan.lane)
+            return plan.s_start - float(lane.local_coordinates(v.position)[0])
+        feeder = self.road.network.get_lane(v.lane_index)
+        s = float(feeder.local_coordinates(v.position)[0])
+        return float(feeder.length) - s + plan.s_start
+
+    def _eligible(self) -> list[SceneVehicle]:
+        """The vehicles that could be sent to park this tick, in the road's order: ordinary
+        lane-following cars and SUVs (not the SDV), not changing lanes."""
+        return [
+            v
+            for v in self.road.vehicles
+            if type(v) is SceneVehicle
+            and not v.is_ego
+            and v.actor_class in PARK_CLASSES
+            and v.lane_change is None
+        ]
+
+    def _candidate(
+        self, plan: ParkInPlan, eligible: list[SceneVehicle] | None = None
+    ) -> SceneVehicle | None:
+        """The nearest vehicle of ``eligible`` (default: ``_eligible()``) not yet sent to a
+        slot, on the plan's lane (for a lot, also on a lane into it), that fits the slot and
+        can slow down to ``PARK_SPEED`` before the start."""
         best, best_d = None, math.inf
-        for v in self.road.vehicles:
-            if type(v) is not SceneVehicle or v.is_ego or v.approach is not None:
+        for v in self._eligible() if eligible is None else eligible:
+            if v.approach is not None:
                 continue
-            if v.actor_class not in PARK_CLASSES or v.lane_change is not None:
-                continue
-            if v.lane_index != plan.lane or v.target_lane_index != plan.lane:
+            on = v.lane_index == plan.lane and v.target_lane_index == plan.lane
+            if not (on or self._coming(plan, v)):
                 continue
             if v.LENGTH > plan.spot.length - 0.6 or v.WIDTH > plan.spot.width - 0.3:
                 continue
-            d = plan.s_start - lane.local_coordinates(v.position)[0]
+            d = self._distance(plan, v)
             d_min = max(10.0, (v.speed**2 - PARK_SPEED**2) / (2 * APPROACH_BRAKE))
             if d_min <= d <= 120.0 and d < best_d:
                 best, best_d = v, d
@@ -162,51 +261,75 @@ class ParkInScheduler:
     def update(self) -> None:
         """Assign approaching vehicles to waiting slots and start the manoeuvres that are due
         (call once per tick, before the conflicts are resolved)."""
+        eligible: list[SceneVehicle] | None = None
         for plan in self.plans:
-            if plan.started or self.n_started >= self.limit:
+            lot = plan.spot.kind == "lot"
+            if plan.started or (
+                self.n_lot_started >= self.lot_limit if lot else self.n_started >= self.limit
+            ):
                 continue
             if plan.vehicle < 0:
-                v = self._candidate(plan)
+                if eligible is None:
+                    eligible = self._eligible()
+                v = self._candidate(plan, eligible)
                 if v is not None:
                     plan.vehicle = v.actor_id
                     v.approach = (plan.lane, plan.s_start, PARK_SPEED)
                 continue
             v = self.vehicles.get(plan.vehicle)
-            if (
-                v is None
-                or type(v) is not SceneVehicle
-                or v.lane_index != plan.lane
-                or v.target_lane_index != plan.lane
-            ):
+            on = (
+                v is not None
+                and type(v) is SceneVehicle
+                and v.lane_index == plan.lane
+                and v.target_lane_index == plan.lane
+            )
+            if not on and (v is None or type(v) is not SceneVehicle or not self._coming(plan, v)):
                 if v is not None:
                     v.approach = None
                 plan.vehicle = -1
                 continue
+            if not on:
+                continue  # still on the lane into the plan's
+            assert v is not None
             lane = self.road.network.get_lane(plan.lane)
             if lane.local_coordinates(v.position)[0] < plan.s_start - 0.3:
                 continue
             self._start(plan, v)
+            eligible = None  # v left the lane-following vehicles
 
     def _start(self, plan: ParkInPlan, v: SceneVehicle) -> None:
         plan.started = True
         v.approach = None
-        boxes = self._path_boxes(v.position, v.heading, plan.spot, v.LENGTH, v.WIDTH)
+        spot = plan.spot
+        lot = spot.kind == "lot"
+        if lot:
+            if lot_busy(self.actors, self.vehicles, spot.lot):
+                return  # given up: another vehicle drives in or out of the lot
+            boxes = self._lot_boxes(v.position, v.heading, spot, v.LENGTH, v.WIDTH)
+        else:
+            boxes = self._path_boxes(v.position, v.heading, spot, v.LENGTH, v.WIDTH)
         if self._blockers(boxes):
             return  # given up: the vehicle drives on
-        self.n_started += 1
+        if lot:
+            self.n_lot_started += 1
+        else:
+            self.n_started += 1
         actor = self.actors[v.actor_id]
         actor.kind = "parkin"
-        actor.spot = plan.spot
+        actor.spot = spot
         p = ParkInVehicle(
             self.road, v.position.copy(), v.heading, v.speed, target_lane_index=plan.lane
         )
-        p.setup_path(
-            v.position.copy(),
-            float(v.heading),
-            np.array([plan.spot.x, plan.spot.y]),
-            plan.spot.heading,
-            max(float(v.speed), 0.5),
-        )
+        if lot:
+            p.setup_poses(self._lot_poses(v.position.copy(), float(v.heading), spot), LOT_SPEED)
+        else:
+            p.setup_path(
+                v.position.copy(),
+                float(v.heading),
+                np.array([spot.x, spot.y]),
+                spot.heading,
+                max(float(v.speed), 0.5),
+            )
         p.router = self.router
         p.actor_id = v.actor_id
         p.actor_class = v.actor_class

@@ -11,17 +11,29 @@ from collections.abc import Callable
 
 import numpy as np
 
-from scenegym.geometry import wrap_angle
+from scenegym.geometry import wrap_angle, wrap_angle_float
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.actors import Actor
 from scenegym.traffic.conflicts import boxes_overlap
 from scenegym.traffic.routing import RouteProvider
 from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle
 
-__all__ = ["JOIN_AHEAD", "PULLOUT_SPEED", "PullOutPlan", "PullOutScheduler", "can_pull_out"]
+__all__ = [
+    "JOIN_AHEAD",
+    "LOT_JOIN",
+    "LOT_SPEED",
+    "PULLOUT_SPEED",
+    "PullOutPlan",
+    "PullOutScheduler",
+    "can_leave_lot",
+    "can_pull_out",
+    "lot_busy",
+]
 
 JOIN_AHEAD = 14.0  # [m] the path joins the curb lane this far past the slot centre
 PULLOUT_SPEED = 4.0  # [m/s] top speed along the pull-out path
+LOT_SPEED = 3.0  # [m/s] top speed in and out of an off-street lot
+LOT_JOIN = 9.0  # [m] a way out of a lot joins the curb lane this far past the entrance
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -37,6 +49,8 @@ class PullOutPlan:
             slot.
         h3: heading of the lane at the join point [rad].
         t_start: earliest start [s] after the first frame (>= 0; 0 until scheduled).
+        via: poses ``(x, y, heading)`` between the start and the join (a lot bay's way out:
+            the aisle and the entrance); empty for a slot or driveway (one Bezier).
     """
 
     actor: int
@@ -46,6 +60,23 @@ class PullOutPlan:
     p3: np.ndarray
     h3: float
     t_start: float = 0.0
+    via: tuple[tuple[float, float, float], ...] = ()
+
+    @property
+    def lot(self) -> bool:
+        return bool(self.via)
+
+    def poses(self) -> list[tuple[np.ndarray, float]]:
+        """The path's poses: start, ``via``, join."""
+        mid = [(np.array(v[:2]), float(v[2])) for v in self.via]
+        return [(self.p0, self.h0), *mid, (self.p3, self.h3)]
+
+    def setup(self, v: PullOutVehicle) -> None:
+        """Set ``v``'s path to this plan's."""
+        if self.via:
+            v.setup_poses(self.poses(), LOT_SPEED)
+        else:
+            v.setup_path(self.p0, self.h0, self.p3, self.h3, PULLOUT_SPEED)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -69,6 +100,30 @@ class PullOutPlan:
                 raise ValueError(f"PullOutPlan.{name} must be a finite heading [rad]")
         if not (math.isfinite(self.t_start) and self.t_start >= 0.0):
             raise ValueError(f"PullOutPlan.t_start must be a time >= 0 [s], got {self.t_start}")
+        for v in self.via:
+            if len(v) != 3 or not all(math.isfinite(c) for c in v):
+                raise ValueError(
+                    f"PullOutPlan.via must hold finite (x, y, heading) poses, got {v!r}"
+                )
+
+
+def can_leave_lot(actor: Actor) -> bool:
+    """Whether a parked actor stands in a lot bay nose to the aisle (backed in: it can drive
+    out forwards)."""
+    spot, box = actor.spot, actor.parked_box
+    if spot is None or spot.lane is None or box is None or spot.kind != "lot":
+        return False
+    return math.cos(float(box[4]) - spot.heading) < 0.0
+
+
+def lot_busy(actors: dict[int, Actor], vehicles: dict[int, SceneVehicle], lot: int) -> bool:
+    """Whether a vehicle drives in or out of lot ``lot`` (one at a time in a lot)."""
+    for aid, v in vehicles.items():
+        if isinstance(v, PullOutVehicle):
+            spot = actors[aid].spot
+            if spot is not None and spot.lot == lot:
+                return True
+    return False
 
 
 def can_pull_out(actor: Actor) -> bool:
@@ -146,6 +201,67 @@ class PullOutScheduler:
                 return None
         return PullOutPlan(aid, lane_index, p0, h0, p3, h3), blockers
 
+    def _path_boxes(self, plan: PullOutPlan, length: float, width: float) -> np.ndarray:
+        """Boxes ``[K, 5]`` along the plan's path every 0.5 m."""
+        v = PullOutVehicle.__new__(PullOutVehicle)
+        plan.setup(v)
+        pos, hh = v.pose_at(np.arange(0.0, v.path_len, 0.5))
+        n = len(hh)
+        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
+
+    def _hits_parked(self, boxes: np.ndarray, aid: int) -> bool:
+        """Whether ``boxes [K, 5]`` overlap any parked actor but ``aid``."""
+        others = [i for i in self.parked_ids if i != aid]
+        if not others:
+            return False
+        ob = np.array([self.actors[i].parked_box for i in others])
+        return bool(boxes_overlap(boxes[:, None, :], ob[None, :, :]).any())
+
+    def plan_lot(self, aid: int) -> PullOutPlan | None:
+        """The way out of actor ``aid``'s lot bay into the curb lane (the bay's way in
+        backwards, then a right turn ``LOT_JOIN`` down the lane); None if it would touch a
+        parked actor or the lane ends too soon."""
+        actor = self.actors[aid]
+        spot, box0 = actor.spot, actor.parked_box
+        assert spot is not None and spot.lane is not None and box0 is not None
+        lane = self.road.network.get_lane(spot.lane)
+        s_join = spot.s + LOT_JOIN
+        if s_join > lane.length - 5.0:
+            return None
+        via = tuple((x, y, wrap_angle_float(h + math.pi)) for x, y, h in reversed(spot.via))
+        plan = PullOutPlan(
+            aid,
+            spot.lane,
+            box0[:2].copy(),
+            float(box0[4]),
+            lane.position(s_join, 0.0),
+            float(lane.heading_at(s_join)),
+            via=via,
+        )
+        if self._hits_parked(self._path_boxes(plan, actor.length, actor.width), aid):
+            return None
+        return plan
+
+    def schedule_lots(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
+        """Plan up to ``limit`` ways out of lots, in random order, from the bays of vehicles
+        standing nose to the aisle, each starting at a random time in ``[0.5, horizon - 12]``
+        s (later while its lot is busy)."""
+        if limit <= 0:
+            return
+        candidates = [i for i in self.parked_ids if can_leave_lot(self.actors[i])]
+        if not candidates:
+            return
+        n = 0
+        for k in rng.permutation(len(candidates)):
+            if n >= limit:
+                break
+            plan = self.plan_lot(candidates[int(k)])
+            if plan is None:
+                continue
+            t_start = float(rng.uniform(0.5, max(0.6, horizon - 12.0)))
+            self.plans.append(dataclasses.replace(plan, t_start=t_start))
+            n += 1
+
     def schedule(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
         """Plan up to ``limit`` pull-outs in random order, each starting at a random time in
         ``[0.5, horizon - 9]`` s; parked actors in their way are removed. Candidates: the
@@ -170,7 +286,16 @@ class PullOutScheduler:
             self.plans.append(dataclasses.replace(plan, t_start=t_start))
 
     def _blocked(self, plan: PullOutPlan) -> bool:
-        """A vehicle on the curb lane (or beside it) is near the slot or closing in."""
+        """A vehicle on the curb lane (or beside it) is near the slot or closing in; for a
+        lot's way out (the lane is far: the vehicle gives way at the entrance), another
+        vehicle driving in or out of the lot, or a parked one in the way."""
+        if plan.lot:
+            actor = self.actors[plan.actor]
+            assert actor.spot is not None
+            if lot_busy(self.actors, self.vehicles, actor.spot.lot):
+                return True
+            boxes = self._path_boxes(plan, actor.length, actor.width)
+            return self._hits_parked(boxes, plan.actor)
         lane = self.road.network.get_lane(plan.lane)
         s_slot = lane.local_coordinates(plan.p0)[0]
         for v in self.road.vehicles:
@@ -199,7 +324,7 @@ class PullOutScheduler:
             actor.kind = "pullout"
             p0 = plan.p0
             v = PullOutVehicle(self.road, p0.copy(), plan.h0, 0.0, target_lane_index=plan.lane)
-            v.setup_path(p0, plan.h0, plan.p3, plan.h3, PULLOUT_SPEED)
+            plan.setup(v)
             v.router = self.router
             v.actor_id = actor.actor_id
             v.actor_class = actor.cls

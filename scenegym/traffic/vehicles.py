@@ -858,6 +858,23 @@ class SceneVehicle(IDMVehicle):
         self.on_state_update()
 
 
+#: Tangent length of the pieces of ``PullOutVehicle.setup_poses``, a share of each chord
+#: (0.39: a right-angled turn is within 0.03% of a quarter circle).
+POSE_TANGENT = 0.39
+
+
+def _bezier(
+    p0: np.ndarray, h0: float, p3: np.ndarray, h3: float, k0: float, k3: float
+) -> np.ndarray:
+    """101 points ``[101, 2]`` of the cubic Bezier from ``(p0, h0)`` to ``(p3, h3)`` whose
+    tangents are ``k0`` and ``k3`` of the chord long."""
+    d = float(np.linalg.norm(p3 - p0))
+    p1 = p0 + k0 * d * np.array([math.cos(h0), math.sin(h0)])
+    p2 = p3 - k3 * d * np.array([math.cos(h3), math.sin(h3)])
+    t = np.linspace(0.0, 1.0, 101)[:, None]
+    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+
+
 class PullOutVehicle(SceneVehicle):
     """A parked vehicle leaving its slot along a cubic Bezier path into the curb lane.
 
@@ -869,11 +886,24 @@ class PullOutVehicle(SceneVehicle):
     def setup_path(
         self, p0: np.ndarray, h0: float, p3: np.ndarray, h3: float, speed: float
     ) -> None:
-        d = float(np.linalg.norm(p3 - p0))
-        p1 = p0 + 0.3 * d * np.array([math.cos(h0), math.sin(h0)])
-        p2 = p3 - 0.4 * d * np.array([math.cos(h3), math.sin(h3)])
-        t = np.linspace(0.0, 1.0, 101)[:, None]
-        pts = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+        """One cubic Bezier from pose ``(p0, h0)`` to ``(p3, h3)`` (tangents 0.3 and 0.4 of
+        the chord) driven at up to ``speed`` [m/s]."""
+        self._set_points(_bezier(p0, h0, p3, h3, 0.3, 0.4), speed)
+
+    def setup_poses(self, poses: list[tuple[np.ndarray, float]], speed: float) -> None:
+        """A path through ``poses`` (``(position [2] [m], heading [rad])`` each, at least two):
+        one cubic Bezier per pair of neighbours, tangents ``POSE_TANGENT`` of the chord (a
+        quarter circle for a right-angled turn), driven at up to ``speed`` [m/s]."""
+        if len(poses) < 2:
+            raise ValueError(f"setup_poses needs at least two poses, got {len(poses)}")
+        k = POSE_TANGENT
+        pieces = [
+            _bezier(np.asarray(a, dtype=np.float64), ha, np.asarray(b, dtype=np.float64), hb, k, k)
+            for (a, ha), (b, hb) in zip(poses[:-1], poses[1:])
+        ]
+        self._set_points(np.concatenate([pieces[0]] + [p[1:] for p in pieces[1:]]), speed)
+
+    def _set_points(self, pts: np.ndarray, speed: float) -> None:
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         self.path_pts = pts
         self.path_s = np.concatenate([[0.0], np.cumsum(seg)])
