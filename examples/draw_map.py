@@ -21,7 +21,14 @@ from matplotlib.patches import Polygon as PatchPolygon  # noqa: E402
 from scenegym.geometry import box_corners  # noqa: E402
 from scenegym.scene import ACTOR_CLASSES, MATERIALS  # noqa: E402
 
-CLASS_COLORS = {"car": "#1f77b4", "suv": "#2ca02c", "truck": "#ff7f0e", "bus": "#9467bd"}
+CLASS_COLORS = {
+    "car": "#1f77b4",
+    "suv": "#2ca02c",
+    "truck": "#ff7f0e",
+    "bus": "#9467bd",
+    "pedestrian": "#d62728",
+    "cyclist": "#e377c2",
+}
 MATERIAL_COLORS = {"building": "#8c8c8c", "pole": "#222222", "vegetation": "#3a7d2c"}
 
 

@@ -53,7 +53,7 @@ BUS_STOP_DEPTH = 2.0  # [m] platform depth behind the sidewalk
 # one row of bays perpendicular to it on the far side.
 LOT_ENTRANCE = 6.0  # [m] entrance width along the road
 LOT_AISLE = 6.5  # [m] aisle depth (across the road)
-LOT_BAY_LENGTH = 5.5  # [m] bay depth
+LOT_BAY_LENGTH = 5.8  # [m] bay depth (cars and SUVs up to 5.2 m long fit)
 LOT_BAY_WIDTH = 2.8  # [m] bay width along the road
 LOT_BAYS = (6, 12)  # bays per lot, drawn per lot
 LOT_TURN = 5.5  # [m] a car turns from the aisle into a bay over this distance along the aisle
