@@ -265,20 +265,29 @@ def test_two_lane_roundabout_takes_later_exits_from_the_inner_lane() -> None:
 def test_two_lane_roundabout_traffic_uses_the_inner_lane() -> None:
     """Simulated traffic on the roundabout scenario: vehicles drive the inner ring and leave it
     by its exits, without a collision or an off-road box (the simulation checks every tick)."""
+    import dataclasses
+
     sc = load_scenario("roundabout")
-    road_map = build_scene_map(sc, 1, 20.0)
-    lanes = road_map.lanes
-    radius = {k: round(i.lane.radius, 3) for k, i in lanes.items() if i.movement == "ring"}
-    inner_r = min(radius.values())
-    inner_exit = {k for k, i in lanes.items() if i.movement == "exit" and i.priority == 2}
-    sim = TrafficSimulation(road_map, sc.traffic, seed=1000, dt=0.1, n_frames=200)
+    # The roundabouts alone (no lot traffic drawing from the same stream), over two seeds.
+    sc = dataclasses.replace(
+        sc,
+        map=dataclasses.replace(sc.map, lot_prob=0.0),
+        traffic=dataclasses.replace(sc.traffic, lot_pullouts=0, lot_parkins=0),
+    )
     on_inner, leaving = set(), set()
-    sim.populate()
-    for _ in range(199):
-        sim.tick()
-        for v in sim.road.vehicles:
-            if radius.get(v.lane_index) == inner_r:
-                on_inner.add(v.actor_id)
-            if v.lane_index in inner_exit:
-                leaving.add(v.actor_id)
+    for seed in (1, 2):
+        road_map = build_scene_map(sc, seed, 20.0)
+        lanes = road_map.lanes
+        radius = {k: round(i.lane.radius, 3) for k, i in lanes.items() if i.movement == "ring"}
+        inner_r = min(radius.values())
+        inner_exit = {k for k, i in lanes.items() if i.movement == "exit" and i.priority == 2}
+        sim = TrafficSimulation(road_map, sc.traffic, seed=seed * 1000, dt=0.1, n_frames=200)
+        sim.populate()
+        for _ in range(199):
+            sim.tick()
+            for v in sim.road.vehicles:
+                if radius.get(v.lane_index) == inner_r:
+                    on_inner.add((seed, v.actor_id))
+                if v.lane_index in inner_exit:
+                    leaving.add((seed, v.actor_id))
     assert len(on_inner) >= 2 and leaving
