@@ -248,6 +248,8 @@ class TrafficConfig:
             most; when one passes by), in [0, 10].
         lot_pullouts: number of vehicles that drive out of an off-street lot (``map.lot_prob``)
             into traffic per scene (at most: backed-in ones, one at a time per lot), in [0, 10].
+        backouts: number of cars parked nose first in a driveway that back out into the curb
+            lane and drive off per scene (at most), in [0, 10].
         lot_parkins: number of moving vehicles that drive into a free bay of an off-street lot
             per scene (at most; when one passes by), in [0, 10].
         lane_changes: vehicles change lanes (MOBIL).
@@ -282,6 +284,7 @@ class TrafficConfig:
     parkins: int = 1
     lot_pullouts: int = 0
     lot_parkins: int = 0
+    backouts: int = 0
     lane_changes: bool = True
     pedestrians: float = 0.0
     pedestrian_standing: float = 0.25
@@ -317,6 +320,7 @@ class TrafficConfig:
         _number("traffic.parkins", self.parkins, 0, 10, integer=True)
         _number("traffic.lot_pullouts", self.lot_pullouts, 0, 10, integer=True)
         _number("traffic.lot_parkins", self.lot_parkins, 0, 10, integer=True)
+        _number("traffic.backouts", self.backouts, 0, 10, integer=True)
         _bool("traffic.lane_changes", self.lane_changes)
         _number("traffic.pedestrians", self.pedestrians, 0.0, 20.0)
         _number("traffic.pedestrian_standing", self.pedestrian_standing, 0.0, 1.0)

@@ -175,3 +175,38 @@ def test_vehicles_drive_into_and_out_of_lots():
                 assert np.hypot(end[0] - a.spot.x, end[1] - a.spot.y) < 0.5
                 ins += 1
     assert outs >= 2 and ins >= 1, (outs, ins)
+
+
+def test_cars_back_out_of_driveways():
+    """A car parked nose first in a driveway backs out into its curb lane (moving against its
+    heading, slowly), stops with its nose down the lane and drives off forwards."""
+    from scenegym.traffic.pullouts import BackOutVehicle
+
+    sc = _with_lots("urban", 0.0, lot_pullouts=0, lot_parkins=0, backouts=3)
+    reversed_tracks = drove_off = 0
+    for seed in range(3):
+        m = build_map(sc.map, seed, 300.0)
+        sim = TrafficSimulation(m, sc.traffic, seed=seed, n_frames=200, repair=True)
+        log = sim.run()
+        plans = [p for p in sim.pullouts.plans if p.cusp is not None]
+        assert all(isinstance(p.cusp, tuple) for p in plans)
+        for p in plans:
+            if p.actor not in sim.pullouts.started or p.actor not in list(log.actor_ids):
+                continue
+            col = list(log.actor_ids).index(p.actor)
+            b = log.boxes[log.valid[:, col], col]
+            step = np.diff(b[:, :2], axis=0)
+            along = (step * np.column_stack([np.cos(b[:-1, 4]), np.sin(b[:-1, 4])])).sum(1)
+            moving = np.linalg.norm(step, axis=1) > 1e-3
+            back, fwd = (along < 0) & moving, (along > 0) & moving
+            if back.any():
+                reversed_tracks += 1
+                # Backwards first and slowly, then (if the scene lasts) forwards.
+                if fwd.any():
+                    assert np.flatnonzero(back).max() < np.flatnonzero(fwd).min()
+                    drove_off += 1
+                assert (
+                    np.linalg.norm(step[back], axis=1).max()
+                    <= BackOutVehicle.REVERSE_SPEED * 0.1 + 1e-6
+                )
+    assert reversed_tracks >= 2 and drove_off >= 1

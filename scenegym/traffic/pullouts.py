@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -16,15 +17,24 @@ from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.actors import Actor
 from scenegym.traffic.conflicts import boxes_overlap
 from scenegym.traffic.routing import RouteProvider
-from scenegym.traffic.vehicles import PullOutVehicle, SceneRoad, SceneVehicle
+from scenegym.traffic.vehicles import (
+    POSE_TANGENT,
+    PullOutVehicle,
+    SceneRoad,
+    SceneVehicle,
+    bezier_points,
+)
 
 __all__ = [
     "JOIN_AHEAD",
+    "BACKOUT_BACK",
+    "BACKOUT_JOIN",
     "LOT_JOIN",
     "LOT_SPEED",
     "PULLOUT_SPEED",
     "PullOutPlan",
     "PullOutScheduler",
+    "can_back_out",
     "can_leave_lot",
     "can_pull_out",
     "lot_busy",
@@ -34,6 +44,119 @@ JOIN_AHEAD = 14.0  # [m] the path joins the curb lane this far past the slot cen
 PULLOUT_SPEED = 4.0  # [m/s] top speed along the pull-out path
 LOT_SPEED = 3.0  # [m/s] top speed in and out of an off-street lot
 LOT_JOIN = 9.0  # [m] a way out of a lot joins the curb lane this far past the entrance
+BACKOUT_BACK = 6.0  # [m] a car backing out of a driveway stops this far upstream of it
+BACKOUT_JOIN = 10.0  # [m] ... then drives this far down the curb lane before it follows it
+
+
+class BackOutVehicle(PullOutVehicle):
+    """A car parked nose first in a driveway that backs out into its curb lane, stops with its
+    nose down the lane and drives off forwards (``setup_backout``); when the forward path is
+    done the simulation replaces it by a ``SceneVehicle``, as a pull-out.
+
+    While it reverses, its path and ``pose_at`` run in the direction of travel (backwards:
+    what the conflict checks and the pedestrians' yield need), its ``heading`` the other way.
+    """
+
+    REVERSE_SPEED = 1.5  # [m/s] top speed backwards
+    REVERSE_BRAKE = 0.8  # [m/s^2] braking to the stop where it changes direction
+    BACK_GAP = 1.0  # [m] it keeps this far from a vehicle behind it
+
+    def setup_backout(
+        self,
+        p0: np.ndarray,
+        h0: float,
+        cusp: np.ndarray,
+        h_cusp: float,
+        p3: np.ndarray,
+        h3: float,
+        speed: float,
+    ) -> None:
+        """Back from ``(p0, h0)`` (the car's pose) to ``(cusp, h_cusp)`` (a quarter-circle-like
+        Bezier, tangents ``POSE_TANGENT``), then forwards to ``(p3, h3)`` at up to ``speed``."""
+        k = POSE_TANGENT
+        self._set_points(
+            bezier_points(p0, h0 + math.pi, cusp, h_cusp + math.pi, k, k), self.REVERSE_SPEED
+        )
+        self.reversing = True
+        self._forward = (np.asarray(cusp, dtype=np.float64), float(h_cusp), p3, float(h3), speed)
+
+    def act(self, action: Any = None) -> None:
+        if not getattr(self, "reversing", False):
+            super().act(action)
+            return
+        left = max(self.path_len - self.path_pos, 0.0)
+        # A vehicle behind (in the way backwards): stop short of it, or change direction at
+        # once when already turned into the lane.
+        free = self._free_behind(left)
+        if free < left:
+            lane_h = float(self.lane.heading_at(self.lane.local_coordinates(self.position)[0]))
+            if abs(math.remainder(self.heading - lane_h, 2 * math.pi)) < 0.35:
+                self._cusp_here()
+                super().act(action)
+                return
+            left = free
+        v_target = min(self.REVERSE_SPEED, math.sqrt(2 * self.REVERSE_BRAKE * left))
+        if left > 0.05 and free >= self.path_len - self.path_pos:
+            v_target = max(v_target, 0.3)  # creep the last centimetres
+        acc = float(np.clip((v_target - self.speed) / 0.5, -2.0, 0.8))
+        if self.yield_acc is not None:
+            acc = min(acc, self.yield_acc)
+        self.action = {"steering": 0.0, "acceleration": acc}
+
+    def _free_behind(self, left: float) -> float:
+        """How far [m] it can back along its path (at most ``left``) keeping ``BACK_GAP``
+        from every other vehicle's box."""
+        others = [
+            v
+            for v in self.road.vehicles
+            if v is not self and float(np.hypot(*(v.position - self.position))) < left + 12.0
+        ]
+        if not others:
+            return left
+        ahead = np.arange(0.0, left + 0.25, 0.5)
+        pos, h = self.pose_at(self.path_pos + ahead)
+        n = len(ahead)
+        probe = np.column_stack(
+            [pos, np.full(n, self.LENGTH + 2 * self.BACK_GAP), np.full(n, self.WIDTH + 0.4), h]
+        )
+        boxes = np.array(
+            [[*v.position, v.LENGTH, v.WIDTH, float(v.heading)] for v in others], dtype=np.float64
+        )
+        hit = boxes_overlap(probe[:, None, :], boxes[None, :, :]).any(1)
+        if not hit.any():
+            return left
+        return max(float(ahead[int(np.argmax(hit))]) - 0.5, 0.0)
+
+    def _cusp_here(self) -> None:
+        """Stop backing here and drive off forwards along the rest of the way."""
+        _, _, p3, h3, speed = self._forward
+        self.reversing = False
+        self.speed = 0.0
+        pos = self.position.copy()
+        self._forward = (pos, float(self.heading), p3, h3, speed)
+        self.setup_path(pos, float(self.heading), p3, h3, speed)
+
+    def step(self, dt: float) -> None:
+        if not getattr(self, "reversing", False):
+            super().step(dt)
+            return
+        self.speed = float(
+            np.clip(self.speed + self.action["acceleration"] * dt, 0.0, self.path_speed)
+        )
+        self.path_pos = min(self.path_pos + self.speed * dt, self.path_len)
+        pos, h = self.pose_at(np.array([self.path_pos]))
+        self.position = pos[0].copy()
+        self.heading = math.remainder(float(h[0]) + math.pi, 2 * math.pi)
+        self.done = False
+        if self.path_len - self.path_pos < 0.06:
+            # At the stop: change direction.
+            cusp, h_cusp, p3, h3, speed = self._forward
+            self.reversing = False
+            self.speed = 0.0
+            self.setup_path(cusp, h_cusp, p3, h3, speed)
+            self.position = cusp.copy()
+            self.heading = float(h_cusp)
+        self.on_state_update()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -61,6 +184,7 @@ class PullOutPlan:
     h3: float
     t_start: float = 0.0
     via: tuple[tuple[float, float, float], ...] = ()
+    cusp: tuple[float, float, float] | None = None
 
     @property
     def lot(self) -> bool:
@@ -73,7 +197,11 @@ class PullOutPlan:
 
     def setup(self, v: PullOutVehicle) -> None:
         """Set ``v``'s path to this plan's."""
-        if self.via:
+        if self.cusp is not None:
+            assert isinstance(v, BackOutVehicle)
+            c = np.array(self.cusp[:2])
+            v.setup_backout(self.p0, self.h0, c, self.cusp[2], self.p3, self.h3, PULLOUT_SPEED)
+        elif self.via:
             v.setup_poses(self.poses(), LOT_SPEED)
         else:
             v.setup_path(self.p0, self.h0, self.p3, self.h3, PULLOUT_SPEED)
@@ -100,6 +228,12 @@ class PullOutPlan:
                 raise ValueError(f"PullOutPlan.{name} must be a finite heading [rad]")
         if not (math.isfinite(self.t_start) and self.t_start >= 0.0):
             raise ValueError(f"PullOutPlan.t_start must be a time >= 0 [s], got {self.t_start}")
+        if self.cusp is not None and (
+            len(self.cusp) != 3 or not all(math.isfinite(c) for c in self.cusp)
+        ):
+            raise ValueError(
+                f"PullOutPlan.cusp must be a finite (x, y, heading), got {self.cusp!r}"
+            )
         for v in self.via:
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
                 raise ValueError(
@@ -114,6 +248,15 @@ def can_leave_lot(actor: Actor) -> bool:
     if spot is None or spot.lane is None or box is None or spot.kind != "lot":
         return False
     return math.cos(float(box[4]) - spot.heading) < 0.0
+
+
+def can_back_out(actor: Actor) -> bool:
+    """Whether a parked actor stands nose first in a driveway (it backs out into the curb
+    lane)."""
+    spot, box = actor.spot, actor.parked_box
+    if spot is None or spot.lane is None or box is None or spot.kind != "driveway":
+        return False
+    return math.cos(float(box[4]) - spot.heading) > 0.0
 
 
 def lot_busy(actors: dict[int, Actor], vehicles: dict[int, SceneVehicle], lot: int) -> bool:
@@ -262,6 +405,63 @@ class PullOutScheduler:
             self.plans.append(dataclasses.replace(plan, t_start=t_start))
             n += 1
 
+    def plan_backout(self, aid: int) -> PullOutPlan | None:
+        """Actor ``aid``'s way back out of its driveway: backwards into the curb lane, stopping
+        ``BACKOUT_BACK`` upstream of the driveway with its nose down the lane, then forwards
+        ``BACKOUT_JOIN`` along it; None if it would touch a parked actor or the lane is too
+        short."""
+        actor = self.actors[aid]
+        spot, box0 = actor.spot, actor.parked_box
+        assert spot is not None and spot.lane is not None and box0 is not None
+        lane = self.road.network.get_lane(spot.lane)
+        s_cusp = spot.s - BACKOUT_BACK
+        if s_cusp < 3.0 or s_cusp + BACKOUT_JOIN > lane.length - 5.0:
+            return None
+        c = lane.position(s_cusp, 0.0)
+        s3 = s_cusp + BACKOUT_JOIN
+        plan = PullOutPlan(
+            aid,
+            spot.lane,
+            box0[:2].copy(),
+            float(box0[4]),
+            lane.position(s3, 0.0),
+            float(lane.heading_at(s3)),
+            cusp=(float(c[0]), float(c[1]), float(lane.heading_at(s_cusp))),
+        )
+        v = BackOutVehicle.__new__(BackOutVehicle)
+        plan.setup(v)
+        pos, hh = v.pose_at(np.arange(0.0, v.path_len, 0.5))
+        fwd = BackOutVehicle.__new__(BackOutVehicle)
+        fwd.setup_path(*v._forward)
+        pos2, hh2 = fwd.pose_at(np.arange(0.0, fwd.path_len, 0.5))
+        pos, hh = np.concatenate([pos, pos2]), np.concatenate([hh, hh2])
+        n = len(hh)
+        boxes = np.column_stack(
+            [pos, np.full(n, actor.length), np.full(n, actor.width), wrap_angle(hh)]
+        )
+        if self._hits_parked(boxes, aid):
+            return None
+        return plan
+
+    def schedule_backouts(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
+        """Plan up to ``limit`` cars backing out of driveways they stand in nose first, in
+        random order, each starting at a random time in ``[0.5, horizon - 10]`` s."""
+        if limit <= 0:
+            return
+        candidates = [i for i in self.parked_ids if can_back_out(self.actors[i])]
+        if not candidates:
+            return
+        n = 0
+        for k in rng.permutation(len(candidates)):
+            if n >= limit:
+                break
+            plan = self.plan_backout(candidates[int(k)])
+            if plan is None:
+                continue
+            t_start = float(rng.uniform(0.5, max(0.6, horizon - 10.0)))
+            self.plans.append(dataclasses.replace(plan, t_start=t_start))
+            n += 1
+
     def schedule(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
         """Plan up to ``limit`` pull-outs in random order, each starting at a random time in
         ``[0.5, horizon - 9]`` s; parked actors in their way are removed. Candidates: the
@@ -323,7 +523,8 @@ class PullOutScheduler:
             actor.parked = False
             actor.kind = "pullout"
             p0 = plan.p0
-            v = PullOutVehicle(self.road, p0.copy(), plan.h0, 0.0, target_lane_index=plan.lane)
+            cls = BackOutVehicle if plan.cusp is not None else PullOutVehicle
+            v = cls(self.road, p0.copy(), plan.h0, 0.0, target_lane_index=plan.lane)
             plan.setup(v)
             v.router = self.router
             v.actor_id = actor.actor_id
@@ -338,7 +539,7 @@ class PullOutScheduler:
         """Replace every finished ``PullOutVehicle`` by a ``SceneVehicle`` in the same state
         on its curb lane; ``attach(vehicle, actor, lane)`` registers the new vehicle."""
         for aid, v in list(self.vehicles.items()):
-            if type(v) is PullOutVehicle and v.done:
+            if type(v) in (PullOutVehicle, BackOutVehicle) and v.done:
                 lane_index = v.target_lane_index
                 nv = SceneVehicle(
                     self.road, v.position.copy(), v.heading, v.speed, target_lane_index=lane_index

@@ -287,6 +287,7 @@ class TrafficSimulation:
                 s += spacing * float(rng.uniform(0.6, 1.4))
         self.pullouts.schedule(rng, self.n_frames * self.dt, cfg.pullouts)
         self.pullouts.schedule_lots(rng, self.n_frames * self.dt, cfg.lot_pullouts)
+        self.pullouts.schedule_backouts(rng, self.n_frames * self.dt, cfg.backouts)
         self.parkins.schedule(rng, m.parking_spots, cfg.parkins, self.pullouts.plans)
         self.parkins.schedule_lots(rng, m.parking_spots, cfg.lot_parkins, m.lanes)
         self.users.populate(self)

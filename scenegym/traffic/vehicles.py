@@ -46,6 +46,7 @@ __all__ = [
     "SceneVehicle",
     "PullOutVehicle",
     "ParkInVehicle",
+    "bezier_points",
     "lane_hits",
     "idm_stop_acceleration",
 ]
@@ -863,7 +864,7 @@ class SceneVehicle(IDMVehicle):
 POSE_TANGENT = 0.39
 
 
-def _bezier(
+def bezier_points(
     p0: np.ndarray, h0: float, p3: np.ndarray, h3: float, k0: float, k3: float
 ) -> np.ndarray:
     """101 points ``[101, 2]`` of the cubic Bezier from ``(p0, h0)`` to ``(p3, h3)`` whose
@@ -888,7 +889,7 @@ class PullOutVehicle(SceneVehicle):
     ) -> None:
         """One cubic Bezier from pose ``(p0, h0)`` to ``(p3, h3)`` (tangents 0.3 and 0.4 of
         the chord) driven at up to ``speed`` [m/s]."""
-        self._set_points(_bezier(p0, h0, p3, h3, 0.3, 0.4), speed)
+        self._set_points(bezier_points(p0, h0, p3, h3, 0.3, 0.4), speed)
 
     def setup_poses(self, poses: list[tuple[np.ndarray, float]], speed: float) -> None:
         """A path through ``poses`` (``(position [2] [m], heading [rad])`` each, at least two):
@@ -898,7 +899,9 @@ class PullOutVehicle(SceneVehicle):
             raise ValueError(f"setup_poses needs at least two poses, got {len(poses)}")
         k = POSE_TANGENT
         pieces = [
-            _bezier(np.asarray(a, dtype=np.float64), ha, np.asarray(b, dtype=np.float64), hb, k, k)
+            bezier_points(
+                np.asarray(a, dtype=np.float64), ha, np.asarray(b, dtype=np.float64), hb, k, k
+            )
             for (a, ha), (b, hb) in zip(poses[:-1], poses[1:])
         ]
         self._set_points(np.concatenate([pieces[0]] + [p[1:] for p in pieces[1:]]), speed)
