@@ -385,25 +385,38 @@ class PullOutScheduler:
             return None
         return plan
 
-    def schedule_lots(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
-        """Plan up to ``limit`` ways out of lots, in random order, from the bays of vehicles
-        standing nose to the aisle, each starting at a random time in ``[0.5, horizon - 12]``
-        s (later while its lot is busy)."""
+    def _schedule_each(
+        self,
+        rng: np.random.Generator,
+        limit: int,
+        can: Callable[[Actor], bool],
+        plan: Callable[[int], PullOutPlan | None],
+        t_max: float,
+    ) -> None:
+        """Plan up to ``limit`` manoeuvres of the parked actors that ``can`` leave, in random
+        order (``plan``: None where there is no way out), each starting at a random time in
+        ``[0.5, t_max]`` s."""
         if limit <= 0:
             return
-        candidates = [i for i in self.parked_ids if can_leave_lot(self.actors[i])]
+        candidates = [i for i in self.parked_ids if can(self.actors[i])]
         if not candidates:
             return
         n = 0
         for k in rng.permutation(len(candidates)):
             if n >= limit:
                 break
-            plan = self.plan_lot(candidates[int(k)])
-            if plan is None:
+            found = plan(candidates[int(k)])
+            if found is None:
                 continue
-            t_start = float(rng.uniform(0.5, max(0.6, horizon - 12.0)))
-            self.plans.append(dataclasses.replace(plan, t_start=t_start))
+            t_start = float(rng.uniform(0.5, max(0.6, t_max)))
+            self.plans.append(dataclasses.replace(found, t_start=t_start))
             n += 1
+
+    def schedule_lots(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
+        """Plan up to ``limit`` ways out of lots, in random order, from the bays of vehicles
+        standing nose to the aisle, each starting at a random time in ``[0.5, horizon - 12]``
+        s (later while its lot is busy)."""
+        self._schedule_each(rng, limit, can_leave_lot, self.plan_lot, horizon - 12.0)
 
     def plan_backout(self, aid: int) -> PullOutPlan | None:
         """Actor ``aid``'s way back out of its driveway: backwards into the curb lane, stopping
@@ -446,21 +459,7 @@ class PullOutScheduler:
     def schedule_backouts(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
         """Plan up to ``limit`` cars backing out of driveways they stand in nose first, in
         random order, each starting at a random time in ``[0.5, horizon - 10]`` s."""
-        if limit <= 0:
-            return
-        candidates = [i for i in self.parked_ids if can_back_out(self.actors[i])]
-        if not candidates:
-            return
-        n = 0
-        for k in rng.permutation(len(candidates)):
-            if n >= limit:
-                break
-            plan = self.plan_backout(candidates[int(k)])
-            if plan is None:
-                continue
-            t_start = float(rng.uniform(0.5, max(0.6, horizon - 10.0)))
-            self.plans.append(dataclasses.replace(plan, t_start=t_start))
-            n += 1
+        self._schedule_each(rng, limit, can_back_out, self.plan_backout, horizon - 10.0)
 
     def schedule(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
         """Plan up to ``limit`` pull-outs in random order, each starting at a random time in
