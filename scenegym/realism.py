@@ -18,7 +18,8 @@ into the figures of :data:`FIGURES`; :func:`map_figures` measures map variety. T
 - U-turn share of the moving tracks (net heading change, wrapped, above 150 deg);
 - parked share of the off-drivable vehicle-frames (a box corner off ``scene.drivable``): the
   frames of parked vehicles and of any vehicle standing (slower than ``STANDING_SPEED``, e.g.
-  one that has parked in a driveway); the rest are vehicles driving into or out of driveways;
+  one that has parked in a driveway or a lot bay, or waits there to leave); the rest are
+  vehicles driving into or out of driveways and off-street lots, or backing out of driveways;
 - prediction difficulty: a constant-velocity (CV) predictor's 3 s box is off the drivable
   surface while the ground-truth box is on it (share of moving samples), the across-path CV error
   at 3 s [m] (the error across the true heading at 3 s), and the share of 3 s futures turning
