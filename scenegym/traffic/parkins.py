@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from scenegym.geometry import wrap_angle, wrap_angle_float
+from scenegym.geometry import wrap_angle_float
 from scenegym.maps.builder import ParkingSpot
 from scenegym.maps.lanes import LaneIndex, LaneInfo
 from scenegym.traffic.actors import Actor
@@ -91,15 +91,25 @@ class ParkInScheduler:
         self.n_lot_started = 0
         self._feeders: dict[LaneIndex, tuple[LaneIndex, ...]] = {}
 
+    def _set_way_in(
+        self, v: ParkInVehicle, p0: np.ndarray, h0: float, spot: ParkingSpot, speed: float
+    ) -> None:
+        """Set ``v``'s path from ``(p0, h0)`` on the curb lane into ``spot``: one Bezier into a
+        slot or driveway (at up to ``speed``), a lot bay's way in (at ``LOT_SPEED``)."""
+        if spot.kind == "lot":
+            mid = [(np.array(p[:2]), float(p[2])) for p in spot.via]
+            bay = (np.array([spot.x, spot.y]), spot.heading)
+            v.setup_poses([(p0, h0), *mid, bay], LOT_SPEED)
+        else:
+            v.setup_path(p0, h0, np.array([spot.x, spot.y]), spot.heading, speed)
+
     def _path_boxes(
         self, p0: np.ndarray, h0: float, spot: ParkingSpot, length: float, width: float
     ) -> np.ndarray:
         """Boxes ``[K, 5]`` along the path from ``(p0, h0)`` into ``spot`` every 0.5 m."""
         v = ParkInVehicle.__new__(ParkInVehicle)
-        ParkInVehicle.setup_path(v, p0, h0, np.array([spot.x, spot.y]), spot.heading, PARK_SPEED)
-        pos, hh = v.pose_at(np.arange(0.0, v.path_len + 0.25, 0.5))
-        n = len(hh)
-        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
+        self._set_way_in(v, p0, h0, spot, PARK_SPEED)
+        return v.boxes_along(length, width, 0.25)
 
     def _blockers(self, boxes: np.ndarray) -> list[int]:
         """Parked actors whose boxes overlap any of ``boxes [K, 5]``."""
@@ -154,23 +164,6 @@ class ParkInScheduler:
                 del self.actors[i]
             self.plans.append(ParkInPlan(sp, s_start))
 
-    def _lot_poses(
-        self, p0: np.ndarray, h0: float, spot: ParkingSpot
-    ) -> list[tuple[np.ndarray, float]]:
-        """Poses of the way from ``(p0, h0)`` on the curb lane into lot bay ``spot``."""
-        mid = [(np.array(v[:2]), float(v[2])) for v in spot.via]
-        return [(p0, h0), *mid, (np.array([spot.x, spot.y]), spot.heading)]
-
-    def _lot_boxes(
-        self, p0: np.ndarray, h0: float, spot: ParkingSpot, length: float, width: float
-    ) -> np.ndarray:
-        """Boxes ``[K, 5]`` every 0.5 m along the way from ``(p0, h0)`` into lot bay ``spot``."""
-        v = ParkInVehicle.__new__(ParkInVehicle)
-        ParkInVehicle.setup_poses(v, self._lot_poses(p0, h0, spot), LOT_SPEED)
-        pos, hh = v.pose_at(np.arange(0.0, v.path_len + 0.25, 0.5))
-        n = len(hh)
-        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
-
     def schedule_lots(
         self,
         rng: np.random.Generator,
@@ -201,7 +194,7 @@ class ParkInScheduler:
             if s_start < 2.0 or sp.s > lane.length - 3.0:
                 continue
             p0 = lane.position(s_start, 0.0)
-            boxes = self._lot_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
+            boxes = self._path_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
             if self._blockers(boxes):
                 continue
             self.plans.append(ParkInPlan(sp, s_start))
@@ -302,12 +295,9 @@ class ParkInScheduler:
         v.approach = None
         spot = plan.spot
         lot = spot.kind == "lot"
-        if lot:
-            if lot_busy(self.actors, self.vehicles, spot.lot):
-                return  # given up: another vehicle drives in or out of the lot
-            boxes = self._lot_boxes(v.position, v.heading, spot, v.LENGTH, v.WIDTH)
-        else:
-            boxes = self._path_boxes(v.position, v.heading, spot, v.LENGTH, v.WIDTH)
+        if lot and lot_busy(self.actors, self.vehicles, spot.lot):
+            return  # given up: another vehicle drives in or out of the lot
+        boxes = self._path_boxes(v.position, v.heading, spot, v.LENGTH, v.WIDTH)
         if self._blockers(boxes):
             return  # given up: the vehicle drives on
         if lot:
@@ -320,16 +310,7 @@ class ParkInScheduler:
         p = ParkInVehicle(
             self.road, v.position.copy(), v.heading, v.speed, target_lane_index=plan.lane
         )
-        if lot:
-            p.setup_poses(self._lot_poses(v.position.copy(), float(v.heading), spot), LOT_SPEED)
-        else:
-            p.setup_path(
-                v.position.copy(),
-                float(v.heading),
-                np.array([spot.x, spot.y]),
-                spot.heading,
-                max(float(v.speed), 0.5),
-            )
+        self._set_way_in(p, v.position.copy(), float(v.heading), spot, max(float(v.speed), 0.5))
         p.router = self.router
         p.actor_id = v.actor_id
         p.actor_class = v.actor_class

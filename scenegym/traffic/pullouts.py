@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from scenegym.geometry import wrap_angle, wrap_angle_float
+from scenegym.geometry import wrap_angle_float
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.actors import Actor
 from scenegym.traffic.conflicts import boxes_overlap
@@ -60,6 +60,7 @@ class BackOutVehicle(PullOutVehicle):
     REVERSE_SPEED = 1.5  # [m/s] top speed backwards
     REVERSE_BRAKE = 0.8  # [m/s^2] braking to the stop where it changes direction
     BACK_GAP = 1.0  # [m] it keeps this far from a vehicle behind it
+    reversing = False  # backing along the path (set by ``setup_backout``)
 
     def setup_backout(
         self,
@@ -80,8 +81,15 @@ class BackOutVehicle(PullOutVehicle):
         self.reversing = True
         self._forward = (np.asarray(cusp, dtype=np.float64), float(h_cusp), p3, float(h3), speed)
 
+    def boxes_along(self, length: float, width: float, beyond: float = 0.0) -> np.ndarray:
+        """``PullOutVehicle.boxes_along`` of the way back and, after it, of the way forwards."""
+        back = super().boxes_along(length, width, beyond)
+        fwd = PullOutVehicle.__new__(PullOutVehicle)
+        fwd.setup_path(*self._forward)
+        return np.concatenate([back, fwd.boxes_along(length, width, beyond)])
+
     def act(self, action: Any = None) -> None:
-        if not getattr(self, "reversing", False):
+        if not self.reversing:
             super().act(action)
             return
         left = max(self.path_len - self.path_pos, 0.0)
@@ -129,34 +137,28 @@ class BackOutVehicle(PullOutVehicle):
 
     def _cusp_here(self) -> None:
         """Stop backing here and drive off forwards along the rest of the way."""
+        self._drive_off(self.position.copy(), float(self.heading))
+
+    def _drive_off(self, pos: np.ndarray, heading: float) -> None:
+        """Change direction at ``(pos, heading)``: standing, then forwards to the join."""
         _, _, p3, h3, speed = self._forward
         self.reversing = False
         self.speed = 0.0
-        pos = self.position.copy()
-        self._forward = (pos, float(self.heading), p3, h3, speed)
-        self.setup_path(pos, float(self.heading), p3, h3, speed)
+        self._forward = (pos, heading, p3, h3, speed)
+        self.setup_path(pos, heading, p3, h3, speed)
+        self.position = pos.copy()
+        self.heading = heading
 
     def step(self, dt: float) -> None:
-        if not getattr(self, "reversing", False):
-            super().step(dt)
+        reversing = self.reversing
+        super().step(dt)
+        if not reversing:
             return
-        self.speed = float(
-            np.clip(self.speed + self.action["acceleration"] * dt, 0.0, self.path_speed)
-        )
-        self.path_pos = min(self.path_pos + self.speed * dt, self.path_len)
-        pos, h = self.pose_at(np.array([self.path_pos]))
-        self.position = pos[0].copy()
-        self.heading = math.remainder(float(h[0]) + math.pi, 2 * math.pi)
+        self.heading = math.remainder(self.heading + math.pi, 2 * math.pi)
         self.done = False
         if self.path_len - self.path_pos < 0.06:
-            # At the stop: change direction.
-            cusp, h_cusp, p3, h3, speed = self._forward
-            self.reversing = False
-            self.speed = 0.0
-            self.setup_path(cusp, h_cusp, p3, h3, speed)
-            self.position = cusp.copy()
-            self.heading = float(h_cusp)
-        self.on_state_update()
+            cusp, h_cusp = self._forward[0], self._forward[1]
+            self._drive_off(cusp, float(h_cusp))  # at the stop: change direction
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -309,6 +311,8 @@ class PullOutScheduler:
         self.vehicles = vehicles
         self.plans: list[PullOutPlan] = []
         self.started: set[int] = set()
+        # Path boxes of the lot plans waiting to start, by plan (``_blocked``).
+        self._waiting_boxes: dict[int, np.ndarray] = {}
 
     def plan(self, aid: int) -> tuple[PullOutPlan, list[int]] | None:
         """A path from the parking slot of actor ``aid`` into its curb lane and the parked
@@ -328,11 +332,7 @@ class PullOutScheduler:
         h3 = lane.heading_at(s_join)
         v = PullOutVehicle.__new__(PullOutVehicle)
         PullOutVehicle.setup_path(v, p0, h0, p3, h3, PULLOUT_SPEED)
-        s = np.arange(0.0, v.path_len, 0.5)
-        pos, hh = v.pose_at(s)
-        boxes = np.column_stack(
-            [pos, np.full(len(s), actor.length), np.full(len(s), actor.width), wrap_angle(hh)]
-        )
+        boxes = v.boxes_along(actor.length, actor.width)
         blockers: list[int] = []
         others = [i for i in self.parked_ids if i != aid]
         if others:
@@ -345,12 +345,11 @@ class PullOutScheduler:
         return PullOutPlan(aid, lane_index, p0, h0, p3, h3), blockers
 
     def _path_boxes(self, plan: PullOutPlan, length: float, width: float) -> np.ndarray:
-        """Boxes ``[K, 5]`` along the plan's path every 0.5 m."""
-        v = PullOutVehicle.__new__(PullOutVehicle)
+        """Boxes ``[K, 5]`` along the plan's path (both ways of a back-out) every 0.5 m."""
+        cls = BackOutVehicle if plan.cusp is not None else PullOutVehicle
+        v = cls.__new__(cls)
         plan.setup(v)
-        pos, hh = v.pose_at(np.arange(0.0, v.path_len, 0.5))
-        n = len(hh)
-        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
+        return v.boxes_along(length, width)
 
     def _hits_parked(self, boxes: np.ndarray, aid: int) -> bool:
         """Whether ``boxes [K, 5]`` overlap any parked actor but ``aid``."""
@@ -441,18 +440,7 @@ class PullOutScheduler:
             float(lane.heading_at(s3)),
             cusp=(float(c[0]), float(c[1]), float(lane.heading_at(s_cusp))),
         )
-        v = BackOutVehicle.__new__(BackOutVehicle)
-        plan.setup(v)
-        pos, hh = v.pose_at(np.arange(0.0, v.path_len, 0.5))
-        fwd = BackOutVehicle.__new__(BackOutVehicle)
-        fwd.setup_path(*v._forward)
-        pos2, hh2 = fwd.pose_at(np.arange(0.0, fwd.path_len, 0.5))
-        pos, hh = np.concatenate([pos, pos2]), np.concatenate([hh, hh2])
-        n = len(hh)
-        boxes = np.column_stack(
-            [pos, np.full(n, actor.length), np.full(n, actor.width), wrap_angle(hh)]
-        )
-        if self._hits_parked(boxes, aid):
+        if self._hits_parked(self._path_boxes(plan, actor.length, actor.width), aid):
             return None
         return plan
 
@@ -493,7 +481,11 @@ class PullOutScheduler:
             assert actor.spot is not None
             if lot_busy(self.actors, self.vehicles, actor.spot.lot):
                 return True
-            boxes = self._path_boxes(plan, actor.length, actor.width)
+            boxes = self._waiting_boxes.get(id(plan))
+            if boxes is None:  # the path is fixed; only the parked actors change
+                boxes = self._waiting_boxes[id(plan)] = self._path_boxes(
+                    plan, actor.length, actor.width
+                )
             return self._hits_parked(boxes, plan.actor)
         lane = self.road.network.get_lane(plan.lane)
         s_slot = lane.local_coordinates(plan.p0)[0]

@@ -29,6 +29,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
+from scenegym.geometry import wrap_angle
 from scenegym.maps.lanes import LaneIndex
 from scenegym.traffic.idm import MIN_GAP, acc_blend, idm_stop_acceleration
 from scenegym.traffic.lane_table import LaneTable
@@ -923,6 +924,13 @@ class PullOutVehicle(SceneVehicle):
         y = np.interp(s, self.path_s, self.path_pts[:, 1])
         h = np.interp(s, self.path_s, self.path_h)
         return np.stack([x, y], axis=-1), h
+
+    def boxes_along(self, length: float, width: float, beyond: float = 0.0) -> np.ndarray:
+        """Boxes ``[K, 5]`` of a ``length`` x ``width`` [m] vehicle every 0.5 m along the path,
+        from its start to ``beyond`` [m] past its end (exclusive)."""
+        pos, hh = self.pose_at(np.arange(0.0, self.path_len + beyond, 0.5))
+        n = len(hh)
+        return np.column_stack([pos, np.full(n, length), np.full(n, width), wrap_angle(hh)])
 
     def act(self, action: Any = None) -> None:
         acc = 1.5 if self.speed < self.path_speed else 0.0
