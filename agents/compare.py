@@ -45,6 +45,7 @@ import os
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,7 @@ from agents.config import (
 from agents.evaluate import (
     METRIC_KEYS,
     evaluate_model,
+    gt_manoeuvres,
     load_model,
     write_json_atomic,
     write_prediction_replay,
@@ -77,6 +79,7 @@ from agents.pooling import (
     mean_std,
     pooled_baselines,
     pooled_ratio,
+    pooled_value,
     seed_table,
 )
 from agents.report import markdown, targets
@@ -91,7 +94,7 @@ from agents.train import (
 from scenegym import cli_support
 from scenegym.dataset import read_manifest
 from scenegym.dataset.manifest import scene_seed
-from scenegym.evaluation import METRICS
+from scenegym.evaluation import MANOEUVRES, METRICS
 from scenegym.scene import CLASS_GROUPS
 
 __all__ = ["CompareConfig", "compare", "main", "summarize"]
@@ -118,6 +121,8 @@ TARGET_RECALL = 0.8
 MIN_SELECTION_RECALL = 0.6
 #: The ratios of ``results.json["ratios"]`` (ellipse over vanilla) and of every model's row.
 RATIO_KEYS = METRICS
+#: The metrics of ``results.json["by_manoeuvre"]`` (per ground-truth manoeuvre).
+MANOEUVRE_KEYS = ("ctr_orfp_3s", "box_orfp_3s", "l2_3s")
 QUICK_MODEL = ModelConfig(widths=(8, 12, 16), fpn_channels=12, traj_hidden=32, roi_samples=(4, 4))
 #: Default budget on 2 CPU cores (the whole comparison in about 100 min). 3000 pretraining
 #: steps, not 1500: seed 0 on the committed data, validation AP 74.0 -> 78.2%, peak recall
@@ -687,6 +692,7 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     for name, (kind, trunc, lam) in models.items():
         per_seed[name] = [runs[name][s] for s in seeds]
         records[name] = [runner.records(kind, trunc, lam, s) for s in seeds]
+    _with_manoeuvres(runner, records)
 
     results = _results(cfg, runner, command, models, per_seed, records)
     results["lambda"] = {
@@ -725,6 +731,60 @@ def compare(cfg: CompareConfig, command: str) -> dict[str, Any]:
     tmp.write_text(md)
     os.replace(tmp, out / "results.md")
     return results
+
+
+def _with_manoeuvres(runner: _Runner, records: dict[str, list[Records]]) -> None:
+    """Give records written before they held ``gt_manoeuvre`` the test set's (the same
+    ground-truth rows for every model: ``agents.evaluate.gt_manoeuvres``)."""
+    missing = [r for runs in records.values() for r in runs if "gt_manoeuvre" not in r]
+    if not missing:
+        return
+    preset = _base(runner.test_set).preset
+    rows = gt_manoeuvres(runner.test_set, preset.grid, preset.t_future)
+    for rec in missing:
+        if rec["gt_scene"].shape != rows.shape:
+            raise ValueError(
+                f"records hold {rec['gt_scene'].shape[0]} ground-truth rows, the test set "
+                f"{rows.shape[0]}: they were not written on this test set"
+            )
+        rec["gt_manoeuvre"] = rows
+
+
+def _by_manoeuvre(
+    cfg: CompareConfig,
+    names: list[str],
+    ok: Callable[[str], list[Records]],
+    pair: Callable[[str], tuple[list[Records], list[Records]]],
+    vanilla: list[Records],
+) -> dict[str, Any]:
+    """Table 1's models per ground-truth manoeuvre (``scenegym.evaluation.MANOEUVRES``): the
+    ground-truth actors, each model's true positives and metrics there (seeds pooled), and each
+    model's ratios over vanilla with their paired bootstrap intervals."""
+    cats = vanilla[0]["gt_manoeuvre"] if vanilla else np.zeros(0, np.int64)
+    out: dict[str, Any] = {}
+    for c, man in enumerate(MANOEUVRES):
+        subset = f"manoeuvre:{man}"
+        models = {}
+        for name in names:
+            runs = ok(name)
+            cell = {key: pooled_value(runs, key, subset=subset) for key in MANOEUVRE_KEYS}
+            models[name] = {"tp": cell[MANOEUVRE_KEYS[0]]["tp"]}
+            models[name].update({key: cell[key]["value"] for key in MANOEUVRE_KEYS})
+        ratios = {}
+        for name in names:
+            if name == "vanilla":
+                continue
+            m, v = pair(name)
+            ratios[name] = {
+                key: (
+                    pooled_ratio(m, v, key, subset=subset, resamples=cfg.resamples)
+                    if m
+                    else {"mean": None, "ci95": [None, None], "resamples": 0, "dropped": 0}
+                )
+                for key in MANOEUVRE_KEYS
+            }
+        out[man] = {"gt_actors": int((cats == c).sum()), "models": models, "ratios": ratios}
+    return out
 
 
 def _results(
@@ -775,6 +835,8 @@ def _results(
             }
             for subset in ("all", "moving", "static", "both_matched")
         }
+    table1_names = [n for n in models if _table_key(n)[0] == "table1" and n != "ellipse_t1"]
+    by_manoeuvre = _by_manoeuvre(cfg, table1_names, ok, pair, records["vanilla"])
     subsets: dict[str, dict[str, Any]] = {"moving": {}, "both_matched": {}}
     for name in models:
         if name == "ellipse_t1":
@@ -850,6 +912,7 @@ def _results(
         "baselines_all_actors": pooled_baselines(records["vanilla"][:1], subset="every_actor"),
         "recall_reached": reached,
         "subsets": subsets,
+        "by_manoeuvre": by_manoeuvre,
         "oracle": oracle,
         "per_class": per_class,
         "by_horizon": horizon_curves,

@@ -244,6 +244,41 @@ def evaluate_model(
     return result
 
 
+def gt_manoeuvres(
+    dataset: Any, grid: Any, horizon: int, *, batch_size: int = 4, progress: bool = True
+) -> np.ndarray:
+    """int64 ``[G]``: the manoeuvre (``scenegym.evaluation.MANOEUVRES``) of every ground-truth
+    vehicle :func:`evaluate_model` evaluates on ``dataset``, in its row order: the
+    ``gt_manoeuvre`` of its records, for records written before they held it."""
+    base = _base_dataset(dataset)
+    evaluator = Evaluator(grid, horizon=horizon, dt=_scene_dt(base))
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    maps: dict[int, VectorMap] = {}
+    out: list[np.ndarray] = [np.zeros(0, np.int64)]
+    for batch in progress_bar(loader, desc="manoeuvres", disable=not progress):
+        for i in range(int(batch["gt_valid"].shape[0])):
+            vmap = _vector_map(base, int(batch["scene_index"][i]), int(batch["frame"][i]), maps)
+            valid = batch["gt_valid"][i].bool() & (_gt_groups(batch, i) == 0)
+            out.append(
+                evaluator.gt_manoeuvres(
+                    batch["gt_boxes"][i][valid],
+                    batch["gt_future"][i][valid],
+                    batch["gt_future_valid"][i][valid].bool(),
+                    batch["drivable"][i],
+                    vmap,
+                )
+            )
+    return np.concatenate(out)
+
+
+def _gt_groups(batch: dict[str, Any], i: int) -> torch.Tensor:
+    """``CLASS_GROUPS`` indices of sample ``i``'s ground-truth slots ``[A]`` (all vehicles
+    without classes)."""
+    if "gt_classes" in batch:
+        return torch.from_numpy(class_group(batch["gt_classes"][i].numpy()))
+    return torch.zeros(batch["gt_valid"][i].shape, dtype=torch.long)
+
+
 def _class_groups(det: Any, batch: dict[str, Any], i: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``CLASS_GROUPS`` indices of sample ``i``'s detections ``[K]`` (all vehicles when the
     model gives no classes) and of its ground-truth slots ``[A]``."""
@@ -253,11 +288,7 @@ def _class_groups(det: Any, batch: dict[str, Any], i: int) -> tuple[torch.Tensor
         if getattr(det, "classes", None) is None
         else torch.as_tensor(det.classes).cpu().long()
     )
-    if "gt_classes" in batch:
-        gt_group = torch.from_numpy(class_group(batch["gt_classes"][i].numpy()))
-    else:
-        gt_group = torch.zeros(batch["gt_valid"][i].shape, dtype=torch.long)
-    return det_group, gt_group
+    return det_group, _gt_groups(batch, i)
 
 
 #: Keys of each class's summary in ``result["per_class"]``.

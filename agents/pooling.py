@@ -19,7 +19,7 @@ import numpy as np
 
 from scenegym.baselines import BASELINES
 from scenegym.bootstrap import ratio_interval, scene_totals
-from scenegym.evaluation import FROM_DETECTION, METRICS
+from scenegym.evaluation import FROM_DETECTION, MANOEUVRES, METRICS
 
 __all__ = [
     "EVENT_KEYS",
@@ -28,6 +28,7 @@ __all__ = [
     "mean_std",
     "pooled_baselines",
     "pooled_ratio",
+    "pooled_value",
     "seed_table",
     "load_records",
 ]
@@ -62,7 +63,8 @@ def _check_same_test_set(a: Records, b: Records) -> None:
 
 def _rows(rec: Records, subset: str, other: Records | None) -> np.ndarray:
     """bool mask over ``rec``'s true positives in ``subset`` (``all``, ``moving``, ``static``
-    (the others), ``both_matched`` with ``other``)."""
+    (the others), ``both_matched`` with ``other``, ``manoeuvre:<name>`` of
+    ``scenegym.evaluation.MANOEUVRES`` (``static`` is the same actors as ``static``))."""
     tp_gt = rec["tp_gt"]
     if subset == "all":
         return np.ones(tp_gt.shape, bool)
@@ -74,9 +76,14 @@ def _rows(rec: Records, subset: str, other: Records | None) -> np.ndarray:
             raise ValueError("subset 'both_matched' needs the other model's records")
         _check_same_test_set(rec, other)
         return np.isin(tp_gt, other["tp_gt"])
-    raise ValueError(
-        f"subset must be one of ['all', 'moving', 'static', 'both_matched'], got {subset!r}"
-    )
+    if subset.startswith("manoeuvre:") and subset[len("manoeuvre:") :] in MANOEUVRES:
+        if "gt_manoeuvre" not in rec:
+            raise ValueError(
+                f"subset {subset!r} needs records with gt_manoeuvre (agents.evaluate.gt_manoeuvres)"
+            )
+        return rec["gt_manoeuvre"][tp_gt] == MANOEUVRES.index(subset[len("manoeuvre:") :])
+    allowed = ["all", "moving", "static", "both_matched"] + [f"manoeuvre:{m}" for m in MANOEUVRES]
+    raise ValueError(f"subset must be one of {allowed}, got {subset!r}")
 
 
 def _value(rec: Records, group: str, key: str, index: np.ndarray) -> float | None:
@@ -159,6 +166,19 @@ def pooled_ratio(
     totals_a = _pooled_totals(model, key, subset, reference if pair else None, n_scenes)
     totals_b = _pooled_totals(reference, key, subset, model if pair else None, n_scenes)
     return ratio_interval(totals_a, totals_b, resamples=resamples, seed=seed)
+
+
+def pooled_value(runs: Sequence[Records], key: str, *, subset: str = "all") -> dict[str, Any]:
+    """A model's metric ``key`` on its true positives in ``subset``, seeds pooled (the sum of
+    the terms over every seed's true positives): ``{"value" (None without any), "tp"}``."""
+    num = den = 0.0
+    tp = 0
+    for rec in runs:
+        index = _rows(rec, subset, None)
+        tp += int(index.sum())
+        num += float(rec[f"tp/{key}/num"][index].sum())
+        den += float(rec[f"tp/{key}/den"][index].sum())
+    return {"value": num / den if den > 0 else None, "tp": tp}
 
 
 def pooled_baselines(

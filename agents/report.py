@@ -121,6 +121,37 @@ def _ratio_cell(r: dict[str, Any] | None) -> str:
     return f"{r['mean']:.3f}x [{lo:.3f}, {hi:.3f}]"
 
 
+def _manoeuvre_table(by_manoeuvre: dict[str, Any]) -> list[str]:
+    """The ``by_manoeuvre`` section: vanilla's metrics per ground-truth manoeuvre beside the
+    other models' ratios over it (paired bootstrap 95% intervals, seeds pooled)."""
+    first = next(iter(by_manoeuvre.values()))
+    others = [n for n in ("ellipse", "offroad") if n in first["ratios"]]  # all in results.json
+    keys = ("ctr_orfp_3s", "box_orfp_3s", "l2_3s")
+    head = ["manoeuvre", "actors", "vanilla TPs"] + [f"vanilla {METRIC_KEYS[k]}" for k in keys]
+    head += [f"{_NAMES.get(n, n)}/vanilla {METRIC_KEYS[k]}" for n in others for k in keys]
+    lines = [
+        "",
+        "## By manoeuvre: where the compliance gains are",
+        "",
+        "Each ground-truth vehicle of the test set by what it does over the next 3 s on its true "
+        "track: `static` (moves 1 m or less), `from_off_road` (moves, its centre now off the "
+        "drivable surface: out of a parking space, a driveway or a lot), else by its heading "
+        "change: `straight` (< 10 deg), `curve` (10-45), `turn` (45-135), `u_turn` (more). "
+        "Actors: ground-truth actor-frames; TPs: vanilla's true positives there, seeds summed; "
+        "metrics seeds pooled, ratios with their paired bootstrap 95% interval over test scenes.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for man, row in by_manoeuvre.items():
+        van = row["models"].get("vanilla", {})
+        cells = [man, str(row["gt_actors"]), str(van.get("tp", 0))]
+        cells += [_fmt(k, van.get(k)) for k in keys]
+        cells += [_ratio_cell(row["ratios"][n].get(k)) for n in others for k in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _dataset_line(path: str) -> str:
     try:
         c = read_manifest(path).get("config", {})
@@ -325,6 +356,8 @@ def markdown(cfg, runner, results, chosen, per_seed, vanilla_val, wall) -> str:
                 for part in ("static", "moving", "scenes")
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if results.get("by_manoeuvre"):
+        lines += _manoeuvre_table(results["by_manoeuvre"])
     if results.get("oracle"):
         lines += [
             "",

@@ -27,7 +27,7 @@ import numpy as np
 
 from scenegym.baselines import BASELINES
 from scenegym.compliance import VectorMap, dac, edge_distance, offroad_trajectory
-from scenegym.geometry import Grid
+from scenegym.geometry import Grid, wrap_angle
 from scenegym.metrics import (
     _horizon_index,
     _to_numpy,
@@ -39,11 +39,14 @@ from scenegym.metrics import (
 
 __all__ = [
     "FROM_DETECTION",
+    "MANOEUVRES",
+    "MANOEUVRE_TURN_DEG",
     "METRICS",
     "MOVING_DISTANCE",
     "ActorRows",
     "EvaluationResult",
     "Evaluator",
+    "manoeuvres",
     "metric_terms",
     "moving_actors",
     "score_predictions",
@@ -70,6 +73,13 @@ METRICS: tuple[str, ...] = (
 
 #: [m] an actor is ``moving`` when its true centre moves more than this in 3 s.
 MOVING_DISTANCE = 1.0
+
+#: Ground-truth manoeuvres over the 3 s horizon (:func:`manoeuvres`; the ``manoeuvre:<name>``
+#: subsets of ``agents compare``).
+MANOEUVRES: tuple[str, ...] = ("static", "from_off_road", "straight", "curve", "turn", "u_turn")
+
+#: [deg] the heading changes bounding ``straight`` / ``curve`` / ``turn`` / ``u_turn``.
+MANOEUVRE_TURN_DEG = (10.0, 45.0, 135.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,6 +240,12 @@ def by_horizon(rows: ActorRows) -> dict[str, list[float | None]]:
     }
 
 
+def _last_known(gt_valid: np.ndarray, h: int) -> np.ndarray:
+    """int64 ``[A]``: each row's last valid waypoint index up to ``h`` (-1: none)."""
+    known = gt_valid[:, : h + 1]
+    return np.where(known.any(axis=1), h - np.argmax(known[:, ::-1], axis=1), -1)
+
+
 def moving_actors(gt_boxes: Any, gt_future: Any, gt_valid: Any, horizon: int) -> np.ndarray:
     """bool ``[A]``: the true centre is more than :data:`MOVING_DISTANCE` from its current one at
     ``horizon`` (at the last known waypoint before it when the track ends earlier)."""
@@ -237,13 +253,47 @@ def moving_actors(gt_boxes: Any, gt_future: Any, gt_valid: Any, horizon: int) ->
     f = _to_numpy(gt_future, "gt_future")
     v = np.asarray(gt_valid, bool)
     h = _horizon_index(horizon, f.shape[1])
-    known = v[:, : h + 1]
     if b.shape[0] == 0:
         return np.zeros(0, bool)
-    last = np.where(known.any(axis=1), h - np.argmax(known[:, ::-1], axis=1), -1)
+    last = _last_known(v, h)
     at = f[np.arange(b.shape[0]), np.maximum(last, 0), :2]
     moved = np.hypot(*(at - b[:, :2]).T)
     return (last >= 0) & (moved > MOVING_DISTANCE)
+
+
+def manoeuvres(
+    gt_boxes: Any, gt_future: Any, gt_valid: Any, horizon: int, on_road: Any
+) -> np.ndarray:
+    """int64 ``[A]``: each actor's manoeuvre over the horizon, an index into
+    :data:`MANOEUVRES`.
+
+    ``static``: not :func:`moving_actors`; ``from_off_road``: moving, with its current centre
+    off the drivable surface (``on_road`` False: pulling out of a parking space, a driveway or
+    a lot); else by the absolute heading change from now to ``horizon`` (the last known
+    waypoint before it when the track ends earlier): ``straight`` below
+    :data:`MANOEUVRE_TURN_DEG` [0] degrees, ``curve`` below [1], ``turn`` below [2],
+    ``u_turn`` from there on.
+
+    Args:
+        gt_boxes: ``[A, 5]`` current boxes; gt_future: ``[A, T, 5]``; gt_valid: ``[A, T]``.
+        horizon: 1-based waypoint (30: 3 s at 10 Hz).
+        on_road: bool ``[A]``: the current centre lies on the drivable surface.
+    """
+    b = _to_numpy(gt_boxes, "gt_boxes").reshape(-1, 5)
+    f = _to_numpy(gt_future, "gt_future")
+    v = np.asarray(gt_valid, bool)
+    road = np.asarray(on_road, bool).reshape(-1)
+    if road.shape != (b.shape[0],):
+        raise ValueError(f"on_road must have shape [A]={[b.shape[0]]}, got {road.shape}")
+    moving = moving_actors(b, f, v, horizon)
+    if b.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    last = _last_known(v, _horizon_index(horizon, f.shape[1]))
+    turned = np.abs(wrap_angle(f[np.arange(b.shape[0]), np.maximum(last, 0), 4] - b[:, 4]))
+    out = np.digitize(np.degrees(turned), MANOEUVRE_TURN_DEG).astype(np.int64) + 2
+    out[moving & ~road] = MANOEUVRES.index("from_off_road")
+    out[~moving] = MANOEUVRES.index("static")
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,6 +396,7 @@ class Evaluator:
         self._tp_rows: list[ActorRows] = []
         self._gt_scene: list[np.ndarray] = []
         self._gt_moving: list[np.ndarray] = []
+        self._gt_manoeuvre: list[np.ndarray] = []
         self._gt_rows: list[ActorRows] = []
         self._baseline_rows: dict[str, list[ActorRows]] = {name: [] for name in BASELINES}
         self._tp_cv_rows: list[ActorRows] = []
@@ -435,6 +486,7 @@ class Evaluator:
         self._tp_gt.append(first_gt + gt_idx)
         self._gt_scene.append(np.full(a, int(scene), dtype=np.int64))
         self._gt_moving.append(moving_actors(g, gf, fv, self.horizon))
+        self._gt_manoeuvre.append(self.gt_manoeuvres(g, gf, fv, drivable, vector_map))
         # Every prediction set of the frame is scored in one call (rows are independent).
         parts: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {
             "tp": (p[det], gf[gt_idx], fv[gt_idx]),
@@ -456,6 +508,30 @@ class Evaluator:
         self._tp_cv_rows.append(rows["tp_cv"])
         if "oracle" in rows:
             self._oracle_rows.append(rows["oracle"])
+
+    def gt_manoeuvres(
+        self,
+        gt_boxes: Any,
+        gt_future: Any,
+        gt_future_valid: Any,
+        drivable: Any,
+        vector_map: VectorMap | None = None,
+    ) -> np.ndarray:
+        """:func:`manoeuvres` of one frame's ground truth (the arguments of :meth:`add`), as
+        :meth:`add` records them: a centre is on the road where ``vector_map`` holds it, else
+        where the drivable raster ``[n_x, n_y]`` does."""
+        g = _to_numpy(gt_boxes, "gt_boxes").reshape(-1, 5)
+        gf = _to_numpy(gt_future, "gt_future")
+        if gt_future_valid is None:
+            fv = np.isfinite(gf).all(axis=-1)
+        else:
+            fv = _to_numpy(gt_future_valid, "gt_future_valid", dtype=bool)
+        if vector_map is not None:
+            road = np.asarray(vector_map.contains(g[:, :2]), bool)
+        else:
+            i, j, inside = self.grid.cell_index(g[:, 0], g[:, 1])
+            road = inside & (_to_numpy(drivable, "drivable")[i, j] > 0)
+        return manoeuvres(g, gf, fv, self.horizon, road)
 
     def _selection(self) -> tuple[dict[str, Any], np.ndarray | None]:
         scores = np.concatenate(self._scores) if self._scores else np.zeros(0)
@@ -525,8 +601,8 @@ class Evaluator:
     def records(self) -> dict[str, np.ndarray]:
         """Per-actor metric terms at the recall threshold, for pooling and the bootstrap.
 
-        Keys (numpy arrays, ``np.savez``-ready): ``gt_scene [G]`` and ``gt_moving [G]`` per
-        ground-truth row; ``tp_gt [n]`` the row of each selected true positive (empty when the
+        Keys (numpy arrays, ``np.savez``-ready): ``gt_scene [G]``, ``gt_moving [G]`` and
+        ``gt_manoeuvre [G]`` (indices into :data:`MANOEUVRES`) per ground-truth row; ``tp_gt [n]`` the row of each selected true positive (empty when the
         recall is not reached); ``tp/<metric>/num|den [n]``; ``tp_from_detection/<metric>/num|den
         [n]``, constant velocity rolled out with the true velocity from each of those true
         positives' detected box (:data:`FROM_DETECTION`); ``<baseline>/<metric>/num|den [G]``
@@ -539,6 +615,9 @@ class Evaluator:
         out: dict[str, np.ndarray] = {
             "gt_scene": np.concatenate(self._gt_scene) if self._gt_scene else np.zeros(0, np.int64),
             "gt_moving": np.concatenate(self._gt_moving) if self._gt_moving else np.zeros(0, bool),
+            "gt_manoeuvre": (
+                np.concatenate(self._gt_manoeuvre) if self._gt_manoeuvre else np.zeros(0, np.int64)
+            ),
             "tp_gt": tp_gt[sel],
         }
         from_det = ActorRows.concat(self._tp_cv_rows, self._t or self.horizon)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.compare import CompareConfig, _Runner, main, summarize
@@ -144,9 +145,29 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert set(results["figures"]) >= {"ratios.png", "orfp_by_horizon.png", "truncation.png"}
     for png in ("ratios.png", "orfp_by_horizon.png", "truncation.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
-    # a second invocation reuses every run
+    # per ground-truth manoeuvre: every evaluated vehicle in one category, Table 1's models
+    from scenegym.evaluation import MANOEUVRES
+
+    by_man = results["by_manoeuvre"]
+    assert list(by_man) == list(MANOEUVRES)
+    records = sorted(work.glob("*/records_*.npz"))  # --quick: the validation split
+    with np.load(records[0]) as z:
+        n_gt = z["gt_scene"].shape[0]
+    assert sum(row["gt_actors"] for row in by_man.values()) == n_gt > 0
+    for row in by_man.values():
+        assert set(row["models"]) == set(results["table1"])
+        assert set(row["ratios"]) == set(results["table1"]) - {"vanilla"}
+    assert "## By manoeuvre" in md
+    # a second invocation reuses every run; records written before they held the manoeuvres
+    # get the test set's, the same as the evaluator's
+    for path in records:
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files if k != "gt_manoeuvre"}
+        np.savez_compressed(path, **arrays)
     assert main(args) == 0
     assert "Runs trained in this invocation: 0" in (out / "results.md").read_text()
+    again = json.loads((out / "results.json").read_text())["by_manoeuvre"]
+    assert again == by_man
 
 
 def test_targets_say_met_missed_or_unknown():

@@ -194,6 +194,7 @@ def test_evaluator_reports_baselines_subsets_compliance_and_records() -> None:
     rec = ev.records()
     np.testing.assert_array_equal(rec["gt_scene"], [3, 3])
     np.testing.assert_array_equal(rec["gt_moving"], [True, False])
+    assert [evaluation.MANOEUVRES[m] for m in rec["gt_manoeuvre"]] == ["straight", "static"]
     np.testing.assert_array_equal(np.sort(rec["tp_gt"]), [0, 1])
     for key in evaluation.METRICS:
         num, den = rec[f"tp/{key}/num"], rec[f"tp/{key}/den"]
@@ -230,6 +231,47 @@ def test_moving_actors_uses_the_last_known_waypoint() -> None:
     np.testing.assert_array_equal(evaluation.moving_actors(gt, fut, valid, 30), [True, False])
     valid[0, 1:] = False  # 1 m at t = 1: not more than 1 m
     np.testing.assert_array_equal(evaluation.moving_actors(gt, fut, valid, 30), [False, False])
+
+
+def test_manoeuvres_on_hand_made_tracks() -> None:
+    """Six actors, one per manoeuvre: parked; moving out of a space off the road; straight on;
+    a 30-degree curve; a 90-degree turn; a 180-degree U-turn (heading at the last known
+    waypoint when the track ends before 3 s). The Evaluator's centre test on the raster and
+    on the vector map agree."""
+    t = 30
+    gt = np.zeros((6, 5))
+    gt[:, 2:4] = (4.0, 2.0)
+    gt[1, 1] = 6.0  # off the road (|y| > 4)
+    fut = np.repeat(gt[:, None], t, axis=1).copy()
+    for a in range(1, 6):
+        fut[a, :, 0] += 0.5 * np.arange(1, t + 1)
+    fut[3, :, 4] = np.radians(30.0)
+    fut[4, :, 4] = np.radians(-90.0)
+    fut[5, :, 4] = np.radians(170.0)
+    fut[5, 20:, 4] = np.radians(-178.0)  # past the track's end: not seen
+    valid = np.ones((6, t), bool)
+    valid[5, 20:] = False
+    names = ["static", "from_off_road", "straight", "curve", "turn", "u_turn"]
+    road = np.abs(gt[:, 1]) <= 4.0
+    cats = evaluation.manoeuvres(gt, fut, valid, 30, road)
+    assert [evaluation.MANOEUVRES[c] for c in cats] == names
+    ev = evaluation.Evaluator(GRID, horizon=30)
+    vmap = compliance.VectorMap(ROAD, pose=[0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(ev.gt_manoeuvres(gt, fut, valid, _raster()), cats)
+    np.testing.assert_array_equal(ev.gt_manoeuvres(gt, fut, valid, None, vmap), cats)
+    # Either side of the bounds; a parked actor off the road is static.
+    fut[3, :, 4] = np.radians(10.5)
+    fut[4, :, 4] = np.radians(44.5)
+    cats = evaluation.manoeuvres(gt, fut, valid, 30, np.zeros(6, bool))
+    assert [evaluation.MANOEUVRES[c] for c in cats] == ["static"] + ["from_off_road"] * 5
+    cats = evaluation.manoeuvres(gt, fut, valid, 30, np.ones(6, bool))
+    assert [evaluation.MANOEUVRES[c] for c in cats][3:5] == ["curve", "curve"]
+    fut[3, :, 4] = np.radians(9.5)
+    fut[4, :, 4] = np.radians(-45.5)
+    cats = evaluation.manoeuvres(gt, fut, valid, 30, np.ones(6, bool))
+    assert [evaluation.MANOEUVRES[c] for c in cats][3:5] == ["straight", "turn"]
+    with pytest.raises(ValueError, match="on_road"):
+        evaluation.manoeuvres(gt, fut, valid, 30, np.ones(5, bool))
 
 
 def test_constant_velocity_from_detection_starts_at_the_detected_box() -> None:

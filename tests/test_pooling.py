@@ -4,7 +4,7 @@ records."""
 import numpy as np
 import pytest
 
-from agents.pooling import event_counts, pooled_ratio, seed_table
+from agents.pooling import event_counts, pooled_ratio, pooled_value, seed_table
 from scenegym.evaluation import METRICS
 
 
@@ -45,3 +45,23 @@ def test_static_subset_is_the_complement_of_moving():
     assert ratio["mean"] == pytest.approx(2 / 3)
     with pytest.raises(ValueError, match="'static'"):
         seed_table([rec], subset="parked")
+
+
+def test_manoeuvre_subsets_select_their_rows():
+    """``manoeuvre:<name>`` keeps the true positives of that ground-truth manoeuvre; the pooled
+    value sums the terms over seeds; records without manoeuvres say what they lack."""
+    rec = _records({"ctr_orfp_3s": [1, 3]})
+    # rows: static, curve, static, turn, static, straight
+    with pytest.raises(ValueError, match="gt_manoeuvre"):
+        pooled_value([rec], "ctr_orfp_3s", subset="manoeuvre:curve")
+    rec["gt_manoeuvre"] = np.array([0, 3, 0, 4, 0, 2])
+    assert pooled_value([rec, rec], "ctr_orfp_3s", subset="manoeuvre:curve") == {
+        "value": 1.0,
+        "tp": 2,
+    }
+    assert pooled_value([rec], "ctr_orfp_3s", subset="manoeuvre:straight")["value"] == 0.0
+    assert pooled_value([rec], "ctr_orfp_3s", subset="manoeuvre:u_turn") == {"value": None, "tp": 0}
+    static = seed_table([rec], subset="manoeuvre:static")["ctr_orfp_3s"]["mean"]
+    assert static == seed_table([rec], subset="static")["ctr_orfp_3s"]["mean"] == 0.0
+    with pytest.raises(ValueError, match="manoeuvre:u_turn"):
+        seed_table([rec], subset="manoeuvre:parking")
