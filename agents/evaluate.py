@@ -499,9 +499,18 @@ def _fmt(key: str, value: Any) -> str:
     return f"{100 * value:.3f}" if key in PERCENT else f"{value:.3f}"
 
 
+def _aligned(rows: list[list[str]]) -> list[str]:
+    """Rows of cells as left-aligned text columns, a rule under the first."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return lines
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A text table of one evaluation: the model beside the kinematic baselines on the same
-    true positives, the oracle (ground-truth RoIs), and the same on the ``moving`` subset."""
+    true positives, the oracle (ground-truth RoIs), and the same on the ``moving`` subset; then
+    the model and constant velocity per ground-truth manoeuvre."""
     base = result.get("baselines") or {}
     moving = (result.get("subsets") or {}).get("moving") or {}
     columns: list[tuple[str, dict[str, Any]]] = [("model", result)]
@@ -521,9 +530,19 @@ def format_table(result: dict[str, Any]) -> str:
         for name, values in columns:
             cells.append(_fmt(key, values.get(key)) if key != "ap" or name == "model" else "")
         rows.append(cells)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = _aligned(rows)
+    by_man = (result.get("subsets") or {}).get("by_manoeuvre") or {}
+    if by_man:
+        keys = ("l2_3s", "ctr_orfp_3s", "box_orfp_3s")
+        man_rows = [["manoeuvre (3 s, truth)", "TPs", *(METRIC_KEYS[k] for k in keys)]]
+        man_rows[0].append("const. vel. " + METRIC_KEYS["l2_3s"])
+        for name, sub in by_man.items():
+            model, cv = sub.get("model") or {}, sub.get("constant_velocity") or {}
+            man_rows.append(
+                [name, str(sub.get("num_tp", 0)), *(_fmt(k, model.get(k)) for k in keys)]
+                + [_fmt("l2_3s", cv.get("l2_3s"))]
+            )
+        lines += ["", *_aligned(man_rows)]
     thr = result.get("score_threshold")
     extra = [
         ("score threshold @0.8 recall", "not reached" if thr is None else f"{thr:.4f}"),

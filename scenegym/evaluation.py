@@ -8,7 +8,8 @@
   ``dac_3s``, ``offroad_traj``, ``edge_dist_3s`` (:mod:`scenegym.compliance`) when a
   :class:`~scenegym.compliance.VectorMap` is given;
 * ``baselines``: the kinematic baselines (:mod:`scenegym.baselines`) on the same matched actors;
-* ``subsets``: the same metrics on the ``moving`` matched actors (more than 1 m in 3 s);
+* ``subsets``: the same metrics on the ``moving`` matched actors (more than 1 m in 3 s), and
+  per ground-truth manoeuvre (``by_manoeuvre``: :func:`manoeuvres`);
 * ``oracle``: the second stage run on the ground-truth boxes (every actor; isolates prediction
   from detection) when the caller adds oracle trajectories;
 * ``ground_truth``: the compliance metrics of the true futures (the floor of the absolute ones).
@@ -311,7 +312,8 @@ class EvaluationResult:
         ctr_orfp_avg, ctr_orfp_3s, box_orfp_avg, box_orfp_3s: ORFP ratios in [0, 1].
         dac_3s, offroad_traj, edge_dist_3s: vector-map compliance (None without a vector map).
         baselines: name -> metrics of that baseline on the same true positives.
-        subsets: ``{"moving": {"model": metrics, "<baseline>": metrics, "num_tp": n}}``.
+        subsets: ``{"moving": {"model": metrics, "<baseline>": metrics, "num_tp": n},
+            "by_manoeuvre": {<manoeuvre>: the same}}``.
         oracle: metrics of the second stage on every ground-truth actor (None if not run).
         ground_truth: the compliance metrics of the true futures on the true positives.
         by_horizon: ``{"l2", "ctr_orfp", "box_orfp"}`` -> ``[T]`` the metric at each waypoint
@@ -585,6 +587,15 @@ class Evaluator:
                 FROM_DETECTION: summarize_rows(from_det.take(moving), self.horizon),
             }
         }
+        manoeuvre = np.concatenate(self._gt_manoeuvre)[gt]
+        subsets["by_manoeuvre"] = {}
+        for c, name in enumerate(MANOEUVRES):
+            mask = manoeuvre == c
+            subsets["by_manoeuvre"][name] = {
+                "num_tp": int(mask.sum()),
+                "model": summarize_rows(rows.take(mask), self.horizon),
+                **{n: summarize_rows(r.take(gt[mask]), self.horizon) for n, r in base.items()},
+            }
         gt_summary = summarize_rows(gt_rows.take(gt), self.horizon)
         ground_truth = {k: gt_summary[k] for k in ("dac_3s", "offroad_traj", "edge_dist_3s")}
         return EvaluationResult(
@@ -602,8 +613,8 @@ class Evaluator:
         """Per-actor metric terms at the recall threshold, for pooling and the bootstrap.
 
         Keys (numpy arrays, ``np.savez``-ready): ``gt_scene [G]``, ``gt_moving [G]`` and
-        ``gt_manoeuvre [G]`` (indices into :data:`MANOEUVRES`) per ground-truth row; ``tp_gt [n]`` the row of each selected true positive (empty when the
-        recall is not reached); ``tp/<metric>/num|den [n]``; ``tp_from_detection/<metric>/num|den
+        ``gt_manoeuvre [G]`` (indices into :data:`MANOEUVRES`) per ground-truth row; ``tp_gt
+        [n]`` the row of each selected true positive (empty when the recall is not reached); ``tp/<metric>/num|den [n]``; ``tp_from_detection/<metric>/num|den
         [n]``, constant velocity rolled out with the true velocity from each of those true
         positives' detected box (:data:`FROM_DETECTION`); ``<baseline>/<metric>/num|den [G]``
         and ``oracle/<metric>/num|den [G]`` (when run) per ground-truth row.

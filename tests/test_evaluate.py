@@ -108,6 +108,14 @@ def test_oracle_gets_perfect_scores(data_dir):
     if moving["num_tp"]:  # the tiny scenes' 4 s may hold no moving vehicle near the SDV
         assert moving["model"]["l2_3s"] == pytest.approx(0.0, abs=1e-4)
         assert 0.0 < cv["l2_3s"] and moving["constant_velocity"]["l2_3s"] >= cv["l2_3s"] * 0.5
+    # Per ground-truth manoeuvre: every true positive in one; the oracle exact in each.
+    by_man = r["subsets"]["by_manoeuvre"]
+    assert sum(sub["num_tp"] for sub in by_man.values()) == r["num_tp"]
+    assert by_man["static"]["num_tp"] == r["num_tp"] - moving["num_tp"]
+    for sub in by_man.values():
+        if sub["num_tp"]:
+            assert sub["model"]["l2_3s"] == pytest.approx(0.0, abs=1e-4)
+    assert "manoeuvre (3 s, truth)" in format_table(r) and "from_off_road" in format_table(r)
     shifted = evaluate_model(Oracle(shift=2.0, label=-1), ds, progress=False)
     assert shifted["l2_avg"] == pytest.approx(2.0, abs=1e-4)
 

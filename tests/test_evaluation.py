@@ -189,6 +189,11 @@ def test_evaluator_reports_baselines_subsets_compliance_and_records() -> None:
     assert res.baselines["constant_turn_rate"]["l2_avg"] == pytest.approx(0.0, abs=1e-9)
     moving = res.subsets["moving"]
     assert moving["num_tp"] == 1 and moving["model"]["l2_3s"] == pytest.approx(6.0)
+    by_man = res.subsets["by_manoeuvre"]
+    assert list(by_man) == list(evaluation.MANOEUVRES)
+    assert by_man["straight"]["num_tp"] == 1 and by_man["straight"]["model"]["l2_3s"] == 6.0
+    assert by_man["static"]["num_tp"] == 1 and by_man["static"]["model"]["l2_3s"] == 0.0
+    assert by_man["turn"]["num_tp"] == 0 and by_man["turn"]["model"]["l2_3s"] is None
     assert res.oracle is not None and res.oracle["l2_avg"] == pytest.approx(0.0)
     assert res.ground_truth["dac_3s"] == 1.0 and res.ground_truth["offroad_traj"] == 0.0
     rec = ev.records()
