@@ -5,6 +5,8 @@ on the test set): nothing in them is typed by hand.
   bootstrap 95% interval over test scenes, the paper's Table 1 ratios marked;
 - ``orfp_by_horizon.png``: BoxORFP and CtrORFP against the horizon (0.1-3 s) per model;
 - ``truncation.png``: Table 2, BoxORFP@3s against l2@3s per truncation, the paper's beside;
+- ``manoeuvres.png``: the ellipse/vanilla and off-road/vanilla ratios per ground-truth
+  manoeuvre (static, from off-road, straight, curve, turn, U-turn) with their intervals;
 - ``cases.png``: three test scenes like the paper's Figure 4 (a car merging from roadside
   parking, a U-turn, a turn): vanilla and ellipse predictions over the drivable raster.
 
@@ -44,6 +46,7 @@ __all__ = [
     "Case",
     "find_cases",
     "plot_cases",
+    "plot_manoeuvres",
     "plot_orfp_by_horizon",
     "plot_ratios",
     "plot_truncation",
@@ -73,6 +76,9 @@ _LABELS = {
     "ellipse": "ellipse",
     "point_dtr": "point DTR",
 }
+
+
+_SHORT = {"ctr_orfp_3s": "CtrORFP@3s", "box_orfp_3s": "BoxORFP@3s", "l2_3s": "l2@3s"}
 
 
 def _paper_ratio(model: str, key: str) -> float | None:
@@ -110,6 +116,45 @@ def plot_ratios(results: dict[str, Any], path: str | os.PathLike[str]) -> None:
     ax.set_title(f"{seeds} seeds, {test.get('scenes')} test scenes: < 1 is better", fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="best")
+    _save(fig, path)
+
+
+def plot_manoeuvres(results: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Ellipse/vanilla and off-road/vanilla CtrORFP@3s, BoxORFP@3s and l2@3s per ground-truth
+    manoeuvre (``results["by_manoeuvre"]``) with their 95% intervals; manoeuvres where vanilla
+    has no true positive are left out."""
+    by_man = results.get("by_manoeuvre") or {}
+    names = [m for m, row in by_man.items() if row["models"].get("vanilla", {}).get("tp")]
+    keys = ("ctr_orfp_3s", "box_orfp_3s", "l2_3s")
+    fig, axes = plt.subplots(
+        1, len(keys), figsize=(11, 0.5 * max(len(names), 1) + 1.6), sharey=True
+    )
+    for ax, key in zip(axes, keys):
+        for shift, model in ((-0.15, "ellipse"), (0.15, "offroad")):
+            label: str | None = f"{_LABELS[model]} / vanilla"
+            for i, man in enumerate(names):
+                r = by_man[man]["ratios"].get(model, {}).get(key) or {}
+                mean, (lo, hi) = r.get("mean"), (r.get("ci95") or [None, None])
+                if mean is None:
+                    continue
+                err = None
+                if lo is not None and hi is not None:
+                    err = [[max(mean - lo, 0.0)], [max(hi - mean, 0.0)]]
+                ax.errorbar(mean, i + shift, xerr=err, fmt="o", color=_COLORS[model], capsize=3,
+                            label=label)  # fmt: skip
+                label = None
+        ax.axvline(1.0, color="k", lw=0.8)
+        ax.set_xlabel(f"{_SHORT[key]}: ratio over vanilla")
+    labels = [f"{m} ({by_man[m]['models']['vanilla']['tp']} TPs)" for m in names]
+    axes[0].set_yticks(range(len(names)), labels)
+    axes[0].invert_yaxis()
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(
+        "By what the actor does over the next 3 s (vanilla's true positives, seeds summed); "
+        "paired bootstrap 95% intervals over test scenes",
+        fontsize=9,
+    )
     _save(fig, path)
 
 
@@ -389,6 +434,7 @@ def write_figures(
         ("ratios.png", plot_ratios),
         ("orfp_by_horizon.png", plot_orfp_by_horizon),
         ("truncation.png", plot_truncation),
+        ("manoeuvres.png", plot_manoeuvres),
     ):
         plot(results, out / name)
         written.append(out / name)

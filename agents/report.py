@@ -127,8 +127,12 @@ def _manoeuvre_table(by_manoeuvre: dict[str, Any]) -> list[str]:
     first = next(iter(by_manoeuvre.values()))
     others = [n for n in ("ellipse", "offroad") if n in first["ratios"]]  # all in results.json
     keys = ("ctr_orfp_3s", "box_orfp_3s", "l2_3s")
-    head = ["manoeuvre", "actors", "vanilla TPs"] + [f"vanilla {METRIC_KEYS[k]}" for k in keys]
-    head += [f"{_NAMES.get(n, n)}/vanilla {METRIC_KEYS[k]}" for n in others for k in keys]
+    short = {"ctr_orfp_3s": "CtrORFP@3s", "box_orfp_3s": "BoxORFP@3s", "l2_3s": "l2@3s"}
+    units = {"ctr_orfp_3s": " [%]", "box_orfp_3s": " [%]", "l2_3s": " [m]"}
+    model = {"ellipse": "ellipse", "offroad": "off-road"}
+    head = ["manoeuvre", "actors", "vanilla TPs"]
+    head += [f"vanilla {short[k]}{units[k]}" for k in keys]
+    head += [f"{model[n]}/vanilla {short[k]}" for n in others for k in keys]
     lines = [
         "",
         "## By manoeuvre: where the compliance gains are",

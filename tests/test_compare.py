@@ -142,8 +142,9 @@ def test_compare_quick_end_to_end(data_dir, tmp_path, capsys):
     assert "Machine:" in md and "wall time" in md
     assert [t["met"] for t in results["targets"]] == [t["met"] for t in targets(results)]
     assert len(results["targets"]) == 6 and "## Targets" in (out / "results.md").read_text()
-    assert set(results["figures"]) >= {"ratios.png", "orfp_by_horizon.png", "truncation.png"}
-    for png in ("ratios.png", "orfp_by_horizon.png", "truncation.png"):
+    pictures = ("ratios.png", "orfp_by_horizon.png", "truncation.png", "manoeuvres.png")
+    assert set(results["figures"]) >= set(pictures)
+    for png in pictures:
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
     # per ground-truth manoeuvre: every evaluated vehicle in one category, Table 1's models
     from scenegym.evaluation import MANOEUVRES

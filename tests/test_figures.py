@@ -27,18 +27,31 @@ def _results() -> dict:
         },
         "table2": {t: row for t in ("0.5", "1", "2", "none")},
         "by_horizon": {"vanilla": curve, "ellipse": curve, "ellipse_t2": curve, "point_dtr": {}},
+        "by_manoeuvre": {
+            man: {
+                "gt_actors": 10,
+                "models": {"vanilla": {"tp": tp}, "ellipse": {"tp": tp}},
+                "ratios": {"ellipse": dict.fromkeys(metrics, ratio if tp else {"mean": None})},
+            }
+            for man, tp in (("static", 30), ("curve", 12), ("u_turn", 0))
+        },
     }
 
 
 def test_write_figures_draws_every_picture(tmp_path) -> None:
     written = figures.write_figures(_results(), tmp_path)
-    assert [p.name for p in written] == ["ratios.png", "orfp_by_horizon.png", "truncation.png"]
+    assert [p.name for p in written] == [
+        "ratios.png",
+        "orfp_by_horizon.png",
+        "truncation.png",
+        "manoeuvres.png",
+    ]
     for p in written:
         assert p.read_bytes()[:8] == PNG and p.stat().st_size > 10_000
     assert not list(tmp_path.glob(".*"))  # no temporary file left
     # an empty comparison (no model reached recall) still draws, saying so
     empty = {"seeds": 1, "ratios": {}, "table2": {}, "by_horizon": {}}
-    assert len(figures.write_figures(empty, tmp_path / "empty")) == 3
+    assert len(figures.write_figures(empty, tmp_path / "empty")) == 4
 
 
 def _track(speed: float, turn: float, lateral: float, forward: float) -> tuple:
