@@ -63,8 +63,9 @@ def _check_same_test_set(a: Records, b: Records) -> None:
 
 def _rows(rec: Records, subset: str, other: Records | None) -> np.ndarray:
     """bool mask over ``rec``'s true positives in ``subset`` (``all``, ``moving``, ``static``
-    (the others), ``both_matched`` with ``other``, ``manoeuvre:<name>`` of
-    ``scenegym.evaluation.MANOEUVRES`` (``static`` is the same actors as ``static``))."""
+    (the others), ``both_matched`` with ``other``, ``manoeuvre:<name>``: the ground-truth
+    manoeuvre ``<name>`` of ``scenegym.evaluation.MANOEUVRES`` (``manoeuvre:static`` holds
+    the actors of ``static``))."""
     tp_gt = rec["tp_gt"]
     if subset == "all":
         return np.ones(tp_gt.shape, bool)
