@@ -244,6 +244,41 @@ def evaluate_model(
     return result
 
 
+def gt_manoeuvres(
+    dataset: Any, grid: Any, horizon: int, *, batch_size: int = 4, progress: bool = True
+) -> np.ndarray:
+    """int64 ``[G]``: the manoeuvre (``scenegym.evaluation.MANOEUVRES``) of every ground-truth
+    vehicle :func:`evaluate_model` evaluates on ``dataset``, in its row order: the
+    ``gt_manoeuvre`` of its records, for records written before they held it."""
+    base = _base_dataset(dataset)
+    evaluator = Evaluator(grid, horizon=horizon, dt=_scene_dt(base))
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    maps: dict[int, VectorMap] = {}
+    out: list[np.ndarray] = [np.zeros(0, np.int64)]
+    for batch in progress_bar(loader, desc="manoeuvres", disable=not progress):
+        for i in range(int(batch["gt_valid"].shape[0])):
+            vmap = _vector_map(base, int(batch["scene_index"][i]), int(batch["frame"][i]), maps)
+            valid = batch["gt_valid"][i].bool() & (_gt_groups(batch, i) == 0)
+            out.append(
+                evaluator.gt_manoeuvres(
+                    batch["gt_boxes"][i][valid],
+                    batch["gt_future"][i][valid],
+                    batch["gt_future_valid"][i][valid].bool(),
+                    batch["drivable"][i],
+                    vmap,
+                )
+            )
+    return np.concatenate(out)
+
+
+def _gt_groups(batch: dict[str, Any], i: int) -> torch.Tensor:
+    """``CLASS_GROUPS`` indices of sample ``i``'s ground-truth slots ``[A]`` (all vehicles
+    without classes)."""
+    if "gt_classes" in batch:
+        return torch.from_numpy(class_group(batch["gt_classes"][i].numpy()))
+    return torch.zeros(batch["gt_valid"][i].shape, dtype=torch.long)
+
+
 def _class_groups(det: Any, batch: dict[str, Any], i: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``CLASS_GROUPS`` indices of sample ``i``'s detections ``[K]`` (all vehicles when the
     model gives no classes) and of its ground-truth slots ``[A]``."""
@@ -253,11 +288,7 @@ def _class_groups(det: Any, batch: dict[str, Any], i: int) -> tuple[torch.Tensor
         if getattr(det, "classes", None) is None
         else torch.as_tensor(det.classes).cpu().long()
     )
-    if "gt_classes" in batch:
-        gt_group = torch.from_numpy(class_group(batch["gt_classes"][i].numpy()))
-    else:
-        gt_group = torch.zeros(batch["gt_valid"][i].shape, dtype=torch.long)
-    return det_group, gt_group
+    return det_group, _gt_groups(batch, i)
 
 
 #: Keys of each class's summary in ``result["per_class"]``.
@@ -468,9 +499,18 @@ def _fmt(key: str, value: Any) -> str:
     return f"{100 * value:.3f}" if key in PERCENT else f"{value:.3f}"
 
 
+def _aligned(rows: list[list[str]]) -> list[str]:
+    """Rows of cells as left-aligned text columns, a rule under the first."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return lines
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A text table of one evaluation: the model beside the kinematic baselines on the same
-    true positives, the oracle (ground-truth RoIs), and the same on the ``moving`` subset."""
+    true positives, the oracle (ground-truth RoIs), and the same on the ``moving`` subset; then
+    the model and constant velocity per ground-truth manoeuvre."""
     base = result.get("baselines") or {}
     moving = (result.get("subsets") or {}).get("moving") or {}
     columns: list[tuple[str, dict[str, Any]]] = [("model", result)]
@@ -490,9 +530,19 @@ def format_table(result: dict[str, Any]) -> str:
         for name, values in columns:
             cells.append(_fmt(key, values.get(key)) if key != "ap" or name == "model" else "")
         rows.append(cells)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = _aligned(rows)
+    by_man = (result.get("subsets") or {}).get("by_manoeuvre") or {}
+    if by_man:
+        keys = ("l2_3s", "ctr_orfp_3s", "box_orfp_3s")
+        man_rows = [["manoeuvre (3 s, truth)", "TPs", *(METRIC_KEYS[k] for k in keys)]]
+        man_rows[0].append("const. vel. " + METRIC_KEYS["l2_3s"])
+        for name, sub in by_man.items():
+            model, cv = sub.get("model") or {}, sub.get("constant_velocity") or {}
+            man_rows.append(
+                [name, str(sub.get("num_tp", 0)), *(_fmt(k, model.get(k)) for k in keys)]
+                + [_fmt("l2_3s", cv.get("l2_3s"))]
+            )
+        lines += ["", *_aligned(man_rows)]
     thr = result.get("score_threshold")
     extra = [
         ("score threshold @0.8 recall", "not reached" if thr is None else f"{thr:.4f}"),
