@@ -1,15 +1,14 @@
 #!/usr/bin/env bash
 # The committed results with one command: generate the experiment's data (the mixed scenario:
-# urban streets with curves, roundabouts, junction turns on turn lanes, parking-street merges and
-# U-turns; 40 training scenes of seed 0, the last
+# urban streets with curves, roundabouts, junction turns on turn lanes, parking-street merges, cars
+# out of and into off-street lots and driveways, and U-turns; 40 training scenes of seed 0, the last
 # 10 of them the validation split, and 60 test scenes of seed 1000: disjoint seeds), then run
 # `agents compare` (Table 1 and Table 2, 3 seeds, lambda selected on validation) writing
 # docs/results.md, docs/results.json and the pictures (docs/*.png), then the README's outcome
 # paragraph from docs/results.json (`agents outcome`; only when OUT is docs).
 #
-# On 2 CPU cores: about 5 min of data, then about 85 min of comparison (its wall time is in
-# results.md; from scratch on 2 cores of an AMD EPYC, 2026-12-18: 85.8 min in all, before the
-# lambda grid's l2-bracketed extension added a few runs);
+# On 2 CPU cores: about 5 min of data, then about 85 min of comparison (from scratch on 2 cores
+# of an AMD EPYC, 2026-12-18, for the committed tables: data 4 min, comparison 84 min);
 # re-running reuses complete datasets and runs (DATA=, WORK=, OUT= move them).
 #   bash scripts/results.sh [extra agents compare flags]
 set -euo pipefail
