@@ -147,15 +147,12 @@ class ParkInScheduler:
             if len(self.plans) >= 3 * limit:
                 break
             sp = free[int(k)]
-            assert sp.lane is not None
-            lane = self.road.network.get_lane(sp.lane)
-            s_start = sp.s - PARK_BACK
-            if s_start < 8.0 or sp.s > lane.length - 3.0:
-                continue
             if any(ln == sp.lane and abs(s - sp.s) < JOIN_AHEAD + 12.0 for ln, s in busy):
                 continue
-            p0 = lane.position(s_start, 0.0)
-            boxes = self._path_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
+            way = self._way_in(sp, PARK_BACK, 8.0)
+            if way is None:
+                continue
+            s_start, boxes = way
             blockers = self._blockers(boxes)
             if len(blockers) > 2 or any(p.actor in blockers for p in pullouts):
                 continue
@@ -163,6 +160,20 @@ class ParkInScheduler:
                 self.parked_ids.remove(i)
                 del self.actors[i]
             self.plans.append(ParkInPlan(sp, s_start))
+
+    def _way_in(
+        self, sp: ParkingSpot, back: float, s_min: float
+    ) -> tuple[float, np.ndarray] | None:
+        """Where a way into ``sp`` starts on its curb lane, ``back`` [m] before the spot, and
+        the boxes ``[K, 5]`` of a 4.9 x 2.0 m car along it; None when that start is before
+        ``s_min`` [m] or the spot too near the lane's end."""
+        assert sp.lane is not None
+        lane = self.road.network.get_lane(sp.lane)
+        s_start = sp.s - back
+        if s_start < s_min or sp.s > lane.length - 3.0:
+            return None
+        p0 = lane.position(s_start, 0.0)
+        return s_start, self._path_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
 
     def schedule_lots(
         self,
@@ -188,15 +199,10 @@ class ParkInScheduler:
             if n >= 3 * limit:
                 break
             sp = free[int(k)]
-            assert sp.lane is not None
-            lane = self.road.network.get_lane(sp.lane)
-            s_start = sp.s - LOT_BACK
-            if s_start < 2.0 or sp.s > lane.length - 3.0:
+            way = self._way_in(sp, LOT_BACK, 2.0)
+            if way is None or self._blockers(way[1]):
                 continue
-            p0 = lane.position(s_start, 0.0)
-            boxes = self._path_boxes(p0, lane.heading_at(s_start), sp, 4.9, 2.0)
-            if self._blockers(boxes):
-                continue
+            s_start = way[0]
             self.plans.append(ParkInPlan(sp, s_start))
             n += 1
 

@@ -363,22 +363,30 @@ class PullOutScheduler:
         """The way out of actor ``aid``'s lot bay into the curb lane (the bay's way in
         backwards, then a right turn ``LOT_JOIN`` down the lane); None if it would touch a
         parked actor or the lane ends too soon."""
+        spot = self.actors[aid].spot
+        assert spot is not None and spot.lane is not None
+        s_join = spot.s + LOT_JOIN
+        if s_join > self.road.network.get_lane(spot.lane).length - 5.0:
+            return None
+        via = tuple((x, y, wrap_angle_float(h + math.pi)) for x, y, h in reversed(spot.via))
+        return self._clear_plan(aid, s_join, via=via)
+
+    def _clear_plan(self, aid: int, s_end: float, **path: Any) -> PullOutPlan | None:
+        """Actor ``aid``'s plan from its parked box to its curb lane's centre at ``s_end`` [m]
+        (``path``: the plan's ``via`` or ``cusp``); None where the path touches another parked
+        actor."""
         actor = self.actors[aid]
         spot, box0 = actor.spot, actor.parked_box
         assert spot is not None and spot.lane is not None and box0 is not None
         lane = self.road.network.get_lane(spot.lane)
-        s_join = spot.s + LOT_JOIN
-        if s_join > lane.length - 5.0:
-            return None
-        via = tuple((x, y, wrap_angle_float(h + math.pi)) for x, y, h in reversed(spot.via))
         plan = PullOutPlan(
             aid,
             spot.lane,
             box0[:2].copy(),
             float(box0[4]),
-            lane.position(s_join, 0.0),
-            float(lane.heading_at(s_join)),
-            via=via,
+            lane.position(s_end, 0.0),
+            float(lane.heading_at(s_end)),
+            **path,
         )
         if self._hits_parked(self._path_boxes(plan, actor.length, actor.width), aid):
             return None
@@ -422,27 +430,15 @@ class PullOutScheduler:
         ``BACKOUT_BACK`` upstream of the driveway with its nose down the lane, then forwards
         ``BACKOUT_JOIN`` along it; None if it would touch a parked actor or the lane is too
         short."""
-        actor = self.actors[aid]
-        spot, box0 = actor.spot, actor.parked_box
-        assert spot is not None and spot.lane is not None and box0 is not None
+        spot = self.actors[aid].spot
+        assert spot is not None and spot.lane is not None
         lane = self.road.network.get_lane(spot.lane)
         s_cusp = spot.s - BACKOUT_BACK
         if s_cusp < 3.0 or s_cusp + BACKOUT_JOIN > lane.length - 5.0:
             return None
         c = lane.position(s_cusp, 0.0)
-        s3 = s_cusp + BACKOUT_JOIN
-        plan = PullOutPlan(
-            aid,
-            spot.lane,
-            box0[:2].copy(),
-            float(box0[4]),
-            lane.position(s3, 0.0),
-            float(lane.heading_at(s3)),
-            cusp=(float(c[0]), float(c[1]), float(lane.heading_at(s_cusp))),
-        )
-        if self._hits_parked(self._path_boxes(plan, actor.length, actor.width), aid):
-            return None
-        return plan
+        cusp = (float(c[0]), float(c[1]), float(lane.heading_at(s_cusp)))
+        return self._clear_plan(aid, s_cusp + BACKOUT_JOIN, cusp=cusp)
 
     def schedule_backouts(self, rng: np.random.Generator, horizon: float, limit: int) -> None:
         """Plan up to ``limit`` cars backing out of driveways they stand in nose first, in
